@@ -1,0 +1,206 @@
+"""The position/attitude cascade shared by both controllers (paper Section 3, Fig. 2).
+
+Per step, with measurement y (12 floats, paper frame) and reference r (quadftc.reference):
+
+1. observers (optional, one per channel) update on the measured rates with the acceleration
+   that the last command produced in the controller's model, and give D_hat;
+2. position loop: each axis' channel law demands e''; the virtual control (eq. 5, acceleration
+   from the thrust, m/s^2) is  U1_i = X_d'' + e'' + F_i - D_hat_i  with drag F_i = K_i/m X_i';
+3. eq. (6) turns U1x, U1y, U1z into phi_d, theta_d and the thrust; phi_d, theta_d pass a
+   second-order command filter that also gives their first and second derivatives;
+4. attitude loop: U_i = I_i (Theta_d'' + e'' - f_i - D_hat_i), f_i of eqs. (47)-(49);
+5. fault-informed mode inverts the channel fault status (tau, u^f) it is told (eq. 3, the dashed
+   arrow of Fig. 2): U = (U_eff - u^f) / (1 - tau); blind mode sends U_eff as it is;
+6. saturation to the airframe limits.
+
+Every safeguard is an explicit field of :class:`Safeguards`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from quadftc.airframe import Airframe, channels_to_motors, rotor_speed_residual
+from quadftc.control.observer import NLESO
+
+PI = math.pi
+TWO_PI = 2.0 * math.pi
+
+
+def wrap_angle(a: float) -> float:
+    """Angle wrapped to [-pi, pi), rad."""
+    return (a + PI) % TWO_PI - PI
+
+
+@dataclass(frozen=True)
+class Safeguards:
+    """Explicit limits that keep the cascade defined; defaults as documented in docs/control.md."""
+
+    tilt_max: float = math.radians(35.0)  #: bound on |phi_d|, |theta_d|, rad
+    lift_floor: float = 0.2  #: lower bound of (U1z + g)/g, keeps eq. (6) defined
+    cos_floor: float = 0.3  #: lower bound of cos(phi) cos(theta) in the thrust of eq. (6)
+    effectiveness_floor: float = 0.1  #: lower bound of 1 - tau when inverting a fault, informed mode
+    filter_omega: float = 40.0  #: natural frequency of the phi_d/theta_d command filter, rad/s
+    filter_zeta: float = 1.0  #: damping ratio of that filter
+    saturate: bool = True  #: clip the outputs to the airframe's channel limits
+
+
+class CommandFilter:
+    """Second-order filter x'' = w^2 (r - x) - 2 zeta w x' (semi-implicit Euler): x, x', x''."""
+
+    def __init__(self, omega: float, zeta: float):
+        self.omega, self.zeta = omega, zeta
+        self.x = self.v = self.a = 0.0
+
+    def reset(self, value: float) -> None:
+        self.x, self.v, self.a = value, 0.0, 0.0
+
+    def update(self, dt: float, target: float) -> None:
+        w = self.omega
+        self.a = w * w * (target - self.x) - 2.0 * self.zeta * w * self.v
+        self.v += dt * self.a
+        self.x += dt * self.v
+
+
+class CascadeController:
+    """Position loop, eq. (6), attitude loop and fault inversion around six channel laws.
+
+    ``laws`` and ``observers`` are ordered x, y, z, phi, theta, psi; an observer may be None
+    (no disturbance estimate on that channel). ``informed`` selects fault-informed mode.
+    """
+
+    def __init__(self, name: str, airframe: Airframe, laws, observers, safeguards: Safeguards,
+                 informed: bool = True):
+        if len(laws) != 6 or len(observers) != 6:
+            raise ValueError("a cascade needs six laws and six observer slots (x, y, z, phi, theta, psi)")
+        self.name, self.airframe, self.informed = name, airframe, informed
+        self.laws, self.observers, self.safe = tuple(laws), tuple(observers), safeguards
+        af = airframe
+        ix, iy, iz = af.inertia
+        self.inertia = af.inertia
+        self.drag = tuple(k / af.mass for k in af.drag_translational)
+        self.coupling = ((iy - iz) / ix, (iz - ix) / iy, (ix - iy) / iz)
+        self.gyro = (af.rotor_inertia / ix, af.rotor_inertia / iy)
+        self.drag_rot = tuple(af.arm_length * k / i for k, i in zip(af.drag_rotational, af.inertia))
+        self.filters = (CommandFilter(safeguards.filter_omega, safeguards.filter_zeta),
+                        CommandFilter(safeguards.filter_omega, safeguards.filter_zeta))
+        self.command = [af.hover_thrust, 0.0, 0.0, 0.0]  #: U1..U4 sent, N and N m
+        self.effective = [af.hover_thrust, 0.0, 0.0, 0.0]  #: U1..U4 the vehicle should feel
+        self.error = [0.0] * 6  #: e of each channel (x, y, z, phi, theta, psi)
+        self.d_hat = [0.0] * 6  #: observer estimates D_hat
+        self.tau = [0.0] * 4  #: fault status used (zeros when blind)
+        self.bias = [0.0] * 4
+        self.attitude_target = [0.0] * 3  #: filtered phi_d, theta_d and psi_d, rad
+        self.virtual = [0.0] * 3  #: virtual controls U1x, U1y, U1z of eq. (5), m/s^2
+        self.t_prev = None
+
+    # -- life cycle -------------------------------------------------------------------------------
+
+    def reset(self, t: float, y, ref) -> None:
+        """Start at time t (s) on measurement y and reference ref: anchor funnels and observers."""
+        self.t_prev = t
+        err = self.error
+        for i in range(3):
+            err[i] = y[i] - ref[i]
+        err[3], err[4], err[5] = y[6], y[7], wrap_angle(y[8] - ref[9])
+        for law, e in zip(self.laws, err):
+            law.start(t, e)
+        for obs, rate in zip(self.observers, (y[3], y[4], y[5], y[9], y[10], y[11])):
+            if obs is not None:
+                obs.reset(rate)
+        self.filters[0].reset(0.0)
+        self.filters[1].reset(0.0)
+        self.d_hat[:] = [0.0] * 6
+        af = self.airframe
+        self.command[:] = [af.hover_thrust, 0.0, 0.0, 0.0]
+        self.effective[:] = self.command
+
+    def step(self, t: float, y, ref, tau=None, bias=None) -> list:
+        """Compute the command for time t (s); returns the 4-list U1..U4 (N, N m).
+
+        ``tau``/``bias`` are the channel fault status (4 values each, thrust, roll, pitch, yaw),
+        used only in informed mode. Call :meth:`reset` first.
+        """
+        af, safe = self.airframe, self.safe
+        dt = t - self.t_prev if self.t_prev is not None else 0.0
+        if dt < 0.0:
+            dt = 0.0
+        self.t_prev = t
+        status_tau, status_bias = self.tau, self.bias
+        for i in range(4):
+            status_tau[i] = tau[i] if (self.informed and tau is not None) else 0.0
+            status_bias[i] = bias[i] if (self.informed and bias is not None) else 0.0
+
+        phi, theta, psi = y[6], y[7], y[8]
+        p, q, r = y[9], y[10], y[11]
+        cph, sph = math.cos(phi), math.sin(phi)
+        cth, sth = math.cos(theta), math.sin(theta)
+        cps, sps = math.cos(psi), math.sin(psi)
+        ix, iy, iz = self.inertia
+        cx, cy, cz = self.coupling
+        gx, gy = self.gyro
+        kp, kq, kr = self.drag_rot
+        kx, ky, kz = self.drag
+        eff = self.effective
+        t1, t2, t3, t4 = channels_to_motors(af, eff[0], eff[1], eff[2], eff[3])
+        varpi = rotor_speed_residual(af, t1, t2, t3, t4)
+        f_phi = q * r * cx - gx * q * varpi - kp * p
+        f_theta = p * r * cy + gy * p * varpi - kq * q
+        f_psi = p * q * cz - kr * r
+
+        # 1. observers, on the acceleration the last effective command gives in the model
+        obs, d_hat = self.observers, self.d_hat
+        if dt > 0.0:
+            a = eff[0] / af.mass
+            known = (a * (cph * sth * cps + sph * sps) - kx * y[3],
+                     a * (cph * sth * sps - sph * cps) - ky * y[4],
+                     a * cph * cth - af.gravity - kz * y[5],
+                     eff[1] / ix + f_phi, eff[2] / iy + f_theta, eff[3] / iz + f_psi)
+            rates = (y[3], y[4], y[5], p, q, r)
+            for i in range(6):
+                if obs[i] is not None:
+                    d_hat[i] = obs[i].update(dt, rates[i], known[i])
+
+        # 2. position loop: virtual controls (m/s^2)
+        laws, err = self.laws, self.error
+        virtual = self.virtual
+        for i in range(3):
+            e = y[i] - ref[i]
+            e_dot = y[3 + i] - ref[3 + i]
+            err[i] = e
+            virtual[i] = ref[6 + i] + laws[i].accel(t, e, e_dot) + self.drag[i] * y[3 + i] - d_hat[i]
+        ux, uy = virtual[0], virtual[1]
+        lift = max(virtual[2] + af.gravity, safe.lift_floor * af.gravity)
+
+        # 3. eq. (6) with the tilt limit, then the command filter
+        tilt = safe.tilt_max
+        theta_d = min(max(math.atan((ux * cps + uy * sps) / lift), -tilt), tilt)
+        phi_d = min(max(math.atan(math.cos(theta_d) * (ux * sps - uy * cps) / lift), -tilt), tilt)
+        thrust = af.mass * lift / max(cph * cth, safe.cos_floor)
+        fphi, ftheta = self.filters
+        if dt > 0.0:
+            fphi.update(dt, phi_d)
+            ftheta.update(dt, theta_d)
+
+        # 4. attitude loop: torques the vehicle should feel (N m)
+        psi_d = ref[9]
+        targets = self.attitude_target
+        targets[0], targets[1], targets[2] = fphi.x, ftheta.x, psi_d
+        e_phi, e_theta, e_psi = phi - fphi.x, theta - ftheta.x, wrap_angle(psi - psi_d)
+        err[3], err[4], err[5] = e_phi, e_theta, e_psi
+        eff[0] = thrust
+        eff[1] = ix * (fphi.a + laws[3].accel(t, e_phi, p - fphi.v) - f_phi - d_hat[3])
+        eff[2] = iy * (ftheta.a + laws[4].accel(t, e_theta, q - ftheta.v) - f_theta - d_hat[4])
+        eff[3] = iz * (ref[11] + laws[5].accel(t, e_psi, r - ref[10]) - f_psi - d_hat[5])
+
+        # 5.-6. fault inversion and saturation
+        cmd = self.command
+        floor = safe.effectiveness_floor
+        for i in range(4):
+            cmd[i] = (eff[i] - status_bias[i]) / max(1.0 - status_tau[i], floor)
+        if safe.saturate:
+            cmd[0], cmd[1], cmd[2], cmd[3] = af.clip_channels(cmd[0], cmd[1], cmd[2], cmd[3])
+        for i in range(4):
+            eff[i] = cmd[i] * (1.0 - status_tau[i]) + status_bias[i]
+        return cmd

@@ -1,0 +1,50 @@
+"""The fal function (eq. 19) and the nonlinear extended state observer, one per channel (eqs. 18, 20).
+
+Each channel is a second-order system  v' = a_known + D  where v is the measured rate (a velocity
+component or an Euler-angle rate), a_known the acceleration the controller's model predicts from
+its last command, and D the lumped unknown (disturbance d plus every model error; in blind mode
+also the actuator faults). The observer (forward Euler, step dt):
+
+    sigma = z1 - v,   fe = fal(sigma, alpha, h)
+    z1'   = a_known + z2 - beta1 fe
+    z2'   = -beta2 fe,            D_hat = z2
+
+Correction to the printed text: the paper writes sigma = z1 - eps' (the transformed error rate)
+while z1' follows the dynamics of e'; the two are inconsistent, so the observer here runs on the
+physical rate, whose dynamics a_known describes exactly. D_hat then estimates D_X of eq. (29).
+Linearised (eq. 25) the poles solve s^2 + beta1 lambda s + beta2 lambda = 0, lambda = h^(alpha-1)
+inside |sigma| <= h; keep dt * beta1 * lambda well below 2 for the discrete observer.
+"""
+
+from __future__ import annotations
+
+import math
+
+
+def fal(sigma: float, alpha: float, h: float) -> float:
+    """Eq. (19): sigma / h^(1-alpha) for |sigma| <= h, |sigma|^alpha sign(sigma) beyond."""
+    if -h <= sigma <= h:
+        return sigma / h ** (1.0 - alpha)
+    return math.copysign(abs(sigma) ** alpha, sigma)
+
+
+class NLESO:
+    """Second-order NLESO for one channel. Gains beta1 (1/s), beta2 (1/s^2); alpha in (0,1); h > 0."""
+
+    def __init__(self, beta1: float, beta2: float, alpha: float = 0.5, h: float = 0.01):
+        if not (beta1 > 0 and beta2 > 0 and 0 < alpha < 1 and h > 0):
+            raise ValueError("NLESO needs beta1, beta2 > 0, 0 < alpha < 1, h > 0")
+        self.beta1, self.beta2, self.alpha, self.h = beta1, beta2, alpha, h
+        self.z1 = 0.0  #: estimate of the rate v
+        self.z2 = 0.0  #: estimate of the lumped unknown D
+
+    def reset(self, rate: float) -> None:
+        """Start from the measured rate with no disturbance estimate."""
+        self.z1, self.z2 = rate, 0.0
+
+    def update(self, dt: float, rate: float, a_known: float) -> float:
+        """One Euler step of length dt (s) on the measured rate; returns D_hat."""
+        fe = fal(self.z1 - rate, self.alpha, self.h)
+        self.z1 += dt * (a_known + self.z2 - self.beta1 * fe)
+        self.z2 -= dt * self.beta2 * fe
+        return self.z2

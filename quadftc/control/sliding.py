@@ -1,0 +1,99 @@
+"""Sliding surfaces and reaching laws, as per-channel laws that demand an error acceleration e''.
+
+A channel law turns the tracking error e (and e') of one channel into the e'' that makes its
+sliding variable s obey the reaching law. The cascade (quadftc.control.cascade) turns e'' into
+thrust and torques. Two laws share that interface:
+
+:class:`TerminalPPCLaw` (the paper's, eqs. 30-34 and 43-49), on the PPC transformed error eps:
+
+    s   = eps' + b eps + c sig(eps)^(n/m)                   (fast non-singular terminal surface)
+    s'  = eps'' + b eps' + c (n/m) |eps|^(n/m - 1) eps'
+    s'  = -k1 s - k2 delta(s),   delta(s) = (2/pi) arctan(s)  (reaching law, sgn replaced by delta)
+
+  so eps'' = -k1 s - k2 delta(s) - b eps' - c (n/m) |eps|^(n/m-1) eps', and e'' follows from
+  eq. (17) (Funnel.error_accel). sig(x)^p = |x|^p sign(x) keeps the sign for any n/m (the paper
+  needs odd n, m for that). |eps|^(n/m - 1) is unbounded at eps = 0; it is evaluated at
+  max(|eps|, eps_floor) (default 1e-6, a bound of 3.0 for n/m = 23/25).
+
+:class:`LinearSlidingLaw` (the SMCFTC baseline): s = e' + lambda e, s' = -k1 s - k2 sw(s),
+  with sw the sign function (default, the conventional law) or a saturation of width ``layer``.
+"""
+
+from __future__ import annotations
+
+import math
+
+from quadftc.control.funnel import Funnel
+
+TWO_OVER_PI = 2.0 / math.pi
+
+
+def sig(x: float, p: float) -> float:
+    """Sign-preserving power |x|^p sign(x)."""
+    return math.copysign(abs(x) ** p, x)
+
+
+def delta(s: float) -> float:
+    """Eq. (33): the continuous switching function (2/pi) arctan(s)."""
+    return TWO_OVER_PI * math.atan(s)
+
+
+class TerminalPPCLaw:
+    """PPC + fast non-singular terminal sliding mode for one channel (the paper's law).
+
+    Gains: b, c (1/s), exponent n/m in (0, 1), k1 (1/s), k2 (1/s^2 on eps).
+    """
+
+    def __init__(self, funnel: Funnel, b: float, c: float, n: int, m: int, k1: float, k2: float,
+                 eps_floor: float = 1e-6):
+        if not (b > 0 and c > 0 and 0 < n < m and k1 > 0 and k2 >= 0 and eps_floor > 0):
+            raise ValueError("terminal law needs b, c, k1 > 0, k2 >= 0, 0 < n < m, eps_floor > 0")
+        self.funnel = funnel
+        self.b, self.c, self.p, self.k1, self.k2 = b, c, n / m, k1, k2
+        self.eps_floor = eps_floor
+        self.s = 0.0  #: sliding variable at the last call
+
+    def start(self, t0: float, e0: float) -> None:
+        """Anchor the funnel on the initial error."""
+        self.funnel.start(t0, e0)
+
+    def accel(self, t: float, e: float, e_dot: float) -> float:
+        """Error acceleration e'' demanded at time t for error e, rate e_dot."""
+        f = self.funnel
+        e = f.transform(t, e, e_dot)
+        eps, eps_dot = f.eps, f.eps_dot
+        p = self.p
+        s = eps_dot + self.b * eps + self.c * sig(eps, p)
+        self.s = s
+        terminal_rate = self.c * p * max(abs(eps), self.eps_floor) ** (p - 1.0) * eps_dot
+        eps_ddot = -self.k1 * s - self.k2 * delta(s) - self.b * eps_dot - terminal_rate
+        return f.error_accel(e, e_dot, eps_ddot)
+
+
+class LinearSlidingLaw:
+    """Conventional sliding mode for one channel: s = e' + lam e (the SMCFTC baseline).
+
+    Gains: lam (1/s), k1 (1/s), k2 (error units/s^2); ``layer`` > 0 replaces sign(s) by
+    sat(s/layer) (boundary layer), 0 keeps the pure sign function.
+    """
+
+    funnel = None
+
+    def __init__(self, lam: float, k1: float, k2: float, layer: float = 0.0):
+        if not (lam > 0 and k1 > 0 and k2 >= 0 and layer >= 0):
+            raise ValueError("linear sliding law needs lam, k1 > 0, k2 >= 0, layer >= 0")
+        self.lam, self.k1, self.k2, self.layer = lam, k1, k2, layer
+        self.s = 0.0
+
+    def start(self, t0: float, e0: float) -> None:
+        """No memory to anchor."""
+
+    def accel(self, t: float, e: float, e_dot: float) -> float:
+        """Error acceleration e'' demanded for error e, rate e_dot."""
+        s = e_dot + self.lam * e
+        self.s = s
+        if self.layer > 0.0:
+            switch = min(max(s / self.layer, -1.0), 1.0)
+        else:
+            switch = (s > 0.0) - (s < 0.0)
+        return -self.lam * e_dot - self.k1 * s - self.k2 * switch

@@ -1,0 +1,37 @@
+"""Data files shipped with the package (airframes, scenarios) or given by path, read as TOML."""
+
+from __future__ import annotations
+
+import tomllib
+from importlib import resources
+from pathlib import Path
+
+
+def shipped(folder: str) -> list[str]:
+    """Names (without .toml) of the files shipped in ``quadftc/<folder>``."""
+    base = resources.files("quadftc").joinpath(folder)
+    return sorted(p.name[:-5] for p in base.iterdir() if p.name.endswith(".toml"))
+
+
+def read_toml(name_or_path: str | Path, folder: str, kind: str, error: type[Exception]) -> tuple[dict, str]:
+    """Parse a shipped file by name or any file by path; returns (document, source name).
+
+    Raises ``error`` with a one-line message naming the file for a missing, unreadable or
+    invalid file.
+    """
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists():
+        source = str(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise error(f"{path}: cannot read {kind} file: {exc.strerror}") from None
+    else:
+        res = resources.files("quadftc").joinpath(folder, f"{name_or_path}.toml")
+        if not res.is_file():
+            raise error(f"unknown {kind} '{name_or_path}'; shipped: {', '.join(shipped(folder))}")
+        source, text = f"{name_or_path}.toml", res.read_text()
+    try:
+        return tomllib.loads(text), source
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{source}: not valid TOML: {exc}") from None

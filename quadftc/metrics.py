@@ -1,0 +1,117 @@
+"""Flight metrics: ITAE, RMSE, energy, funnel containment, time at saturation, divergence.
+
+Accumulated online, one :meth:`FlightMetrics.record` per control step (rectangle rule):
+
+- ITAE_i = integral of t |e_i| dt (t from the start of the flight), RMSE_i = sqrt(mean e_i^2);
+- energy_j = integral of |U_j| dt of the command sent (N s, N m s), as Table 3's footnote b;
+- funnel containment: fraction of the time with e_i strictly inside a *prescribed* funnel, the
+  same for every controller (the paper's Fig. 11 draws the SMCFTC errors in the PPC bounds
+  too), and the first exit time;
+- time at saturation: time with the command on a channel limit;
+- divergence: a non-finite value, a position error beyond ``max_position_error`` (m) or a tilt
+  beyond ``max_tilt`` (rad); the time it was first seen is kept and recording stops.
+"""
+
+from __future__ import annotations
+
+import math
+
+from quadftc.airframe import Airframe
+from quadftc.control.funnel import Funnel
+
+ERROR_CHANNELS = ("x", "y", "z", "phi", "theta", "psi")
+INPUT_CHANNELS = ("U1", "U2", "U3", "U4")
+
+
+class FlightMetrics:
+    """Online accumulators of one flight."""
+
+    def __init__(self, airframe: Airframe, funnels: list[Funnel] | None = None,
+                 max_position_error: float = 50.0, max_tilt: float = math.radians(85.0)):
+        self.airframe = airframe
+        self.funnels = funnels
+        self.max_position_error, self.max_tilt = max_position_error, max_tilt
+        self.t0 = None
+        self.duration = 0.0
+        self.itae = [0.0] * 6
+        self.sq = [0.0] * 6
+        self.energy = [0.0] * 4
+        self.saturation = [0.0] * 4
+        self.inside = [0.0] * 6
+        self.first_exit = [math.inf] * 6
+        self.samples = 0
+        self.diverged = False
+        self.divergence_time = math.inf
+        self.divergence_reason = ""
+
+    def start(self, t0: float, errors) -> None:
+        """Anchor time and the prescribed funnels on the initial errors."""
+        self.t0 = t0
+        if self.funnels:
+            for f, e in zip(self.funnels, errors):
+                f.start(t0, e)
+
+    def record(self, t: float, dt: float, errors, command, tilt: tuple[float, float] = (0.0, 0.0)) -> bool:
+        """Add one step of length dt (s); returns False once the flight has diverged."""
+        if self.diverged:
+            return False
+        if self.t0 is None:
+            self.start(t, errors)
+        reason = self._divergence(errors, command, tilt)
+        if reason:
+            self.diverged, self.divergence_time, self.divergence_reason = True, t, reason
+            return False
+        rel = t - self.t0
+        self.duration += dt
+        self.samples += 1
+        for i in range(6):
+            e = abs(errors[i])
+            self.itae[i] += rel * e * dt
+            self.sq[i] += e * e * dt
+        af = self.airframe
+        limits = (af.thrust_max, *af.torque_max)
+        for j in range(4):
+            u = command[j]
+            self.energy[j] += abs(u) * dt
+            if abs(u) >= limits[j] * (1.0 - 1e-9) or (j == 0 and u <= af.thrust_min):
+                self.saturation[j] += dt
+        if self.funnels:
+            for i, f in enumerate(self.funnels):
+                rho = f.prescribed(t)
+                if -f.a * rho < errors[i] < f.b * rho:
+                    self.inside[i] += dt
+                elif t < self.first_exit[i]:
+                    self.first_exit[i] = t
+        return True
+
+    def _divergence(self, errors, command, tilt) -> str:
+        for v in (*errors, *command, *tilt):
+            if not math.isfinite(v):
+                return "non-finite value"
+        if max(abs(errors[0]), abs(errors[1]), abs(errors[2])) > self.max_position_error:
+            return f"position error beyond {self.max_position_error:g} m"
+        if max(abs(tilt[0]), abs(tilt[1])) > self.max_tilt:
+            return f"tilt beyond {math.degrees(self.max_tilt):.0f} deg"
+        return ""
+
+    def result(self) -> dict:
+        """The metrics as the JSON form of ``quadftc reproduce`` (infinities become None)."""
+        d = self.duration or math.nan
+
+        def finite(v):
+            return v if math.isfinite(v) else None
+
+        out = {
+            "itae": dict(zip(ERROR_CHANNELS, self.itae)),
+            "rmse": {k: math.sqrt(v / d) for k, v in zip(ERROR_CHANNELS, self.sq)},
+            "energy": dict(zip(INPUT_CHANNELS, self.energy)),
+            "saturation_time": dict(zip(INPUT_CHANNELS, self.saturation)),
+            "duration": self.duration,
+            "diverged": self.diverged,
+            "divergence_time": finite(self.divergence_time),
+            "divergence_reason": self.divergence_reason,
+        }
+        if self.funnels:
+            out["funnel_inside_fraction"] = {k: v / d for k, v in zip(ERROR_CHANNELS, self.inside)}
+            out["funnel_first_exit"] = {k: finite(v) for k, v in zip(ERROR_CHANNELS, self.first_exit)}
+        return out

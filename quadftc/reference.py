@@ -1,0 +1,117 @@
+"""Desired trajectories X_d(t), psi_d(t) with analytic derivatives, in the paper frame (z up).
+
+A trajectory fills a preallocated 12-list with :data:`REFERENCE_NAMES` at time t (s):
+position (m), velocity (m/s), acceleration (m/s^2), yaw (rad), yaw rate, yaw acceleration.
+
+The paper's reference (Section 4) was garbled in extraction as
+"X d = [ c o s ( t ) s i n ( t ) + 2 5 + t ] T" and "psi = [ c o s ( t ) + s i n ( t ) ]".
+We read it as X_d = [cos t, sin t + 2, 5 + t], psi_d = cos t + sin t: with X(0) = 0 this puts
+e_y(0) = -2 beyond rho_y0 = 1 and e_psi(0) = -1 at rho_psi0 = 1, the two initial-error traps that
+the design notes report, and e_z(0) = -5 inside rho_z0 = 8.
+"""
+
+from __future__ import annotations
+
+import math
+
+REFERENCE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "ax", "ay", "az", "psi", "psi_dot", "psi_ddot")
+
+
+class Trajectory:
+    """Base class: ``sample(t, out)`` writes the 12 reference values at time t."""
+
+    name = "trajectory"
+
+    def sample(self, t: float, out: list) -> None:  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+class PaperTrajectory(Trajectory):
+    """X_d = [cos t, 2 + sin t, 5 + t], psi_d = cos t + sin t (see the module docstring)."""
+
+    name = "paper"
+
+    def sample(self, t: float, out: list) -> None:
+        c, s = math.cos(t), math.sin(t)
+        out[0], out[1], out[2] = c, 2.0 + s, 5.0 + t
+        out[3], out[4], out[5] = -s, c, 1.0
+        out[6], out[7], out[8] = -c, -s, 0.0
+        out[9], out[10], out[11] = c + s, c - s, -c - s
+
+
+class Hover(Trajectory):
+    """Hold a point and a heading: position (m), yaw (rad)."""
+
+    name = "hover"
+
+    def __init__(self, x: float = 0.0, y: float = 0.0, z: float = 1.0, psi: float = 0.0):
+        self.point = (x, y, z, psi)
+
+    def sample(self, t: float, out: list) -> None:
+        x, y, z, psi = self.point
+        out[0], out[1], out[2] = x, y, z
+        for i in range(3, 9):
+            out[i] = 0.0
+        out[9], out[10], out[11] = psi, 0.0, 0.0
+
+
+class StepTrajectory(Hover):
+    """Hover at ``start`` then jump to ``target`` (x, y, z, psi) at time ``at`` (s)."""
+
+    name = "step"
+
+    def __init__(self, start=(0.0, 0.0, 1.0, 0.0), target=(1.0, 1.0, 2.0, 0.5), at: float = 1.0):
+        super().__init__(*start)
+        self.start_point, self.target, self.at = tuple(start), tuple(target), at
+
+    def sample(self, t: float, out: list) -> None:
+        self.point = self.target if t >= self.at else self.start_point
+        super().sample(t, out)
+
+
+class Circle(Trajectory):
+    """Horizontal circle of ``radius`` (m) at ``omega`` (rad/s) and height ``z`` (m), yaw held."""
+
+    name = "circle"
+
+    def __init__(self, radius: float = 1.0, omega: float = 0.5, z: float = 1.0, psi: float = 0.0):
+        self.radius, self.omega, self.z, self.psi = radius, omega, z, psi
+
+    def sample(self, t: float, out: list) -> None:
+        r, w = self.radius, self.omega
+        c, s = math.cos(w * t), math.sin(w * t)
+        out[0], out[1], out[2] = r * c, r * s, self.z
+        out[3], out[4], out[5] = -r * w * s, r * w * c, 0.0
+        out[6], out[7], out[8] = -r * w * w * c, -r * w * w * s, 0.0
+        out[9], out[10], out[11] = self.psi, 0.0, 0.0
+
+
+class FigureEight(Trajectory):
+    """Lemniscate x = a sin(w t), y = (a/2) sin(2 w t) at height z (m), yaw held."""
+
+    name = "figure8"
+
+    def __init__(self, size: float = 1.0, omega: float = 0.5, z: float = 1.0, psi: float = 0.0):
+        self.size, self.omega, self.z, self.psi = size, omega, z, psi
+
+    def sample(self, t: float, out: list) -> None:
+        a, w = self.size, self.omega
+        s1, c1 = math.sin(w * t), math.cos(w * t)
+        s2, c2 = math.sin(2 * w * t), math.cos(2 * w * t)
+        out[0], out[1], out[2] = a * s1, 0.5 * a * s2, self.z
+        out[3], out[4], out[5] = a * w * c1, a * w * c2, 0.0
+        out[6], out[7], out[8] = -a * w * w * s1, -2.0 * a * w * w * s2, 0.0
+        out[9], out[10], out[11] = self.psi, 0.0, 0.0
+
+
+TRAJECTORIES = {cls.name: cls for cls in (PaperTrajectory, Hover, StepTrajectory, Circle, FigureEight)}
+
+
+def make_trajectory(name: str, **params) -> Trajectory:
+    """Build a trajectory by name (paper, hover, step, circle, figure8) with keyword parameters."""
+    if name not in TRAJECTORIES:
+        raise ValueError(f"unknown trajectory '{name}'; known: {', '.join(TRAJECTORIES)}")
+    try:
+        return TRAJECTORIES[name](**params)
+    except TypeError as exc:
+        raise ValueError(f"trajectory '{name}': {exc}") from None
