@@ -134,10 +134,16 @@ class Window(Waveform):
 ZERO = Constant(0.0)
 
 
-def _num(value: Any, path: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
+def _num(value: Any, path: str, *, infinite_ok: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise WaveformError(f"{path}: expected a number, got {value!r}")
-    return float(value)
+    try:
+        x = float(value)
+    except OverflowError:
+        raise WaveformError(f"{path}: number out of range, got {value!r}") from None
+    if math.isnan(x) or (math.isinf(x) and not infinite_ok):
+        raise WaveformError(f"{path}: expected a finite number, got {value!r}")
+    return x
 
 
 def _fields(body: Any, path: str, required: tuple[str, ...], optional: Mapping[str, float]) -> dict[str, float]:
@@ -151,7 +157,9 @@ def _fields(body: Any, path: str, required: tuple[str, ...], optional: Mapping[s
         if key not in body:
             raise WaveformError(f"{path}: missing field '{key}'")
     for key, value in body.items():
-        out[key] = _num(value, f"{path}.{key}")
+        out[key] = _num(value, f"{path}.{key}", infinite_ok=key in ("start", "stop"))
+    if out.get("stop", INF) < out.get("start", -INF):
+        raise WaveformError(f"{path}.stop: must not be less than start")
     return out
 
 
@@ -170,8 +178,10 @@ def parse_waveform(spec: Any, path: str = "waveform") -> Waveform:
 
 
 def _parse_window(body: Any, path: str) -> Waveform:
-    if not isinstance(body, Mapping) or "of" not in body:
-        raise WaveformError(f"{path}: expected a table with field 'of'")
+    if not isinstance(body, Mapping):
+        raise WaveformError(f"{path}: expected a table with fields 'of', 'start', 'stop'")
+    if "of" not in body:
+        raise WaveformError(f"{path}: missing field 'of'")
     rest = {k: v for k, v in body.items() if k != "of"}
     bounds = _fields(rest, path, (), {"start": -INF, "stop": INF})
     return Window(parse_waveform(body["of"], f"{path}.of"), bounds["start"], bounds["stop"])

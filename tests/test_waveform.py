@@ -157,17 +157,17 @@ def test_round_trip_property(spec, t):
         ({"cosine": {"amplitude": 1}}, "faults[0].tau: unknown waveform kind 'cosine'"),
         ({"step": {"at": 1}}, "faults[0].tau.step: missing field 'value'"),
         ({"ramp": {"slope": 1}}, "faults[0].tau.ramp: missing field 'start'"),
-        ({"sine": {"offset": math.nan}}, "faults[0].tau.sine.offset: expected a number, got nan"),
-        (math.nan, "faults[0].tau: expected a number, got nan"),
-        ({"constant": math.nan}, "faults[0].tau.constant: expected a number"),
+        ({"sine": {"offset": math.nan}}, "faults[0].tau.sine.offset: expected a finite number, got nan"),
+        (math.nan, "faults[0].tau: expected a finite number, got nan"),
+        ({"constant": math.nan}, "faults[0].tau.constant: expected a finite number"),
         (True, "faults[0].tau: expected a number or a table"),
         ({"constant": True}, "faults[0].tau.constant: expected a number, got True"),
         ({"step": {"at": False, "value": 1}}, "faults[0].tau.step.at: expected a number, got False"),
         ({"sine": {"amplitude": "0.2"}}, "faults[0].tau.sine.amplitude: expected a number, got '0.2'"),
         ({"sine": {"amplitud": 0.2}}, "faults[0].tau.sine: unknown field(s) ['amplitud']"),
-        ({"sum": [1, {"step": {"at": 2, "value": math.nan}}]}, "faults[0].tau.sum[1].step.value: expected a number"),
+        ({"sum": [1, {"step": {"at": 2, "value": math.nan}}]}, "faults[0].tau.sum[1].step.value: expected a finite number"),
         ({"sum": []}, "faults[0].tau.sum: expected a non-empty list"),
-        ({"window": {"start": 8}}, "faults[0].tau.window: expected a table with field 'of'"),
+        ({"window": {"start": 8}}, "faults[0].tau.window: missing field 'of'"),
         ({"window": {"of": {"sine": 1}}}, "faults[0].tau.window.of.sine: expected a table of fields"),
         ({"step": {"at": 1, "value": 2}, "sine": {}}, "faults[0].tau: expected a number or a table with exactly one"),
         ("0.5 + 0.2*sin(t)", "faults[0].tau: expected a number or a table"),
@@ -185,13 +185,11 @@ def test_waveform_error_is_a_value_error():
         parse_waveform({"nope": 1})
 
 
-@pytest.mark.xfail(strict=True, reason="waveform.py bug: huge ints raise OverflowError, not WaveformError")
 def test_huge_integer_is_a_waveform_error():
     with pytest.raises(WaveformError):
         parse_waveform(10**400, "w")
 
 
-@pytest.mark.xfail(strict=True, reason="waveform.py bug: a ramp with stop < start is accepted and jumps negative")
 def test_ramp_stop_before_start_is_rejected():
     with pytest.raises(WaveformError):
         parse_waveform({"ramp": {"start": 5, "slope": 1, "stop": 2}}, "w")

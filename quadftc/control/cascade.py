@@ -38,7 +38,7 @@ class Safeguards:
     """Explicit limits that keep the cascade defined; defaults as documented in docs/control.md."""
 
     tilt_max: float = math.radians(35.0)  #: bound on |phi_d|, |theta_d|, rad
-    lift_floor: float = 0.2  #: lower bound of (U1z + g)/g, keeps eq. (6) defined
+    lift_floor: float = 0.05  #: lower bound of (U1z + g)/g, keeps eq. (6) defined
     cos_floor: float = 0.3  #: lower bound of cos(phi) cos(theta) in the thrust of eq. (6)
     effectiveness_floor: float = 0.1  #: lower bound of 1 - tau when inverting a fault, informed mode
     filter_omega: float = 40.0  #: natural frequency of the phi_d/theta_d command filter, rad/s

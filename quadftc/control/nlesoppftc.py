@@ -73,6 +73,7 @@ TUNED = replace(
     phi=TerminalChannel(b=20.0, c=5.0, k1=20.0, k2=5.0, rho0=1.0, rho_inf=0.1, rate=1.0),
     theta=TerminalChannel(b=20.0, c=5.0, k1=20.0, k2=5.0, rho0=1.0, rho_inf=0.1, rate=1.0),
     psi=TerminalChannel(b=20.0, c=5.0, k1=20.0, k2=5.0, rho0=1.0, rho_inf=0.05, rate=1.0),
+    beta_attitude=(180.0, 32400.0),
 )
 
 CONFIGS = {"paper": PAPER, "tuned": TUNED}
