@@ -31,7 +31,7 @@ class LinearChannel:
 class SMCFTCConfig:
     x: LinearChannel = LinearChannel(lam=1.5, k1=2.0, k2=0.5)
     y: LinearChannel = LinearChannel(lam=1.5, k1=2.0, k2=0.5)
-    z: LinearChannel = LinearChannel(lam=1.5, k1=2.0, k2=1.0)
+    z: LinearChannel = LinearChannel(lam=1.5, k1=2.0, k2=6.0)
     phi: LinearChannel = LinearChannel(lam=20.0, k1=20.0, k2=5.0)
     theta: LinearChannel = LinearChannel(lam=20.0, k1=20.0, k2=5.0)
     psi: LinearChannel = LinearChannel(lam=20.0, k1=20.0, k2=5.0)

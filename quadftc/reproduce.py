@@ -1,0 +1,100 @@
+"""``quadftc reproduce``: the paper's simulation cases for both controllers, beside its tables."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+from quadftc.flight import CONTROLLERS, FlightResult, fly
+from quadftc.scenario import load_scenario
+
+CASES = {"1": "case1", "2": "case2", "2-noise": "case2-noise", "3": "case3"}
+
+#: Table 3 of the paper (case 3): ITAE per channel and energy per input.
+TABLE3 = {
+    "nlesoppftc": {"itae": {"x": 0.837, "y": 0.810, "z": 5.873, "phi": 0.434, "theta": 0.690, "psi": 0.028},
+                   "energy": {"U1": 8.524, "U2": 1066.0, "U3": 1156.0, "U4": 0.488}},
+    "smcftc": {"itae": {"x": 2.255, "y": 2.929, "z": 65.690, "phi": 4.066, "theta": 0.783, "psi": 0.128},
+               "energy": {"U1": 8.698, "U2": 2.527e4, "U3": 2.264e4, "U4": 0.507}},
+}
+#: Table 2 of the paper (case 2 with noise): RMSE "normalised to eliminate the effect of magnitude".
+TABLE2 = {
+    "nlesoppftc": {"z": 0.0, "phi": 5.11e-2, "theta": 5.31e-2, "psi": 1.83e-9},
+    "smcftc": {"z": 1.44e-1, "phi": 7.57e-2, "theta": 8.17e-2, "psi": 9.84e-3},
+}
+
+
+def run_case(case: str, controllers=tuple(CONTROLLERS), config: str = "tuned", informed: bool = True,
+             duration: float | None = None) -> dict[str, FlightResult]:
+    """Fly one case for each controller in process."""
+    scenario = load_scenario(CASES[case])
+    return {name: fly(scenario, name, config, informed, duration) for name in controllers}
+
+
+def to_json(case: str, results: dict[str, FlightResult], config: str, informed: bool) -> dict:
+    return {"case": case, "scenario": CASES[case], "config": config, "informed": informed,
+            "controllers": {name: r.metrics for name, r in results.items()}}
+
+
+def write_json_atomic(path: str | Path, document: dict) -> None:
+    """Write JSON so that a crash leaves either the old file or the whole new one."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent or ".", prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(document, fh, indent=2, allow_nan=False, default=_json_default)
+            fh.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _json_default(value):
+    raise TypeError(f"not JSON serialisable: {value!r}")
+
+
+def _fmt(v) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    return f"{v:.4g}"
+
+
+def format_table(case: str, results: dict[str, FlightResult]) -> str:
+    """Plain-text table of our metrics, with the paper's value where it gives one."""
+    names = list(results)
+    paper = TABLE3 if case == "3" else {}
+    head = ["metric"] + [f"{n}" for n in names] + [f"paper {n}" for n in names if n in paper]
+    rows = []
+
+    def add(group: str, key: str, ours_key: str | None = None, table: dict | None = None):
+        row = [f"{group} {key}"]
+        row += [_fmt(results[n].metrics[ours_key or group][key]) for n in names]
+        row += [_fmt(table[n][group][key]) for n in names if table and n in table]
+        rows.append(row)
+
+    for key in ("x", "y", "z", "phi", "theta", "psi"):
+        add("itae", key, table=paper)
+    for key in ("U1", "U2", "U3", "U4"):
+        add("energy", key, table=paper)
+    for key in ("x", "y", "z", "phi", "theta", "psi"):
+        row = [f"rmse {key}"] + [_fmt(results[n].metrics["rmse"][key]) for n in names]
+        if case == "2-noise" and key in TABLE2["nlesoppftc"]:
+            row += [_fmt(TABLE2[n][key]) + " (norm.)" for n in names if n in TABLE2]
+        rows.append(row)
+    for key in ("x", "y", "z", "phi", "theta", "psi"):
+        rows.append([f"inside funnel {key}"] + [_fmt(results[n].metrics["funnel_inside_fraction"][key]) for n in names])
+    for key in ("U1", "U2", "U3", "U4"):
+        rows.append([f"saturated s {key}"] + [_fmt(results[n].metrics["saturation_time"][key]) for n in names])
+    rows.append(["diverged"] + [_fmt(results[n].metrics["diverged"]) + (
+        f" at {results[n].metrics['divergence_time']:.2f} s ({results[n].metrics['divergence_reason']})"
+        if results[n].metrics["diverged"] else "") for n in names])
+    width = [max(len(str(r[i])) if i < len(r) else 0 for r in [head] + rows) for i in range(len(head))]
+    lines = ["  ".join(str(c).ljust(w) for c, w in zip(r, width)).rstrip() for r in [head] + rows]
+    lines.insert(1, "  ".join("-" * w for w in width))
+    return "\n".join(lines)
