@@ -121,7 +121,7 @@ class Funnel:
         xi_prime = 0.5 * (inv_hi * inv_hi - inv_lo * inv_lo)
         self.eps = 0.5 * math.log((v + a) / (b - v))
         self.chi = xi / rho
-        self.chi_dot = (xi_prime * w / rho - xi * rho_d) / (rho * rho)
+        self.chi_dot = (xi_prime * w - xi * rho_d) / (rho * rho)
         self.eps_dot = self.chi * w
         self.w = w
         return e
