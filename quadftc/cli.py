@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
 from quadftc.airframe import AirframeError
@@ -22,13 +23,68 @@ def _reproduce(args) -> int:
     results = run_case(case, controllers, args.config, informed, args.duration)
     mode = "fault-informed" if informed else "blind"
     print(f"case {case} ({CASES[case]}), configuration '{args.config}', {mode}")
-    print(format_table(case, results))
+    print(format_table(case, {name: r.metrics for name, r in results.items()}))
     if case == "3":
         print("\npaper columns: Table 3 of Mai et al. 2024; see docs/reproduction.md for what is comparable.")
     if args.json:
         write_json_atomic(args.json, to_json(case, results, args.config, informed))
         print(f"wrote {args.json}")
     return 1 if any(r.metrics["diverged"] for r in results.values()) and args.strict else 0
+
+
+def _fly(args) -> int:
+    from quadftc.airframe import load_airframe
+    from quadftc.flight import build_controller
+    from quadftc.link.mavlink import LinkError, VehicleLink
+    from quadftc.node import ControllerNode
+    from quadftc.reference import make_trajectory
+    from quadftc.reproduce import format_table, write_json_atomic
+
+    airframe = load_airframe(args.airframe)
+    controller = build_controller(args.controller, airframe, args.config, informed=not args.blind)
+    link = VehicleLink(args.connect)
+    if not args.quiet:
+        print(f"controller on {link.local_address[0]}:{link.local_address[1]} -> {args.connect}", flush=True)
+    node = ControllerNode(link, controller, make_trajectory(args.trajectory), args.duration, args.config,
+                          diag_rate=args.diag_rate)
+    try:
+        node.setup(heartbeat_timeout=args.timeout)
+        metrics = node.run()
+    except LinkError as exc:
+        print(f"quadftc fly: {exc}", file=sys.stderr)
+        link.close()
+        return 2
+    node.finish()
+    mode = "fault-informed" if not args.blind else "blind"
+    if not args.quiet:
+        print(f"{args.controller} ({args.config}, {mode}) flew {metrics['duration']:.3f} s of simulated time")
+        print(format_table("", {args.controller: metrics}))
+    stats = {"samples": node.samples, "bad_frames": link.parser.bad, "unknown_ids": link.parser.unknown,
+             "foreign_datagrams": link.foreign, "bad_samples": node.bad_samples}
+    print(f"stats: {json.dumps(stats, sort_keys=True)}", flush=True)
+    document = {"case": args.trajectory, "config": args.config, "informed": not args.blind,
+                "controllers": {args.controller: metrics}}
+    if args.json:
+        write_json_atomic(args.json, document)
+    if args.csv:
+        node.log.write_csv(args.csv)
+    return 1 if metrics["diverged"] else 0
+
+
+def _demo(args) -> int:
+    from pathlib import Path
+
+    from quadftc.demo import run_demo
+
+    return run_demo(Path(args.out), args.config, not args.blind, args.duration)
+
+
+def _add_mode(p) -> None:
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--informed", dest="blind", action="store_false",
+                      help="the controller is told tau and u^f (the paper's Fig. 2; default)")
+    mode.add_argument("--blind", dest="blind", action="store_true", help="the controller relies on its observer only")
+    p.set_defaults(blind=False)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -45,14 +101,40 @@ def build_parser() -> argparse.ArgumentParser:
                      help="controller to fly (default both)")
     rep.add_argument("--config", choices=("tuned", "paper"), default="tuned",
                      help="gain set: 'paper' as printed, 'tuned' for the paper's input limits (default)")
-    mode = rep.add_mutually_exclusive_group()
-    mode.add_argument("--informed", dest="blind", action="store_false",
-                      help="the controller is told tau and u^f (the paper's Fig. 2; default)")
-    mode.add_argument("--blind", dest="blind", action="store_true", help="the controller relies on its observer only")
+    _add_mode(rep)
     rep.add_argument("--duration", type=float, default=None, help="seconds to fly (default: the case's 20 s)")
     rep.add_argument("--json", metavar="PATH", help="write the metrics as JSON")
     rep.add_argument("--strict", action="store_true", help="exit 1 if any flight diverged")
-    rep.set_defaults(func=_reproduce, blind=False)
+    rep.set_defaults(func=_reproduce)
+
+    fly = sub.add_parser("fly", help="fly a running sim-vehicle (or any vehicle speaking our MAVLink conventions)",
+                         description="Wait for the vehicle's heartbeat, read its limits and fault parameters, arm, fly "
+                                     "the trajectory for the duration (vehicle time), print the metrics.")
+    fly.add_argument("--connect", default="udpout:127.0.0.1:14560", metavar="udpout:HOST:PORT",
+                     help="the vehicle's address (default %(default)s)")
+    fly.add_argument("--controller", choices=tuple(CONTROLLERS), default="nlesoppftc")
+    fly.add_argument("--config", choices=("tuned", "paper"), default="tuned", help="gain set (default tuned)")
+    _add_mode(fly)
+    fly.add_argument("--trajectory", default="paper", help="paper, hover, step, circle or figure8 (default paper)")
+    fly.add_argument("--airframe", default="paper", help="the controller's model of the vehicle (default paper)")
+    fly.add_argument("--duration", type=float, default=20.0, help="simulated seconds to fly (default 20)")
+    fly.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the vehicle's heartbeat")
+    fly.add_argument("--diag-rate", type=float, default=20.0,
+                     help="DEBUG_FLOAT_ARRAY diagnostics per simulated second, 0 for none (default 20)")
+    fly.add_argument("--json", metavar="PATH", help="write the metrics as JSON (the form of reproduce)")
+    fly.add_argument("--csv", metavar="PATH", help="write the flight's time series as CSV")
+    fly.add_argument("--quiet", action="store_true", help="print only the final stats line")
+    fly.set_defaults(func=_fly)
+
+    demo = sub.add_parser("demo", help="the demo flight: case 3 over MAVLink, both controllers, two processes each",
+                          description="Start sim-vehicle and the controller as two processes on free loopback ports, "
+                                      "fly the paper's case 3 in lockstep with the faults injected over MAVLink at "
+                                      "t = 8 s, for both controllers; print the metrics; write tlogs, CSV and JSON.")
+    demo.add_argument("--out", default="demo-out", help="output folder (default %(default)s)")
+    demo.add_argument("--config", choices=("tuned", "paper"), default="tuned", help="gain set (default tuned)")
+    _add_mode(demo)
+    demo.add_argument("--duration", type=float, default=None, help="simulated seconds (default 20)")
+    demo.set_defaults(func=_demo)
     return parser
 
 

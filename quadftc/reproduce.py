@@ -65,8 +65,9 @@ def _fmt(v) -> str:
     return f"{v:.4g}"
 
 
-def format_table(case: str, results: dict[str, FlightResult]) -> str:
-    """Plain-text table of our metrics, with the paper's value where it gives one."""
+def format_table(case: str, results: dict[str, dict]) -> str:
+    """Plain-text table of metrics per controller name, with the paper's values for case 3 (and
+    Table 2 beside the RMSE of case 2 with noise)."""
     names = list(results)
     paper = TABLE3 if case == "3" else {}
     head = ["metric"] + [f"{n}" for n in names] + [f"paper {n}" for n in names if n in paper]
@@ -74,7 +75,7 @@ def format_table(case: str, results: dict[str, FlightResult]) -> str:
 
     def add(group: str, key: str, ours_key: str | None = None, table: dict | None = None):
         row = [f"{group} {key}"]
-        row += [_fmt(results[n].metrics[ours_key or group][key]) for n in names]
+        row += [_fmt(results[n][ours_key or group][key]) for n in names]
         row += [_fmt(table[n][group][key]) for n in names if table and n in table]
         rows.append(row)
 
@@ -83,17 +84,17 @@ def format_table(case: str, results: dict[str, FlightResult]) -> str:
     for key in ("U1", "U2", "U3", "U4"):
         add("energy", key, table=paper)
     for key in ("x", "y", "z", "phi", "theta", "psi"):
-        row = [f"rmse {key}"] + [_fmt(results[n].metrics["rmse"][key]) for n in names]
+        row = [f"rmse {key}"] + [_fmt(results[n]["rmse"][key]) for n in names]
         if case == "2-noise" and key in TABLE2["nlesoppftc"]:
             row += [_fmt(TABLE2[n][key]) + " (norm.)" for n in names if n in TABLE2]
         rows.append(row)
     for key in ("x", "y", "z", "phi", "theta", "psi"):
-        rows.append([f"inside funnel {key}"] + [_fmt(results[n].metrics["funnel_inside_fraction"][key]) for n in names])
+        rows.append([f"inside funnel {key}"] + [_fmt(results[n]["funnel_inside_fraction"][key]) for n in names])
     for key in ("U1", "U2", "U3", "U4"):
-        rows.append([f"saturated s {key}"] + [_fmt(results[n].metrics["saturation_time"][key]) for n in names])
-    rows.append(["diverged"] + [_fmt(results[n].metrics["diverged"]) + (
-        f" at {results[n].metrics['divergence_time']:.2f} s ({results[n].metrics['divergence_reason']})"
-        if results[n].metrics["diverged"] else "") for n in names])
+        rows.append([f"saturated s {key}"] + [_fmt(results[n]["saturation_time"][key]) for n in names])
+    rows.append(["diverged"] + [_fmt(results[n]["diverged"]) + (
+        f" at {results[n]['divergence_time']:.2f} s ({results[n]['divergence_reason']})"
+        if results[n]["diverged"] else "") for n in names])
     width = [max(len(str(r[i])) if i < len(r) else 0 for r in [head] + rows) for i in range(len(head))]
     lines = ["  ".join(str(c).ljust(w) for c, w in zip(r, width)).rstrip() for r in [head] + rows]
     lines.insert(1, "  ".join("-" * w for w in width))

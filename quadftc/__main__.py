@@ -1,0 +1,3 @@
+from quadftc.cli import main
+
+raise SystemExit(main())

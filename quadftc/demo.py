@@ -1,0 +1,110 @@
+"""``quadftc demo``: the paper's case 3 over MAVLink, vehicle and controller as separate processes.
+
+For each controller: start ``sim-vehicle`` (lockstep, on a free loopback port), schedule the
+case-3 faults on it over MAVLink (PARAM_SET of the SIM_* parameters, each confirmed by its
+PARAM_VALUE, engaging at t = 8 s of simulated time), start ``quadftc fly`` against it, wait,
+stop the vehicle. Prints the metrics of both controllers and writes, in ``--out``, one .tlog per
+vehicle, the flight CSV and JSON of each controller, and ``demo.json`` with all metrics.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from quadftc.link.conventions import params_for_faults
+from quadftc.link.mavlink import ground_link
+from quadftc.reproduce import format_table, write_json_atomic
+from quadftc.scenario import load_scenario
+
+CONTROLLERS = ("nlesoppftc", "smcftc")
+
+
+class ProcessError(RuntimeError):
+    pass
+
+
+def start_vehicle(airframe: str, tlog: Path | None, extra=()) -> tuple[subprocess.Popen, int]:
+    """Start sim-vehicle on a free port; returns the process and its UDP port."""
+    cmd = [sys.executable, "-m", "sim_vehicle", "--listen", "udpin:127.0.0.1:0", "--airframe", airframe, *extra]
+    if tlog:
+        cmd += ["--log", str(tlog)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = proc.stdout.readline()
+    if "listening on" not in line:
+        proc.kill()
+        raise ProcessError(f"sim-vehicle did not start: {line.strip() or proc.stderr.read().strip()}")
+    port = int(line.split("listening on ", 1)[1].split()[0].rsplit(":", 1)[1])
+    return proc, port
+
+
+def stop_process(proc: subprocess.Popen, timeout: float = 5.0) -> str:
+    """Interrupt (SIGINT), wait, kill if needed; returns what it printed on stdout afterwards."""
+    if proc.poll() is None:
+        proc.send_signal(subprocess.signal.SIGINT)
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+    return out or ""
+
+
+def fly_one(controller: str, scenario_name: str, out: Path, config: str, informed: bool, duration: float | None,
+            timeout: float) -> dict:
+    """One demo flight; returns its metrics (raises ProcessError if a process failed)."""
+    scenario = load_scenario(scenario_name)
+    vehicle, port = start_vehicle(scenario.airframe.name, out / f"{controller}.tlog")
+    try:
+        link = ground_link(f"udpout:127.0.0.1:{port}")
+        link.wait_heartbeat(10.0)
+        link.set_params(params_for_faults(scenario.fault_specs))
+        link.close()
+        json_path = out / f"{controller}.json"
+        cmd = [sys.executable, "-m", "quadftc", "fly", "--connect", f"udpout:127.0.0.1:{port}",
+               "--controller", controller, "--config", config, "--informed" if informed else "--blind",
+               "--trajectory", scenario.trajectory_spec["name"], "--airframe", scenario.airframe.name,
+               "--duration", str(duration or scenario.duration), "--json", str(json_path),
+               "--csv", str(out / f"{controller}.csv"), "--quiet"]
+        try:
+            flight = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise ProcessError(f"quadftc fly ({controller}) did not finish within {timeout:g} s") from None
+        if flight.returncode not in (0, 1) or not json_path.exists():
+            raise ProcessError(f"quadftc fly ({controller}) failed: {flight.stderr.strip() or flight.stdout.strip()}")
+        return json.loads(json_path.read_text())["controllers"][controller]
+    finally:
+        stats = stop_process(vehicle)
+        (out / f"{controller}.vehicle-stats.txt").write_text(stats)
+
+
+def run_demo(out: Path, config: str = "tuned", informed: bool = True, duration: float | None = None,
+             scenario: str = "case3", timeout: float = 120.0) -> int:
+    out.mkdir(parents=True, exist_ok=True)
+    results, failures = {}, []
+    started = time.monotonic()
+    for controller in CONTROLLERS:
+        t = time.monotonic()
+        try:
+            results[controller] = fly_one(controller, scenario, out, config, informed, duration, timeout)
+            print(f"{controller}: flown over MAVLink in {time.monotonic() - t:.1f} s", flush=True)
+        except (ProcessError, OSError, RuntimeError) as exc:
+            failures.append(f"{controller}: {exc}")
+            print(f"{controller}: FAILED: {exc}", flush=True)
+    if results:
+        mode = "fault-informed" if informed else "blind"
+        print(f"\n{scenario} over MAVLink (lockstep), configuration '{config}', {mode}")
+        print(format_table("3" if scenario == "case3" else "", results))
+        write_json_atomic(out / "demo.json", {"case": scenario, "config": config, "informed": informed,
+                                             "controllers": results})
+    print(f"\noutputs in {out}/ (tlogs, CSV, JSON); {time.monotonic() - started:.1f} s in all")
+    diverged = [n for n, m in results.items() if m["diverged"]]
+    for name in diverged:
+        failures.append(f"{name}: diverged at {results[name]['divergence_time']:.2f} s ({results[name]['divergence_reason']})")
+    if failures:
+        print("demo failed:\n  " + "\n  ".join(failures), file=sys.stderr)
+        return 1
+    return 0

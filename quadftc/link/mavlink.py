@@ -1,0 +1,159 @@
+"""A MAVLink peer of a vehicle over UDP: what the controller, the demo and the tools talk through.
+
+``VehicleLink`` binds a UDP socket on 127.0.0.1 (an ephemeral port unless told otherwise), sends
+to the vehicle's address (``udpout:HOST:PORT``), and offers the few request/response exchanges a
+ground-side tool needs (heartbeat wait, parameter list/set, COMMAND_LONG with ACK) on top of
+non-blocking datagram reception.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+import time
+
+from quadftc.link import conventions as conv
+from quadftc.link.codec import MAX_DATAGRAM, DatagramParser, Encoder, mavlink, parse_address
+
+
+class LinkError(RuntimeError):
+    """The vehicle did not answer as the protocol requires."""
+
+
+class VehicleLink:
+    """One UDP socket to one vehicle (system ``target_system``, component 1)."""
+
+    def __init__(self, address: str, system: int = 1, component: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER,
+                 mav_type: int = mavlink.MAV_TYPE_ONBOARD_CONTROLLER, target_system: int = 1, bind_host: str = "127.0.0.1"):
+        mode, host, port = parse_address(address, "udpout")
+        if mode != "udpout":
+            raise ValueError(f"connect to a vehicle with udpout:HOST:PORT, got '{address}'")
+        self.target = (host, port)
+        self.target_system = target_system
+        self.mav_type = mav_type
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((bind_host, 0))
+        self.sock.setblocking(False)
+        self.local_address = self.sock.getsockname()
+        self.enc = Encoder(system, component)
+        self.parser = DatagramParser()
+        self.foreign = 0  #: datagrams from addresses other than the vehicle's (parsed, then dropped)
+        self.datagrams = 0
+
+    # -- raw I/O ----------------------------------------------------------------------------------
+
+    def send(self, msg) -> None:
+        try:
+            self.sock.sendto(self.enc.pack(msg), self.target)
+        except OSError:
+            pass  # the vehicle is gone; the caller notices the silence
+
+    def receive(self, timeout: float) -> list:
+        """Messages from the vehicle that arrive within ``timeout`` s (all queued datagrams)."""
+        if not select.select([self.sock], [], [], max(timeout, 0.0))[0]:
+            return []
+        out = []
+        while True:
+            try:
+                data, address = self.sock.recvfrom(MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError:
+                continue
+            self.datagrams += 1
+            messages = self.parser.parse(data)
+            if address != self.target:
+                self.foreign += 1  # only the vehicle speaks to us; anything else is ignored
+                continue
+            out.extend(messages)
+
+    def heartbeat(self) -> None:
+        self.send(mavlink.MAVLink_heartbeat_message(self.mav_type, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                    mavlink.MAV_STATE_ACTIVE, 3))
+
+    # -- exchanges --------------------------------------------------------------------------------
+
+    def wait_heartbeat(self, timeout: float = 10.0):
+        """Announce ourselves and wait for the vehicle's HEARTBEAT (component 1)."""
+        deadline = time.monotonic() + timeout
+        next_beat = 0.0
+        while time.monotonic() < deadline:
+            if time.monotonic() >= next_beat:
+                self.heartbeat()
+                next_beat = time.monotonic() + 0.5
+            for msg in self.receive(0.1):
+                if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                    self.target_system = msg.get_srcSystem()
+                    return msg
+        raise LinkError(f"no heartbeat from {self.target[0]}:{self.target[1]} within {timeout:g} s "
+                        "(is sim-vehicle running there?)")
+
+    def fetch_params(self, timeout: float = 5.0) -> dict[str, float]:
+        """The vehicle's whole parameter list (PARAM_REQUEST_LIST, missing ones re-read by index)."""
+        self.send(mavlink.MAVLink_param_request_list_message(self.target_system, 1))
+        values: dict[str, float] = {}
+        count, deadline, last_rx = None, time.monotonic() + timeout, time.monotonic()
+        while time.monotonic() < deadline:
+            for msg in self.receive(0.05):
+                if msg.get_type() == "PARAM_VALUE":
+                    values[msg.param_id] = msg.param_value
+                    count = msg.param_count
+                    last_rx = time.monotonic()
+            if count is not None and len(values) >= count:
+                return values
+            if count is not None and time.monotonic() - last_rx > 0.3:
+                known = set(values)
+                for i, spec in enumerate(conv.PARAMS):
+                    if spec.name not in known and i < count:
+                        self.send(mavlink.MAVLink_param_request_read_message(self.target_system, 1, b"", i))
+                last_rx = time.monotonic()
+        raise LinkError(f"parameter list incomplete after {timeout:g} s: {len(values)} of {count}")
+
+    def set_param(self, name: str, value: float, timeout: float = 1.0, retries: int = 3) -> float:
+        """PARAM_SET and wait for the PARAM_VALUE echo; returns the value the vehicle holds."""
+        for _ in range(retries):
+            self.send(mavlink.MAVLink_param_set_message(self.target_system, 1, name.encode(), float(value),
+                                                        mavlink.MAV_PARAM_TYPE_REAL32))
+            deadline = time.monotonic() + timeout
+            while time.monotonic() < deadline:
+                for msg in self.receive(0.05):
+                    if msg.get_type() == "PARAM_VALUE" and msg.param_id == name:
+                        return msg.param_value
+        raise LinkError(f"no PARAM_VALUE for {name} after {retries} tries")
+
+    def set_params(self, values: dict[str, float]) -> dict[str, float]:
+        """Set several parameters; raises LinkError if the vehicle refused any."""
+        refused = {}
+        for name, value in values.items():
+            got = self.set_param(name, value)
+            if not math.isclose(got, value, rel_tol=1e-6, abs_tol=1e-9):
+                refused[name] = got
+        if refused:
+            raise LinkError(f"vehicle refused {sorted(refused)}")
+        return values
+
+    def command(self, command: int, *params: float, timeout: float = 1.0, retries: int = 3) -> int:
+        """COMMAND_LONG and wait for its COMMAND_ACK; returns the MAV_RESULT."""
+        p = list(params) + [0.0] * (7 - len(params))
+        for attempt in range(retries):
+            self.send(mavlink.MAVLink_command_long_message(self.target_system, 1, command, attempt, *p))
+            deadline = time.monotonic() + timeout
+            while time.monotonic() < deadline:
+                for msg in self.receive(0.05):
+                    if msg.get_type() == "COMMAND_ACK" and msg.command == command:
+                        return msg.result
+        raise LinkError(f"no COMMAND_ACK for command {command} after {retries} tries")
+
+    def arm(self, arm: bool = True) -> None:
+        result = self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
+        if result != mavlink.MAV_RESULT_ACCEPTED:
+            raise LinkError(f"{'arming' if arm else 'disarming'} refused (MAV_RESULT {result})")
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def ground_link(address: str) -> VehicleLink:
+    """A link for ground tools (demo, TUI, campaigns, tests): system 255, a GCS."""
+    return VehicleLink(address, system=255, component=mavlink.MAV_COMP_ID_MISSIONPLANNER, mav_type=mavlink.MAV_TYPE_GCS)

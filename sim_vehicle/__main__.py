@@ -1,0 +1,3 @@
+from sim_vehicle.cli import main
+
+raise SystemExit(main())

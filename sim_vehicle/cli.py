@@ -1,0 +1,76 @@
+"""The ``sim-vehicle`` command: the simulated quadrotor as a MAVLink 2 vehicle over UDP."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+
+from quadftc.airframe import AirframeError, builtin_airframes, load_airframe
+from quadftc.link.codec import parse_address
+from sim_vehicle.server import FAILSAFE_ACTIONS, VehicleServer
+from sim_vehicle.vehicle import Vehicle
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="sim-vehicle",
+        description="A simulated quadrotor (Mai et al. 2024 model) speaking MAVLink 2 over UDP. Any number of "
+                    "peers (controller, TUI, MAVSDK, MAVProxy) may talk to it; faults are parameters (SIM_*) "
+                    "and MAV_CMD_INJECT_FAILURE. See docs/mavlink.md.")
+    p.add_argument("--listen", default="udpin:127.0.0.1:14560", metavar="udpin:HOST:PORT",
+                   help="address to listen on; port 0 picks a free one (default %(default)s)")
+    p.add_argument("--out", action="append", default=[], metavar="udpout:HOST:PORT",
+                   help="also push telemetry to this address (repeatable), e.g. a MAVSDK or QGC listener")
+    p.add_argument("--airframe", default="paper", help=f"airframe name ({', '.join(builtin_airframes())}) or TOML path")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lockstep: advance only when the command answering each sample arrives (as fast as the "
+                        "loop allows); realtime: run on the wall clock and hold the last command (default %(default)s)")
+    p.add_argument("--rate", type=float, default=1000.0, help="physics rate, Hz (default %(default)s)")
+    p.add_argument("--telemetry-rate", type=float, default=None,
+                   help="samples per second of simulated time, at most 1000 (default: the physics rate, capped at 1000)")
+    p.add_argument("--log", metavar="FILE.tlog", help="write every frame sent and received to a .tlog")
+    p.add_argument("--armed", action="store_true", help="start armed (otherwise arm with MAV_CMD_COMPONENT_ARM_DISARM)")
+    p.add_argument("--failsafe", choices=FAILSAFE_ACTIONS, default="land",
+                   help="real time: what to do when commands stop: land (0.9 x hover thrust, level torques), cut "
+                        "(motors off), hold (keep the last command) (default %(default)s)")
+    p.add_argument("--failsafe-timeout", type=float, default=0.5, help="seconds without a command before the failsafe")
+    p.add_argument("--initial", nargs=3, type=float, default=(0.0, 0.0, 0.0), metavar=("N", "E", "D"),
+                   help="initial position in NED, m (default 0 0 0)")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        mode, host, port = parse_address(args.listen, "udpin")
+        outs = []
+        for text in args.out:
+            _, out_host, out_port = parse_address(text, "udpout")
+            outs.append((out_host, out_port))
+        if mode != "udpin":
+            raise ValueError("--listen takes a udpin: address")
+        if not (args.rate > 0):
+            raise ValueError("--rate must be positive")
+        airframe = load_airframe(args.airframe)
+        n, e, d = args.initial
+        vehicle = Vehicle(airframe, dt=1.0 / args.rate, initial_state=[n, -e, -d] + [0.0] * 9)
+        server = VehicleServer(vehicle, (host, port), outs, args.mode,
+                               args.telemetry_rate or min(args.rate, 1000.0), args.armed, args.failsafe,
+                               args.failsafe_timeout, args.log)
+    except (ValueError, AirframeError, OSError) as exc:
+        print(f"sim-vehicle: {exc}", file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGTERM, lambda *_: server.stop())
+    print(f"sim-vehicle listening on {server.address[0]}:{server.address[1]} ({args.mode}, {airframe.name})", flush=True)
+    try:
+        server.run(args.duration if args.duration is not None else float("inf"))
+    except KeyboardInterrupt:
+        pass
+    print(f"stats: {server.stats_json()}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

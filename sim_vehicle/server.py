@@ -1,0 +1,547 @@
+"""sim-vehicle's MAVLink side: a hub on one UDP socket that serves every peer at once.
+
+- Telemetry: HEARTBEAT (1 Hz wall clock), and per sample LOCAL_POSITION_NED, ATTITUDE and
+  ATTITUDE_QUATERNION (NED/FRD, time_boot_ms = simulated time), sent to every peer and
+  ``--out`` target in one datagram.
+- Commands: SET_ACTUATOR_CONTROL_TARGET group 0 (quadftc.link.conventions); COMMAND_LONG and
+  COMMAND_INT, each answered by a COMMAND_ACK: ARM_DISARM, SET_MESSAGE_INTERVAL, REQUEST_MESSAGE,
+  REQUEST_AUTOPILOT_CAPABILITIES, INJECT_FAILURE; anything else UNSUPPORTED.
+- Parameters: the PARAM protocol over every fault and the airframe limits; a change is
+  broadcast to all peers as PARAM_VALUE.
+- Routing: a message not addressed to this vehicle (no target, target 0 or another system) is
+  forwarded to every other peer, as an autopilot does.
+- Lockstep: publish a sample, wait for the command whose time_usec echoes it, step, repeat (the
+  sample is re-sent every ``resend_interval`` s of wall time until answered). Real time: step on
+  the wall clock, hold the last command; a watchdog applies the failsafe when commands stop.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import select
+import socket
+import time
+from dataclasses import dataclass, field
+
+from quadftc.frames import euler_to_quaternion, paper_to_ned
+from quadftc.link import conventions as conv
+from quadftc.link.codec import MAX_DATAGRAM, DatagramParser, Encoder, mavlink
+from quadftc.link.tlog import TlogWriter
+from sim_vehicle.faults import FaultError, parse_faults
+from sim_vehicle.vehicle import Vehicle
+
+FAILSAFE_ACTIONS = ("land", "cut", "hold")
+PEER_TIMEOUT = 5.0  #: s of silence after which a peer stops receiving telemetry
+MAX_PEERS = 32
+TELEMETRY_IDS = (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                 mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
+
+# MAV_CMD_INJECT_FAILURE: which measured signals a sensor unit stands for, and the value each
+# failure type writes into that signal's parameters (per kind of signal: position, velocity,
+# angle, rate).
+SENSOR_UNITS = {
+    mavlink.FAILURE_UNIT_SENSOR_GYRO: ("P", "Q", "R"),
+    mavlink.FAILURE_UNIT_SENSOR_ACCEL: ("ROLL", "PTCH"),
+    mavlink.FAILURE_UNIT_SENSOR_MAG: ("YAW",),
+    mavlink.FAILURE_UNIT_SENSOR_BARO: ("Z",),
+    mavlink.FAILURE_UNIT_SENSOR_GPS: ("X", "Y", "VX", "VY"),
+    mavlink.FAILURE_UNIT_SENSOR_VIO: ("X", "Y", "Z", "VX", "VY", "VZ"),
+}
+_KIND = {"X": 0, "Y": 0, "Z": 0, "VX": 1, "VY": 1, "VZ": 1, "ROLL": 2, "PTCH": 2, "YAW": 2, "P": 3, "Q": 3, "R": 3}
+SENSOR_FAILURES = {  # FAILURE_TYPE -> (parameter suffix, value per kind of signal)
+    mavlink.FAILURE_TYPE_OFF: ("_SCALE", (0.0, 0.0, 0.0, 0.0)),
+    mavlink.FAILURE_TYPE_STUCK: ("_FRZ", (1.0, 1.0, 1.0, 1.0)),
+    mavlink.FAILURE_TYPE_GARBAGE: ("_NOISE", (5.0, 2.0, 0.5, 1.0)),
+    mavlink.FAILURE_TYPE_WRONG: ("_BIAS", (2.0, 0.5, 0.1, 0.1)),
+    mavlink.FAILURE_TYPE_SLOW: ("_DRIFT", (0.1, 0.05, 0.01, 0.005)),
+    mavlink.FAILURE_TYPE_INTERMITTENT: ("_DROP", (0.5, 0.5, 0.5, 0.5)),
+}
+MOTOR_FAILURES = {  # FAILURE_TYPE -> (SIM_MOTn_TYPE, SIM_MOTn_VAL)
+    mavlink.FAILURE_TYPE_OFF: (3.0, 0.0),
+    mavlink.FAILURE_TYPE_STUCK: (2.0, -1.0),
+    mavlink.FAILURE_TYPE_WRONG: (1.0, 0.5),
+}
+
+
+@dataclass
+class Peer:
+    address: tuple
+    parser: DatagramParser = field(default_factory=DatagramParser)
+    last_rx: float = 0.0
+    pinned: bool = False  #: an --out target: never expires
+
+
+@dataclass
+class Counters:
+    """What the server saw and did; printed as JSON on exit."""
+
+    datagrams: int = 0
+    messages: int = 0
+    bad_frames: int = 0
+    unknown_ids: int = 0
+    ignored: int = 0
+    bad_commands: int = 0
+    stale_commands: int = 0
+    commands_applied: int = 0
+    param_sets: int = 0
+    param_rejected: int = 0
+    command_acks: int = 0
+    forwarded: int = 0
+    failsafes: int = 0
+    samples: int = 0
+    deadline_misses: int = 0
+    peers_refused: int = 0
+
+
+class VehicleServer:
+    """MAVLink hub around a :class:`Vehicle`."""
+
+    def __init__(self, vehicle: Vehicle, listen=("127.0.0.1", 14560), outs=(), mode: str = "lockstep",
+                 telemetry_rate: float = 1000.0, armed: bool = False, failsafe: str = "land",
+                 failsafe_timeout: float = 0.5, tlog_path=None, resend_interval: float = 0.2,
+                 system: int = 1, component: int = 1):
+        if mode not in ("lockstep", "realtime"):
+            raise ValueError(f"mode must be lockstep or realtime, got {mode!r}")
+        if failsafe not in FAILSAFE_ACTIONS:
+            raise ValueError(f"failsafe must be one of {', '.join(FAILSAFE_ACTIONS)}, got {failsafe!r}")
+        rate = 1.0 / vehicle.dt
+        if not (0 < telemetry_rate <= min(rate, 1000.0)):
+            raise ValueError(f"telemetry rate must lie in (0, {min(rate, 1000.0):g}] Hz (time_boot_ms resolution)")
+        self.vehicle, self.mode, self.armed = vehicle, mode, armed
+        self.steps_per_sample = max(1, int(round(rate / telemetry_rate)))
+        self.failsafe, self.failsafe_timeout = failsafe, failsafe_timeout
+        self.resend_interval = resend_interval
+        self.system, self.component = system, component
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(listen)
+        self.sock.setblocking(False)
+        self.address = self.sock.getsockname()
+        self.enc = Encoder(system, component)
+        self.peers: dict[tuple, Peer] = {}
+        for host_port in outs:
+            self.peers[host_port] = Peer(host_port, pinned=True)
+        self.counters = Counters()
+        self.tlog = TlogWriter(tlog_path) if tlog_path else None
+        af = vehicle.airframe
+        self.limits = (af.thrust_max, *af.torque_max)
+        self.params = conv.default_values()
+        self.params.update({"QF_THR_MIN": af.thrust_min, "QF_THR_MAX": af.thrust_max, "QF_TRQ_ROLL": af.torque_max[0],
+                            "QF_TRQ_PITCH": af.torque_max[1], "QF_TRQ_YAW": af.torque_max[2], "QF_RATE_HZ": rate,
+                            "QF_TLM_HZ": rate / self.steps_per_sample})
+        self.group_faults: dict[str, tuple] = {}
+        self.decimation = {mid: 1 for mid in TELEMETRY_IDS}  # per-sample decimation of each telemetry message
+        self.measurement = [0.0] * 12
+        self.ned = [0.0] * 12
+        self.sample_ms = -1  #: time_boot_ms of the last published sample
+        self.awaiting = False  #: lockstep: the last sample still waits for its command
+        self.last_publish_wall = 0.0
+        self.publish_wall: dict[int, float] = {}  #: sample ms -> wall time it left (latency, real time)
+        self.latencies: list[float] = []
+        self.last_command_wall = None
+        self.in_failsafe = False
+        self.running = True
+
+    # -- sending ----------------------------------------------------------------------------------
+
+    def _frame(self, msg) -> bytes:
+        frame = self.enc.pack(msg)
+        if self.tlog:
+            self.tlog.write(frame)
+        return frame
+
+    def _send(self, data: bytes, address) -> None:
+        try:
+            self.sock.sendto(data, address)
+        except OSError:
+            pass  # a peer that went away (ICMP unreachable) must not stop the vehicle
+
+    def broadcast(self, data: bytes, exclude=None) -> None:
+        for address in self.peers:
+            if address != exclude:
+                self._send(data, address)
+
+    def send_statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
+        self.broadcast(self._frame(mavlink.MAVLink_statustext_message(severity, text[:50].encode())))
+
+    def heartbeat(self) -> None:
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        status = (mavlink.MAV_STATE_CRITICAL if self.in_failsafe else
+                  mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY)
+        msg = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC, base,
+                                                0 if self.mode == "lockstep" else 1, status, 3)
+        self.broadcast(self._frame(msg))
+
+    def publish_sample(self) -> None:
+        """Measure (sensor faults apply) and send the telemetry of the current instant."""
+        v = self.vehicle
+        ms = int(round(v.t * 1000.0))
+        self.sample_ms = ms
+        self.last_publish_wall = time.monotonic()
+        if not v.measure(self.measurement):
+            self.awaiting = False  # a lost sample: nothing to answer, the vehicle moves on
+            return
+        n = self.ned
+        paper_to_ned(self.measurement, n)
+        k = self.counters.samples
+        self.counters.samples += 1
+        parts = []
+        if k % self.decimation[mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED] == 0:
+            parts.append(self._frame(mavlink.MAVLink_local_position_ned_message(ms, n[0], n[1], n[2], n[3], n[4], n[5])))
+        if k % self.decimation[mavlink.MAVLINK_MSG_ID_ATTITUDE] == 0:
+            parts.append(self._frame(mavlink.MAVLink_attitude_message(ms, n[6], n[7], n[8], n[9], n[10], n[11])))
+        if k % self.decimation[mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION] == 0:
+            q = euler_to_quaternion(n[6], n[7], n[8])
+            parts.append(self._frame(mavlink.MAVLink_attitude_quaternion_message(ms, *q, n[9], n[10], n[11], (0, 0, 0, 0))))
+        self.broadcast(b"".join(parts))
+        self.awaiting = self.mode == "lockstep"
+        if self.mode == "realtime":
+            self.publish_wall[ms] = self.last_publish_wall
+            if len(self.publish_wall) > 64:
+                self.publish_wall.pop(next(iter(self.publish_wall)))
+
+    def resend_sample(self) -> None:
+        """Lockstep: send the waiting sample again (a late peer or a lost datagram)."""
+        n, ms = self.ned, self.sample_ms
+        self.last_publish_wall = time.monotonic()
+        self.broadcast(self._frame(mavlink.MAVLink_local_position_ned_message(ms, n[0], n[1], n[2], n[3], n[4], n[5]))
+                       + self._frame(mavlink.MAVLink_attitude_message(ms, n[6], n[7], n[8], n[9], n[10], n[11])))
+
+    # -- physics ----------------------------------------------------------------------------------
+
+    def advance(self) -> None:
+        """Step the physics to the next sample instant and publish it."""
+        v = self.vehicle
+        if not self.armed:
+            v.set_command(0.0, 0.0, 0.0, 0.0)
+        for _ in range(self.steps_per_sample):
+            v.step()
+        self.publish_sample()
+
+    def apply_failsafe(self) -> None:
+        af = self.vehicle.airframe
+        if self.failsafe == "land":
+            self.vehicle.set_command(0.9 * af.hover_thrust, 0.0, 0.0, 0.0)
+        elif self.failsafe == "cut":
+            self.vehicle.set_command(0.0, 0.0, 0.0, 0.0)
+
+    # -- receiving --------------------------------------------------------------------------------
+
+    def receive(self) -> None:
+        """Drain the socket and handle every datagram."""
+        while True:
+            try:
+                data, address = self.sock.recvfrom(MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                continue  # e.g. ICMP port unreachable reported on the socket
+            self.counters.datagrams += 1
+            peer = self.peers.get(address)
+            parser = peer.parser if peer else DatagramParser()
+            messages = parser.parse(data)
+            self.counters.bad_frames += parser.bad
+            self.counters.unknown_ids += parser.unknown
+            parser.bad = parser.unknown = 0
+            if not messages:
+                continue
+            if peer is None:
+                if len(self.peers) >= MAX_PEERS:
+                    self.counters.peers_refused += 1
+                    continue
+                peer = self.peers[address] = Peer(address, parser)
+                self.send_statustext(f"new peer {address[0]}:{address[1]}")
+            peer.last_rx = time.monotonic()
+            for msg in messages:
+                self.counters.messages += 1
+                if self.tlog:
+                    self.tlog.write(msg.get_msgbuf())
+                self.dispatch(msg, address)
+
+    def dispatch(self, msg, address) -> None:
+        target = getattr(msg, "target_system", 0)
+        if target != self.system:
+            self.counters.forwarded += 1
+            self.broadcast(msg.get_msgbuf(), exclude=address)
+        if target not in (0, self.system):
+            return
+        handler = self.HANDLERS.get(msg.get_msgId())
+        if handler is None:
+            self.counters.ignored += 1
+            return
+        handler(self, msg, address)
+
+    def on_actuator_target(self, msg, address) -> None:
+        controls = msg.controls
+        if msg.group_mlx != conv.CONTROL_GROUP or not all(math.isfinite(c) for c in controls[:4]):
+            self.counters.bad_commands += 1
+            return
+        now = time.monotonic()
+        if self.mode == "lockstep":
+            if not self.awaiting or msg.time_usec != self.sample_ms * 1000:
+                self.counters.stale_commands += 1
+                return
+        else:
+            sent = self.publish_wall.get(msg.time_usec // 1000)
+            if sent is not None and len(self.latencies) < 1_000_000:
+                self.latencies.append(now - sent)
+        if self.in_failsafe:
+            self.in_failsafe = False
+            self.send_statustext("commands resumed: failsafe cleared")
+        self.last_command_wall = now
+        self.counters.commands_applied += 1
+        if self.armed:
+            self.vehicle.set_command(*conv.denormalise_controls(controls, self.limits))
+        if self.mode == "lockstep":
+            self.advance()
+
+    # parameters
+
+    def param_value(self, name: str):
+        return mavlink.MAVLink_param_value_message(name.encode(), float(self.params[name]),
+                                                   mavlink.MAV_PARAM_TYPE_REAL32, len(conv.PARAMS),
+                                                   conv.PARAM_INDEX[name])
+
+    def on_param_request_list(self, msg, address) -> None:
+        for spec in conv.PARAMS:
+            self._send(self._frame(self.param_value(spec.name)), address)
+
+    def on_param_request_read(self, msg, address) -> None:
+        name = msg.param_id
+        if msg.param_index >= 0:
+            name = conv.PARAMS[msg.param_index].name if msg.param_index < len(conv.PARAMS) else ""
+        if name in self.params:
+            self._send(self._frame(self.param_value(name)), address)
+        else:
+            self.counters.param_rejected += 1
+            self._send(self._frame(mavlink.MAVLink_statustext_message(
+                mavlink.MAV_SEVERITY_WARNING, f"unknown parameter {name}"[:50].encode())), address)
+
+    def on_param_set(self, msg, address) -> None:
+        name = msg.param_id
+        spec = conv.PARAM_BY_NAME.get(name)
+        if spec is None:
+            self.counters.param_rejected += 1
+            self._send(self._frame(mavlink.MAVLink_statustext_message(
+                mavlink.MAV_SEVERITY_WARNING, f"unknown parameter {name}"[:50].encode())), address)
+            return
+        error = self.set_params({name: float(msg.param_value)})
+        if error:
+            self._send(self._frame(mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_WARNING, error[:50].encode())), address)
+            self._send(self._frame(self.param_value(name)), address)  # the unchanged value: refused
+
+    def set_params(self, changes: dict[str, float]) -> str:
+        """Apply parameter changes atomically; '' on success, else the reason (nothing changed)."""
+        for name, value in changes.items():
+            reason = conv.PARAM_BY_NAME[name].check(value)
+            if reason:
+                self.counters.param_rejected += 1
+                return reason
+        trial = dict(self.params)
+        trial.update(changes)
+        groups = {conv.PARAM_BY_NAME[n].group for n in changes}
+        try:
+            built = {g: parse_faults(conv.group_fault_specs(g, trial)).faults for g in groups}
+        except (FaultError, ValueError) as exc:
+            self.counters.param_rejected += 1
+            return str(exc)
+        faults = self.vehicle.faults
+        for group, new in built.items():
+            for fault in self.group_faults.get(group, ()):
+                faults.remove(fault)
+            for fault in new:
+                faults.add(fault)
+            self.group_faults[group] = new
+        self.params = trial
+        self.counters.param_sets += len(changes)
+        for name in changes:
+            self.broadcast(self._frame(self.param_value(name)))
+        return ""
+
+    # commands
+
+    def ack(self, msg, result: int, address) -> None:
+        self.counters.command_acks += 1
+        self._send(self._frame(mavlink.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(),
+                                                                   msg.get_srcComponent())), address)
+
+    def on_command(self, msg, address) -> None:
+        handler = self.COMMANDS.get(msg.command)
+        result = handler(self, msg, address) if handler else mavlink.MAV_RESULT_UNSUPPORTED
+        self.ack(msg, result, address)
+
+    def cmd_arm(self, msg, address) -> int:
+        arm = msg.param1 == 1.0
+        if not arm and msg.param1 != 0.0:
+            return mavlink.MAV_RESULT_DENIED
+        if arm != self.armed:
+            self.armed = arm
+            self.send_statustext("armed" if arm else "disarmed")
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def cmd_message_interval(self, msg, address) -> int:
+        mid, interval = int(msg.param1), msg.param2
+        if mid not in self.decimation or not math.isfinite(interval):
+            return mavlink.MAV_RESULT_UNSUPPORTED if mid not in self.decimation else mavlink.MAV_RESULT_DENIED
+        period = self.vehicle.dt * self.steps_per_sample
+        if interval == -1:
+            self.decimation[mid] = 1 << 62
+        elif interval == 0:
+            self.decimation[mid] = 1
+        elif interval > 0:
+            self.decimation[mid] = max(1, int(round(interval * 1e-6 / period)))
+        else:
+            return mavlink.MAV_RESULT_DENIED
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def autopilot_version(self):
+        return mavlink.MAVLink_autopilot_version_message(
+            mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT, (0 << 24) | (1 << 16), 0, 0, 0,
+            b"quadftc\0", b"\0" * 8, b"\0" * 8, 0, 0, 0, [0] * 18)
+
+    def cmd_request_message(self, msg, address) -> int:
+        mid = int(msg.param1) if msg.command == mavlink.MAV_CMD_REQUEST_MESSAGE else mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+        if mid == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            reply = self.autopilot_version()
+        elif mid == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
+            reply = mavlink.MAVLink_home_position_message(0, 0, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0)
+        elif mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            self.heartbeat()
+            return mavlink.MAV_RESULT_ACCEPTED
+        elif mid in TELEMETRY_IDS:
+            self.resend_sample()
+            return mavlink.MAV_RESULT_ACCEPTED
+        else:
+            return mavlink.MAV_RESULT_UNSUPPORTED
+        self._send(self._frame(reply), address)
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def cmd_inject_failure(self, msg, address) -> int:
+        unit, kind, instance = int(msg.param1), int(msg.param2), int(msg.param3)
+        now = self.vehicle.t
+        if unit == mavlink.FAILURE_UNIT_SYSTEM_MOTOR:
+            if not 0 <= instance <= 4:
+                return mavlink.MAV_RESULT_DENIED
+            motors = range(1, 5) if instance == 0 else (instance,)
+            if kind == mavlink.FAILURE_TYPE_OK:
+                changes = {f"SIM_MOT{n}_TYPE": 0.0 for n in motors}
+            elif kind in MOTOR_FAILURES:
+                mtype, value = MOTOR_FAILURES[kind]
+                changes = {}
+                for n in motors:
+                    changes.update({f"SIM_MOT{n}_TYPE": mtype, f"SIM_MOT{n}_VAL": value,
+                                    f"SIM_MOT{n}_START": now, f"SIM_MOT{n}_STOP": 0.0})
+            else:
+                return mavlink.MAV_RESULT_UNSUPPORTED
+        elif unit in SENSOR_UNITS:
+            if instance not in (0, 1):
+                return mavlink.MAV_RESULT_DENIED
+            signals = SENSOR_UNITS[unit]
+            changes = {}
+            if kind == mavlink.FAILURE_TYPE_OK:
+                for sig in signals:
+                    changes.update({name: conv.PARAM_BY_NAME[name].default for name in conv.GROUPS[f"S_{sig}"]})
+            elif kind in SENSOR_FAILURES:
+                suffix, values = SENSOR_FAILURES[kind]
+                for sig in signals:
+                    changes.update({f"SIM_S_{sig}{suffix}": values[_KIND[sig]], f"SIM_S_{sig}_START": now,
+                                    f"SIM_S_{sig}_STOP": 0.0})
+            else:
+                return mavlink.MAV_RESULT_UNSUPPORTED
+        else:
+            return mavlink.MAV_RESULT_UNSUPPORTED
+        if self.set_params(changes):
+            return mavlink.MAV_RESULT_FAILED
+        self.send_statustext(f"failure injected: unit {unit} type {kind} instance {instance}")
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    HANDLERS = {
+        mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET: on_actuator_target,
+        mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: on_param_request_list,
+        mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ: on_param_request_read,
+        mavlink.MAVLINK_MSG_ID_PARAM_SET: on_param_set,
+        mavlink.MAVLINK_MSG_ID_COMMAND_LONG: on_command,
+        mavlink.MAVLINK_MSG_ID_COMMAND_INT: on_command,
+    }
+    COMMANDS = {
+        mavlink.MAV_CMD_COMPONENT_ARM_DISARM: cmd_arm,
+        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: cmd_message_interval,
+        mavlink.MAV_CMD_REQUEST_MESSAGE: cmd_request_message,
+        mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: cmd_request_message,
+        mavlink.MAV_CMD_INJECT_FAILURE: cmd_inject_failure,
+    }
+
+    # -- main loop --------------------------------------------------------------------------------
+
+    def _housekeeping(self, now: float) -> None:
+        self.heartbeat()
+        stale = [a for a, p in self.peers.items() if not p.pinned and now - p.last_rx > PEER_TIMEOUT]
+        for address in stale:
+            del self.peers[address]
+
+    def run(self, until_sim_time: float = math.inf) -> None:
+        """Serve until :meth:`stop`, or until the simulated time reaches ``until_sim_time`` s."""
+        self.publish_sample()
+        next_beat = time.monotonic()
+        tick = self.vehicle.dt * self.steps_per_sample
+        next_tick = time.monotonic() + tick
+        try:
+            while self.running and self.vehicle.t < until_sim_time:
+                now = time.monotonic()
+                if now >= next_beat:
+                    self._housekeeping(now)
+                    next_beat = now + 1.0
+                if self.mode == "lockstep":
+                    if self.awaiting and now - self.last_publish_wall >= self.resend_interval:
+                        self.resend_sample()
+                    elif not self.awaiting:
+                        self.advance()  # the last sample was lost: nothing to wait for
+                    timeout = min(next_beat, self.last_publish_wall + self.resend_interval) - now
+                else:
+                    if now >= next_tick:
+                        late = now - next_tick
+                        if late > tick:
+                            self.counters.deadline_misses += 1
+                            if late > 0.1:
+                                next_tick = now  # resynchronise after a long stall
+                        self.watchdog(now)
+                        self.advance()
+                        next_tick += tick
+                    timeout = min(next_beat, next_tick) - time.monotonic()
+                if select.select([self.sock], [], [], max(timeout, 0.0))[0]:
+                    self.receive()
+        finally:
+            self.close()
+
+    def watchdog(self, now: float) -> None:
+        if not self.armed or self.last_command_wall is None or self.failsafe == "hold":
+            return
+        if now - self.last_command_wall > self.failsafe_timeout:
+            if not self.in_failsafe:
+                self.in_failsafe = True
+                self.counters.failsafes += 1
+                self.send_statustext(f"failsafe: no command for {self.failsafe_timeout:g} s, {self.failsafe}",
+                                     mavlink.MAV_SEVERITY_CRITICAL)
+            self.apply_failsafe()
+
+    def stop(self) -> None:
+        self.running = False
+
+    def close(self) -> None:
+        if self.tlog:
+            self.tlog.close()
+        self.sock.close()
+
+    def stats(self) -> dict:
+        out = dict(self.counters.__dict__)
+        out["sim_time"] = self.vehicle.t
+        out["peers"] = len(self.peers)
+        if self.latencies:
+            lat = sorted(self.latencies)
+            out["latency_ms_p50"] = 1e3 * lat[len(lat) // 2]
+            out["latency_ms_p99"] = 1e3 * lat[min(len(lat) - 1, int(0.99 * len(lat)))]
+        return out
+
+    def stats_json(self) -> str:
+        return json.dumps(self.stats(), sort_keys=True)
