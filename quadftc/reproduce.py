@@ -47,6 +47,7 @@ def write_json_atomic(path: str | Path, document: dict) -> None:
         with os.fdopen(fd, "w") as fh:
             json.dump(document, fh, indent=2, allow_nan=False, default=_json_default)
             fh.write("\n")
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -186,3 +186,17 @@ def test_sig_preserves_sign_and_delta_is_bounded():
     assert sig(-8.0, 1 / 3) == pytest.approx(-2.0)
     assert sig(8.0, 1 / 3) == pytest.approx(2.0)
     assert abs(delta(1e9)) < 1.0 and delta(-1.0) == pytest.approx(-0.5)
+
+
+def test_nleso_is_rate_independent_through_substeps():
+    """A 4 ms call equals four 1 ms calls with the input held, and stays stable at fast gains."""
+    a, b = NLESO(180.0, 32400.0), NLESO(180.0, 32400.0)
+    a.reset(0.0)
+    b.reset(0.0)
+    for k in range(500):
+        v = math.sin(0.01 * k)
+        a.update(4e-3, v, 1.0)
+        for _ in range(4):
+            b.update(1e-3, v, 1.0)
+    assert a.z2 == pytest.approx(b.z2, rel=1e-12)
+    assert abs(a.z2) < 10.0

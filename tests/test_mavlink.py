@@ -1,0 +1,277 @@
+"""sim-vehicle and quadftc fly as real processes over UDP on 127.0.0.1 (free ports)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+from mavlink_helpers import VehicleProcess, connected_ground_link, drive_lockstep, run_fly, wait_sample
+from quadftc.flight import fly as fly_inprocess
+from quadftc.link import conventions as conv
+from quadftc.link.codec import Encoder, mavlink
+from quadftc.link.conventions import params_for_faults
+from quadftc.scenario import load_scenario
+
+HOVER = 1.2 * 9.8 / 16.0  # hover thrust of the paper airframe as a fraction of QF_THR_MAX
+
+
+@pytest.fixture
+def vehicle():
+    procs = []
+
+    def start(*extra, **kw):
+        v = VehicleProcess(*extra, **kw)
+        procs.append(v)
+        return v
+
+    yield start
+    for v in procs:
+        v.stop()
+
+
+# --- sign conventions end to end ----------------------------------------------------------------------
+
+@pytest.mark.parametrize("controls,field,direction", [
+    ([0.0, 0.0, 0.0, HOVER * 1.2], "z", -1),      # more than hover thrust: NED z decreases (climbs)
+    ([0.002, 0.0, 0.0, HOVER], "roll", +1),       # positive roll torque: roll increases
+    ([0.0, 0.002, 0.0, HOVER], "pitch", +1),      # positive pitch torque (FRD): pitch increases
+    ([0.0, 0.0, 0.01, HOVER], "yaw", +1),         # positive yaw torque: yaw increases
+])
+def test_sign_conventions(vehicle, controls, field, direction):
+    v = vehicle("--armed")
+    link = connected_ground_link(v)
+    first = wait_sample(link)
+    pos, att = drive_lockstep(link, controls, 300)
+    start = getattr(first[0] if field == "z" else first[1], field)
+    end = getattr(pos if field == "z" else att, field)
+    assert att.time_boot_ms >= 250
+    assert direction * (end - start) > 1e-4
+    link.close()
+
+
+# --- lockstep over UDP == in process -----------------------------------------------------------------
+
+def test_lockstep_flight_matches_in_process_flight(vehicle, tmp_path):
+    scenario = load_scenario("case3")
+    v = vehicle()
+    link = connected_ground_link(v)
+    link.set_params(params_for_faults(scenario.fault_specs))
+    link.close()
+    out = tmp_path / "fly.json"
+    result = run_fly(v, "--controller", "nlesoppftc", "--duration", "10", "--json", str(out), "--quiet")
+    assert result.returncode == 0, result.stderr
+    over_udp = json.loads(out.read_text())["controllers"]["nlesoppftc"]
+    local = fly_inprocess(scenario, "nlesoppftc", "tuned", True, duration=10.0).metrics
+    assert over_udp["duration"] == pytest.approx(local["duration"], abs=1e-9)
+    for group in ("itae", "rmse", "energy"):
+        for key, value in local[group].items():
+            assert over_udp[group][key] == pytest.approx(value, rel=2e-3, abs=1e-6), (group, key)
+    assert v.stats()["commands_applied"] == 10000
+
+
+# --- parameters ----------------------------------------------------------------------------------------
+
+def _mavutil(port):
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil
+    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=250, source_component=190)
+    conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    assert conn.wait_heartbeat(timeout=10) is not None
+    return conn
+
+
+def _read(conn, name, timeout=3.0):
+    conn.mav.param_request_read_send(1, 1, name.encode(), -1)
+    msg = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=timeout,
+                          condition=f"PARAM_VALUE.param_id == '{name}'")
+    assert msg is not None, name
+    return msg.param_value
+
+
+def test_parameter_protocol_round_trips(vehicle):
+    v = vehicle()
+    conn = _mavutil(v.port)
+    conn.mav.param_request_list_send(1, 1)
+    names = set()
+    deadline = time.monotonic() + 5
+    while len(names) < len(conv.PARAMS) and time.monotonic() < deadline:
+        msg = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=1)
+        if msg:
+            names.add(msg.param_id)
+            assert msg.param_count == len(conv.PARAMS)
+    assert names == set(conv.PARAM_BY_NAME)
+    assert _read(conn, "QF_THR_MAX") == pytest.approx(16.0)
+
+    other = connected_ground_link(v)  # a second peer sees the broadcast of the change
+    conn.mav.param_set_send(1, 1, b"SIM_D_Z", -3.5, mavlink.MAV_PARAM_TYPE_REAL32)
+    echo = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=3, condition="PARAM_VALUE.param_id == 'SIM_D_Z'")
+    assert echo.param_value == pytest.approx(-3.5)
+    seen = [m for m in other.receive(1.0) if m.get_type() == "PARAM_VALUE" and m.param_id == "SIM_D_Z"]
+    assert seen and seen[0].param_value == pytest.approx(-3.5)
+    assert _read(conn, "SIM_D_Z") == pytest.approx(-3.5)
+
+    for name, bad in (("SIM_D_Z", math.nan), ("SIM_CF1_EN", 7.0), ("QF_THR_MAX", 99.0), ("SIM_S_ROLL_DROP", 2.0)):
+        before = _read(conn, name)
+        conn.mav.param_set_send(1, 1, name.encode(), bad, mavlink.MAV_PARAM_TYPE_REAL32)
+        reply = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=3, condition=f"PARAM_VALUE.param_id == '{name}'")
+        assert reply.param_value == pytest.approx(before) or (math.isnan(before) and math.isnan(reply.param_value))
+    conn.mav.param_set_send(1, 1, b"NO_SUCH_PARAM", 1.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    text = conn.recv_match(type="STATUSTEXT", blocking=True, timeout=3)
+    assert text is not None and "unknown parameter" in text.text
+    other.close()
+    conn.close()
+    stats = v.stats()
+    assert stats["param_rejected"] >= 5 and stats["param_sets"] >= 1
+
+
+def test_fault_parameters_change_the_plant(vehicle):
+    v = vehicle("--armed")
+    link = connected_ground_link(v)
+    link.set_params({"SIM_CF1_EN": 1.0, "SIM_CF1_TAU": 0.5})  # half the thrust
+    first = wait_sample(link)
+    pos, _ = drive_lockstep(link, [0.0, 0.0, 0.0, HOVER], 200)
+    # with half of hover thrust the vehicle accelerates down at about g/2
+    t = (pos.time_boot_ms - first[0].time_boot_ms) / 1000.0
+    assert pos.vz == pytest.approx(0.5 * 9.8 * t, rel=0.05)
+    link.close()
+
+
+# --- MAV_CMD_INJECT_FAILURE and other commands -----------------------------------------------------------
+
+def test_inject_failure_is_acked_and_changes_the_plant(vehicle):
+    v = vehicle("--armed")
+    link = connected_ground_link(v)
+    result = link.command(mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SYSTEM_MOTOR, mavlink.FAILURE_TYPE_OFF, 1)
+    assert result == mavlink.MAV_RESULT_ACCEPTED
+    assert link.fetch_params()["SIM_MOT1_TYPE"] == 3.0
+    first = wait_sample(link)
+    _, att = drive_lockstep(link, [0.0, 0.0, 0.0, HOVER], 200)
+    assert att.pitch < first[1].pitch - 1e-3  # the front motor is off: the nose drops
+
+    cases = [
+        ((mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SYSTEM_BATTERY, mavlink.FAILURE_TYPE_OFF, 0), mavlink.MAV_RESULT_UNSUPPORTED),
+        ((mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SYSTEM_MOTOR, mavlink.FAILURE_TYPE_OFF, 9), mavlink.MAV_RESULT_DENIED),
+        ((mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SYSTEM_MOTOR, mavlink.FAILURE_TYPE_DELAYED, 1), mavlink.MAV_RESULT_UNSUPPORTED),
+        ((mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SENSOR_GYRO, mavlink.FAILURE_TYPE_STUCK, 0), mavlink.MAV_RESULT_ACCEPTED),
+        ((mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SYSTEM_MOTOR, mavlink.FAILURE_TYPE_OK, 0), mavlink.MAV_RESULT_ACCEPTED),
+        ((31999,), mavlink.MAV_RESULT_UNSUPPORTED),
+        ((mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION), mavlink.MAV_RESULT_ACCEPTED),
+        ((mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 10000), mavlink.MAV_RESULT_ACCEPTED),
+    ]
+    for args, expected in cases:
+        assert link.command(*args) == expected, args
+    params = link.fetch_params()
+    assert params["SIM_S_P_FRZ"] == 1.0 and params["SIM_MOT1_TYPE"] == 0.0
+    link.close()
+
+
+# --- hostile input -----------------------------------------------------------------------------------------
+
+def _hostile_datagrams(seed: int):
+    rng = random.Random(seed)
+    enc = Encoder(77, 1)
+    good = enc.pack(mavlink.MAVLink_attitude_message(1, 0.1, 0.2, 0.3, 0, 0, 0))
+    nan_cmd = enc.pack(mavlink.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [math.nan] * 8))
+    unknown = bytes([0xFD, 2, 0, 0, 0, 77, 1, 0x60, 0xEA, 0, 1, 2, 0, 0])  # msgid 60000
+    out = []
+    for _ in range(60):
+        flipped = bytearray(good)
+        flipped[rng.randrange(len(flipped))] ^= 1 << rng.randrange(8)
+        out += [bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))), good[: rng.randrange(1, len(good))],
+                bytes(flipped), nan_cmd, unknown]
+    return out
+
+
+def test_garbage_and_nan_do_not_stop_either_process(vehicle, tmp_path):
+    v = vehicle()
+    out = tmp_path / "fly.json"
+    cmd = [sys.executable, "-m", "quadftc", "fly", "--connect", v.address, "--trajectory", "hover",
+           "--duration", "4", "--json", str(out)]
+    flight = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        first = flight.stdout.readline()
+        controller_port = int(first.split(" -> ")[0].rsplit(":", 1)[1])
+        hostile = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        hostile.bind(("127.0.0.1", 0))
+        for data in _hostile_datagrams(seed=5):
+            hostile.sendto(data, ("127.0.0.1", v.port))
+            hostile.sendto(data, ("127.0.0.1", controller_port))
+            time.sleep(0.002)
+        hostile.close()
+        stdout, stderr = flight.communicate(timeout=120)
+    finally:
+        if flight.poll() is None:
+            flight.kill()
+    assert flight.returncode == 0, stderr
+    fly_stats = json.loads(stdout.strip().splitlines()[-1][len("stats: "):])
+    assert fly_stats["foreign_datagrams"] > 0 and fly_stats["bad_frames"] > 0
+    stats = v.stats()
+    assert stats["bad_frames"] > 0 and stats["bad_commands"] > 0 and stats["unknown_ids"] > 0
+    metrics = json.loads(out.read_text())["controllers"]["nlesoppftc"]
+    hover = load_scenario("case1")
+    clean = fly_inprocess(hover.__class__(**{**hover.__dict__, "trajectory_spec": {"name": "hover"}}),
+                          "nlesoppftc", "tuned", True, duration=4.0).metrics
+    assert not metrics["diverged"]
+    for key, value in clean["itae"].items():
+        assert metrics["itae"][key] == pytest.approx(value, rel=2e-3, abs=1e-6), key
+
+
+# --- watchdog --------------------------------------------------------------------------------------------------
+
+def _wait_for(link, predicate, what, timeout):
+    deadline = time.monotonic() + timeout
+    next_beat = 0.0
+    while time.monotonic() < deadline:
+        if time.monotonic() > next_beat:
+            link.heartbeat()
+            next_beat = time.monotonic() + 1.0
+        for msg in link.receive(0.1):
+            if predicate(msg):
+                return msg
+    raise AssertionError(f"no {what} within {timeout} s")
+
+
+def _wait_text(link, needle, timeout):
+    return _wait_for(link, lambda m: m.get_type() == "STATUSTEXT" and needle in m.text, f"STATUSTEXT {needle!r}", timeout)
+
+
+def _wait_diagnostics(link, timeout):
+    """The controller's DEBUG_FLOAT_ARRAY, routed by the vehicle: proof that it is flying."""
+    return _wait_for(link, lambda m: m.get_type() == "DEBUG_FLOAT_ARRAY" and m.name == conv.DIAG_NAME,
+                     "controller diagnostics", timeout)
+
+
+def test_watchdog_failsafe_and_a_restarted_controller_takes_over(vehicle):
+    v = vehicle("--mode", "realtime", "--armed", "--telemetry-rate", "250", "--failsafe-timeout", "0.3")
+    watcher = connected_ground_link(v)
+    cmd = [sys.executable, "-m", "quadftc", "fly", "--connect", v.address, "--trajectory", "hover",
+           "--duration", "600", "--quiet"]
+    first = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    second = None
+    try:
+        _wait_diagnostics(watcher, 20)
+        time.sleep(0.5)
+        first.kill()
+        first.wait(timeout=10)
+        _wait_text(watcher, "failsafe", 5)
+        beat = _wait_for(watcher, lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, "heartbeat", 3)
+        assert beat.system_status == mavlink.MAV_STATE_CRITICAL
+        second = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        _wait_text(watcher, "commands resumed", 20)
+        _wait_diagnostics(watcher, 5)
+    finally:
+        for p in (first, second):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait(timeout=10)
+        watcher.close()
+    stats = v.stats()
+    assert stats["failsafes"] == 1 and stats["commands_applied"] > 100
