@@ -59,8 +59,10 @@ def _fly(args) -> int:
     if not args.quiet:
         print(f"{args.controller} ({args.config}, {mode}) flew {metrics['duration']:.3f} s of simulated time")
         print(format_table("", {args.controller: metrics}))
+    wall = max(node.wall_end - node.wall_start, 1e-9)
     stats = {"samples": node.samples, "bad_frames": link.parser.bad, "unknown_ids": link.parser.unknown,
-             "foreign_datagrams": link.foreign, "bad_samples": node.bad_samples}
+             "foreign_datagrams": link.foreign, "bad_samples": node.bad_samples, "wall_s": round(wall, 4),
+             "cycles_per_s": round(node.samples / wall, 1)}
     print(f"stats: {json.dumps(stats, sort_keys=True)}", flush=True)
     document = {"case": args.trajectory, "config": args.config, "informed": not args.blind,
                 "controllers": {args.controller: metrics}}

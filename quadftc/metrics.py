@@ -29,6 +29,7 @@ class FlightMetrics:
     def __init__(self, airframe: Airframe, funnels: list[Funnel] | None = None,
                  max_position_error: float = 50.0, max_tilt: float = math.radians(85.0)):
         self.airframe = airframe
+        self.limits = (airframe.thrust_max, *airframe.torque_max)
         self.funnels = funnels
         self.max_position_error, self.max_tilt = max_position_error, max_tilt
         self.t0 = None
@@ -68,12 +69,11 @@ class FlightMetrics:
             e = abs(errors[i])
             self.itae[i] += rel * e * dt
             self.sq[i] += e * e * dt
-        af = self.airframe
-        limits = (af.thrust_max, *af.torque_max)
+        limits, thrust_min = self.limits, self.airframe.thrust_min
         for j in range(4):
             u = command[j]
             self.energy[j] += abs(u) * dt
-            if abs(u) >= limits[j] * (1.0 - 1e-9) or (j == 0 and u <= af.thrust_min):
+            if abs(u) >= limits[j] * (1.0 - 1e-9) or (j == 0 and u <= thrust_min):
                 self.saturation[j] += dt
         if self.funnels:
             for i, f in enumerate(self.funnels):
@@ -85,9 +85,10 @@ class FlightMetrics:
         return True
 
     def _divergence(self, errors, command, tilt) -> str:
-        for v in (*errors, *command, *tilt):
-            if not math.isfinite(v):
-                return "non-finite value"
+        total = errors[0] + errors[1] + errors[2] + errors[3] + errors[4] + errors[5]
+        total += command[0] + command[1] + command[2] + command[3] + tilt[0] + tilt[1]
+        if not math.isfinite(total):  # a NaN or an infinity anywhere makes the sum non-finite
+            return "non-finite value"
         if max(abs(errors[0]), abs(errors[1]), abs(errors[2])) > self.max_position_error:
             return f"position error beyond {self.max_position_error:g} m"
         if max(abs(tilt[0]), abs(tilt[1])) > self.max_tilt:

@@ -19,10 +19,16 @@ from quadftc.control.cascade import CascadeController
 from quadftc.flight import FlightLog, log_row, prescribed_funnels
 from quadftc.frames import ned_to_paper
 from quadftc.link import conventions as conv
-from quadftc.link.codec import mavlink
+from quadftc.link.codec import HotFrames, mavlink
 from quadftc.link.mavlink import LinkError, VehicleLink
 from quadftc.metrics import FlightMetrics
 from quadftc.reference import Trajectory
+
+
+LPN, ATT = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE
+SAMPLE_FRAMES = {LPN: mavlink.MAVLink_local_position_ned_message, ATT: mavlink.MAVLink_attitude_message,
+                 mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: None}
+COMMAND = mavlink.MAVLink_set_actuator_control_target_message
 
 
 class ControllerNode:
@@ -57,6 +63,7 @@ class ControllerNode:
         self.fault_windows = conv.channel_fault_windows(self._fault_values())
         if arm:
             self.link.arm(True)
+        self.link.only((LPN, ATT, mavlink.MAVLINK_MSG_ID_PARAM_VALUE, mavlink.MAVLINK_MSG_ID_COMMAND_ACK))
 
     def _fault_values(self) -> dict[str, float]:
         values = conv.default_values()
@@ -65,77 +72,100 @@ class ControllerNode:
 
     def run(self) -> dict:
         """Fly; returns the metrics (the same form as ``quadftc reproduce``)."""
-        ctl, link = self.ctl, self.link
-        y, ref, tau, bias = [0.0] * 12, [0.0] * 12, [0.0] * 4, [0.0] * 4
-        ned, controls = [0.0] * 12, [0.0] * 8
-        t0 = t_prev = None
-        log_every = diag_every = 1
-        next_beat = last_sample_wall = time.monotonic()
-        while True:
+        link = self.link
+        self._y, self._ref, self._tau, self._bias = [0.0] * 12, [0.0] * 12, [0.0] * 4, [0.0] * 4
+        self._ned, self._controls = [0.0] * 12, [0.0] * 8
+        self._t0 = self._t_prev = None
+        self._done = False
+        next_beat = self.wall_start = time.monotonic()
+        self._last_sample_wall = next_beat
+        while not self._done:
             now = time.monotonic()
             if now >= next_beat:
                 link.heartbeat()
                 next_beat = now + 1.0
-            if now - last_sample_wall > self.sample_timeout:
+            if now - self._last_sample_wall > self.sample_timeout:
                 raise LinkError(f"no telemetry from the vehicle for {self.sample_timeout:g} s")
-            for msg in link.receive(0.2):
-                kind = msg.get_type()
-                if kind == "LOCAL_POSITION_NED":
-                    self.position = msg
-                elif kind == "ATTITUDE":
-                    self.attitude = msg
-                elif kind == "PARAM_VALUE":
-                    self.params[msg.param_id] = msg.param_value
-                    if msg.param_id.startswith("SIM_CF"):
-                        self.fault_windows = conv.channel_fault_windows(self._fault_values())
-                    continue
-                else:
-                    continue
-                pos, att = self.position, self.attitude
-                if pos is None or att is None or pos.time_boot_ms != att.time_boot_ms or att.time_boot_ms <= self.last_ms:
-                    continue
-                ms = att.time_boot_ms
-                self.last_ms = ms
-                last_sample_wall = time.monotonic()
-                ned[0], ned[1], ned[2], ned[3], ned[4], ned[5] = pos.x, pos.y, pos.z, pos.vx, pos.vy, pos.vz
-                ned[6], ned[7], ned[8] = att.roll, att.pitch, att.yaw
-                ned[9], ned[10], ned[11] = att.rollspeed, att.pitchspeed, att.yawspeed
-                if not all(math.isfinite(v) for v in ned):
-                    self.bad_samples += 1
-                    continue
-                ned_to_paper(ned, y)
-                t = ms / 1000.0
-                self.trajectory.sample(t, ref)
-                if t0 is None:
-                    t0 = t_prev = t
-                    period = 1.0 / self.params.get("QF_TLM_HZ", 1000.0)
-                    log_every = max(1, int(round(1.0 / (self.log_rate * period))))
-                    diag_every = max(1, int(round(1.0 / (self.diag_rate * period)))) if self.diag_rate > 0 else 0
-                    ctl.reset(t, y, ref)
-                    self.metrics.start(t, ctl.error)
-                    self.first_period = period
-                if t >= t0 + self.duration - 1e-9:
-                    return self.metrics.result()
-                for i, window in enumerate(self.fault_windows):
-                    if window is None:
-                        tau[i] = bias[i] = 0.0
-                    else:
-                        tau[i] = min(max(window[0](t), 0.0), 1.0)
-                        bias[i] = window[1](t)
-                cmd = ctl.step(t, y, ref, tau, bias)
-                conv.normalise_command(cmd[0], cmd[1], cmd[2], cmd[3], self.limits, controls)
-                link.send(mavlink.MAVLink_set_actuator_control_target_message(ms * 1000, conv.CONTROL_GROUP,
-                                                                              link.target_system, 1, controls))
-                dt = t - t_prev if t > t_prev else self.first_period
-                t_prev = t
-                k = self.samples
-                self.samples += 1
-                if not self.metrics.record(t, dt, ctl.error, cmd, (y[6], y[7])):
-                    return self.metrics.result()
-                if k % log_every == 0:
-                    self.log.rows.append(log_row(t, y, ref, ctl, self.funnels))
-                if diag_every and k % diag_every == 0:
-                    self.send_diagnostics(ms, t)
+            data = link.receive_datagram(0.1)
+            if data is None:
+                continue
+            frames = HotFrames.unpack(data, SAMPLE_FRAMES)
+            if frames is not None and len(frames) >= 2 and frames[0][0] == LPN and frames[1][0] == ATT:
+                self.on_sample(frames[0][1], frames[1][1])
+            else:
+                for msg in link.parser.parse(data):
+                    self.on_message(msg)
+        self.wall_end = time.monotonic()
+        return self.metrics.result()
+
+    def on_message(self, msg) -> None:
+        """Anything but a hot-path sample: PARAM_VALUE (fault status) or telemetry in another shape."""
+        kind = msg.get_type()
+        if kind == "PARAM_VALUE":
+            self.params[msg.param_id] = msg.param_value
+            if msg.param_id.startswith("SIM_CF"):
+                self.fault_windows = conv.channel_fault_windows(self._fault_values())
+        elif kind == "LOCAL_POSITION_NED":
+            self.position = (msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+        elif kind == "ATTITUDE":
+            self.attitude = (msg.time_boot_ms, msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+        else:
+            return
+        if kind != "PARAM_VALUE" and self.position is not None and self.attitude is not None:
+            self.on_sample(self.position, self.attitude)
+
+    def on_sample(self, pos, att) -> None:
+        """One telemetry sample (wire-order LOCAL_POSITION_NED and ATTITUDE values): answer it."""
+        ms = att[0]
+        if pos[0] != ms or ms <= self.last_ms:
+            return
+        self.last_ms = ms
+        self._last_sample_wall = time.monotonic()
+        ned, y, ref, ctl = self._ned, self._y, self._ref, self.ctl
+        ned[0], ned[1], ned[2], ned[3], ned[4], ned[5] = pos[1], pos[2], pos[3], pos[4], pos[5], pos[6]
+        ned[6], ned[7], ned[8], ned[9], ned[10], ned[11] = att[1], att[2], att[3], att[4], att[5], att[6]
+        if not math.isfinite(sum(ned)):
+            self.bad_samples += 1
+            return
+        ned_to_paper(ned, y)
+        t = ms / 1000.0
+        self.trajectory.sample(t, ref)
+        if self._t0 is None:
+            self._t0 = self._t_prev = t
+            self.wall_start = time.monotonic()
+            period = 1.0 / self.params.get("QF_TLM_HZ", 1000.0)
+            self.first_period = period
+            self._log_every = max(1, int(round(1.0 / (self.log_rate * period))))
+            self._diag_every = max(1, int(round(1.0 / (self.diag_rate * period)))) if self.diag_rate > 0 else 0
+            ctl.reset(t, y, ref)
+            self.metrics.start(t, ctl.error)
+        if t >= self._t0 + self.duration - 1e-9:
+            self._done = True
+            return
+        tau, bias = self._tau, self._bias
+        for i, window in enumerate(self.fault_windows):
+            if window is None:
+                tau[i] = bias[i] = 0.0
+            else:
+                tau[i] = min(max(window[0](t), 0.0), 1.0)
+                bias[i] = window[1](t)
+        cmd = ctl.step(t, y, ref, tau, bias)
+        c = self._controls
+        conv.normalise_command(cmd[0], cmd[1], cmd[2], cmd[3], self.limits, c)
+        self.link.send_frame(self.link.hot.pack(COMMAND, ms * 1000, c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7],
+                                                conv.CONTROL_GROUP, self.link.target_system, 1))
+        # off the critical path: the vehicle is stepping while we book-keep
+        dt = t - self._t_prev if t > self._t_prev else self.first_period
+        self._t_prev = t
+        k = self.samples
+        self.samples += 1
+        if not self.metrics.record(t, dt, ctl.error, cmd, (y[6], y[7])):
+            self._done = True
+            return
+        if k % self._log_every == 0:
+            self.log.rows.append(log_row(t, y, ref, ctl, self.funnels))
+        if self._diag_every and k % self._diag_every == 0:
+            self.send_diagnostics(ms, t)
 
     def send_diagnostics(self, ms: int, t: float) -> None:
         ctl = self.ctl

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 from quadftc.frames import euler_to_quaternion, paper_to_ned
 from quadftc.link import conventions as conv
-from quadftc.link.codec import MAX_DATAGRAM, DatagramParser, Encoder, mavlink
+from quadftc.link.codec import MAX_DATAGRAM, DatagramParser, Encoder, HotFrames, mavlink, udp_socket
 from quadftc.link.tlog import TlogWriter
 from sim_vehicle.faults import FaultError, parse_faults
 from sim_vehicle.vehicle import Vehicle
@@ -36,6 +36,10 @@ PEER_TIMEOUT = 5.0  #: s of silence after which a peer stops receiving telemetry
 MAX_PEERS = 32
 TELEMETRY_IDS = (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                  mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
+LPN, ATT, ATQ = (mavlink.MAVLink_local_position_ned_message, mavlink.MAVLink_attitude_message,
+                 mavlink.MAVLink_attitude_quaternion_message)
+COMMAND = mavlink.MAVLink_set_actuator_control_target_message
+COMMAND_FRAME = {COMMAND.id: COMMAND}
 
 # MAV_CMD_INJECT_FAILURE: which measured signals a sensor unit stands for, and the value each
 # failure type writes into that signal's parameters (per kind of signal: position, velocity,
@@ -113,11 +117,10 @@ class VehicleServer:
         self.failsafe, self.failsafe_timeout = failsafe, failsafe_timeout
         self.resend_interval = resend_interval
         self.system, self.component = system, component
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(listen)
-        self.sock.setblocking(False)
+        self.sock = udp_socket(*listen)
         self.address = self.sock.getsockname()
         self.enc = Encoder(system, component)
+        self.hot = HotFrames(self.enc)
         self.peers: dict[tuple, Peer] = {}
         for host_port in outs:
             self.peers[host_port] = Peer(host_port, pinned=True)
@@ -146,6 +149,12 @@ class VehicleServer:
 
     def _frame(self, msg) -> bytes:
         frame = self.enc.pack(msg)
+        if self.tlog:
+            self.tlog.write(frame)
+        return frame
+
+    def _hot(self, cls, *values) -> bytes:
+        frame = self.hot.pack(cls, *values)
         if self.tlog:
             self.tlog.write(frame)
         return frame
@@ -185,15 +194,16 @@ class VehicleServer:
         paper_to_ned(self.measurement, n)
         k = self.counters.samples
         self.counters.samples += 1
-        parts = []
-        if k % self.decimation[mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED] == 0:
-            parts.append(self._frame(mavlink.MAVLink_local_position_ned_message(ms, n[0], n[1], n[2], n[3], n[4], n[5])))
-        if k % self.decimation[mavlink.MAVLINK_MSG_ID_ATTITUDE] == 0:
-            parts.append(self._frame(mavlink.MAVLink_attitude_message(ms, n[6], n[7], n[8], n[9], n[10], n[11])))
-        if k % self.decimation[mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION] == 0:
-            q = euler_to_quaternion(n[6], n[7], n[8])
-            parts.append(self._frame(mavlink.MAVLink_attitude_quaternion_message(ms, *q, n[9], n[10], n[11], (0, 0, 0, 0))))
-        self.broadcast(b"".join(parts))
+        data = b""
+        dec = self.decimation
+        if k % dec[LPN.id] == 0:
+            data += self._hot(LPN, ms, n[0], n[1], n[2], n[3], n[4], n[5])
+        if k % dec[ATT.id] == 0:
+            data += self._hot(ATT, ms, n[6], n[7], n[8], n[9], n[10], n[11])
+        if k % dec[ATQ.id] == 0:
+            q0, q1, q2, q3 = euler_to_quaternion(n[6], n[7], n[8])
+            data += self._hot(ATQ, ms, q0, q1, q2, q3, n[9], n[10], n[11], 0.0, 0.0, 0.0, 0.0)
+        self.broadcast(data)
         self.awaiting = self.mode == "lockstep"
         if self.mode == "realtime":
             self.publish_wall[ms] = self.last_publish_wall
@@ -204,8 +214,8 @@ class VehicleServer:
         """Lockstep: send the waiting sample again (a late peer or a lost datagram)."""
         n, ms = self.ned, self.sample_ms
         self.last_publish_wall = time.monotonic()
-        self.broadcast(self._frame(mavlink.MAVLink_local_position_ned_message(ms, n[0], n[1], n[2], n[3], n[4], n[5]))
-                       + self._frame(mavlink.MAVLink_attitude_message(ms, n[6], n[7], n[8], n[9], n[10], n[11])))
+        self.broadcast(self._hot(LPN, ms, n[0], n[1], n[2], n[3], n[4], n[5])
+                       + self._hot(ATT, ms, n[6], n[7], n[8], n[9], n[10], n[11]))
 
     # -- physics ----------------------------------------------------------------------------------
 
@@ -227,27 +237,37 @@ class VehicleServer:
 
     # -- receiving --------------------------------------------------------------------------------
 
-    def receive(self) -> None:
-        """Drain the socket and handle every datagram."""
+    def receive(self, block: bool) -> None:
+        """Handle incoming datagrams: with ``block``, the next one (waiting at most RECEIVE_SLICE);
+        without, every one already queued."""
+        flags = 0 if block else socket.MSG_DONTWAIT
         while True:
             try:
-                data, address = self.sock.recvfrom(MAX_DATAGRAM)
-            except (BlockingIOError, InterruptedError):
+                data, address = self.sock.recvfrom(MAX_DATAGRAM, flags)
+            except (BlockingIOError, InterruptedError, socket.timeout):
                 return
             except OSError:
-                continue  # e.g. ICMP port unreachable reported on the socket
+                return  # e.g. ICMP port unreachable reported on the socket
             self.counters.datagrams += 1
             peer = self.peers.get(address)
+            if peer is not None and self._hot_command(data, address, peer):
+                if block:
+                    return
+                continue
             parser = peer.parser if peer else DatagramParser()
             messages = parser.parse(data)
             self.counters.bad_frames += parser.bad
             self.counters.unknown_ids += parser.unknown
             parser.bad = parser.unknown = 0
             if not messages:
+                if block:
+                    return
                 continue
             if peer is None:
                 if len(self.peers) >= MAX_PEERS:
                     self.counters.peers_refused += 1
+                    if block:
+                        return
                     continue
                 peer = self.peers[address] = Peer(address, parser)
                 self.send_statustext(f"new peer {address[0]}:{address[1]}")
@@ -257,6 +277,24 @@ class VehicleServer:
                 if self.tlog:
                     self.tlog.write(msg.get_msgbuf())
                 self.dispatch(msg, address)
+            if block:
+                return
+
+    def _hot_command(self, data: bytes, address, peer: Peer) -> bool:
+        """The control loop's fast path: a datagram that is exactly one SET_ACTUATOR_CONTROL_TARGET
+        for this vehicle. Returns False to leave anything else to the general path."""
+        frames = HotFrames.unpack(data, COMMAND_FRAME)
+        if frames is None or len(frames) != 1:
+            return False
+        values = frames[0][1]
+        if values[10] != self.system:
+            return False
+        peer.last_rx = time.monotonic()
+        self.counters.messages += 1
+        if self.tlog:
+            self.tlog.write(data)
+        self.apply_command(values[0], values[9], values[1:9])
+        return True
 
     def dispatch(self, msg, address) -> None:
         target = getattr(msg, "target_system", 0)
@@ -272,17 +310,20 @@ class VehicleServer:
         handler(self, msg, address)
 
     def on_actuator_target(self, msg, address) -> None:
-        controls = msg.controls
-        if msg.group_mlx != conv.CONTROL_GROUP or not all(math.isfinite(c) for c in controls[:4]):
+        self.apply_command(msg.time_usec, msg.group_mlx, msg.controls)
+
+    def apply_command(self, time_usec: int, group: int, controls) -> None:
+        """A group-0 command (normalised controls) answering the sample of ``time_usec``."""
+        if group != conv.CONTROL_GROUP or not math.isfinite(controls[0] + controls[1] + controls[2] + controls[3]):
             self.counters.bad_commands += 1
             return
         now = time.monotonic()
         if self.mode == "lockstep":
-            if not self.awaiting or msg.time_usec != self.sample_ms * 1000:
+            if not self.awaiting or time_usec != self.sample_ms * 1000:
                 self.counters.stale_commands += 1
                 return
         else:
-            sent = self.publish_wall.get(msg.time_usec // 1000)
+            sent = self.publish_wall.get(time_usec // 1000)
             if sent is not None and len(self.latencies) < 1_000_000:
                 self.latencies.append(now - sent)
         if self.in_failsafe:
@@ -497,7 +538,7 @@ class VehicleServer:
                         self.resend_sample()
                     elif not self.awaiting:
                         self.advance()  # the last sample was lost: nothing to wait for
-                    timeout = min(next_beat, self.last_publish_wall + self.resend_interval) - now
+                    self.receive(block=True)
                 else:
                     if now >= next_tick:
                         late = now - next_tick
@@ -509,8 +550,8 @@ class VehicleServer:
                         self.advance()
                         next_tick += tick
                     timeout = min(next_beat, next_tick) - time.monotonic()
-                if select.select([self.sock], [], [], max(timeout, 0.0))[0]:
-                    self.receive()
+                    if select.select([self.sock], [], [], max(timeout, 0.0))[0]:
+                        self.receive(block=False)
         finally:
             self.close()
 

@@ -8,14 +8,31 @@ datagram can never poison the next one.
 from __future__ import annotations
 
 import os
+import socket
+import struct
 
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402  (MAVLINK20 must be set first)
+from pymavlink.generator.mavcrc import mcrf4xx, x25crc  # noqa: E402
 
 BAD_DATA = mavlink.MAVLink_bad_data
 UNKNOWN = mavlink.MAVLink_unknown
 MAX_DATAGRAM = 65535
+RECEIVE_SLICE = 0.02  #: s, the kernel receive timeout (SO_RCVTIMEO) of :func:`udp_socket`
+
+
+def udp_socket(host: str, port: int) -> socket.socket:
+    """A blocking UDP socket bound to (host, port) whose receives give up after RECEIVE_SLICE.
+
+    One blocking recvfrom per datagram (no select, no draining EAGAIN) is what keeps a Python
+    lockstep loop close to the round-trip limit of the loopback; use MSG_DONTWAIT to poll.
+    """
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind((host, port))
+    usec = int(RECEIVE_SLICE * 1e6)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("ll", usec // 1_000_000, usec % 1_000_000))
+    return sock
 
 
 class Encoder:
@@ -25,21 +42,93 @@ class Encoder:
         self.mav = mavlink.MAVLink(None, system, component)
 
     def pack(self, msg) -> bytes:
-        return msg.pack(self.mav)
+        """The frame of ``msg``; advances the sequence number (msg.pack alone does not)."""
+        mav = self.mav
+        frame = msg.pack(mav)
+        mav.seq = (mav.seq + 1) & 0xFF
+        return frame
+
+
+_HEADER = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+
+
+def _crc(buf: bytes) -> int:
+    return mcrf4xx(buf, 0xFFFF) if mcrf4xx is not None else x25crc(buf).crc
+
+
+class HotFrames:
+    """Hand-framed MAVLink 2 for the few messages of the control loop, byte for byte what
+    pymavlink would send (payload truncation, sequence numbers shared with ``encoder``) at a
+    fraction of its cost. Values go in and come out in wire order (``cls.ordered_fieldnames``,
+    arrays flattened). Unsigned frames only: anything else is left to pymavlink.
+    """
+
+    def __init__(self, encoder: "Encoder"):
+        self.mav = encoder.mav
+
+    def pack(self, cls, *wire_values) -> bytes:
+        payload = cls.unpacker.pack(*wire_values)
+        n = len(payload)
+        while n > 1 and payload[n - 1] == 0:
+            n -= 1
+        mav = self.mav
+        frame = _HEADER.pack(0xFD, n, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, cls.id & 0xFFFF, cls.id >> 16)
+        frame += payload[:n]
+        mav.seq = (mav.seq + 1) & 0xFF
+        return frame + _CRC.pack(_crc(frame[1:] + bytes((cls.crc_extra,))))
+
+    @staticmethod
+    def unpack(data: bytes, classes: dict):
+        """[(msg id, wire values or None)] for a datagram made only of clean unsigned frames whose
+        ids are keys of ``classes`` (a None class: skip that frame undecoded); None otherwise."""
+        out, i, n = [], 0, len(data)
+        while i < n:
+            if n - i < 12 or data[i] != 0xFD or data[i + 2] != 0:
+                return None
+            plen = data[i + 1]
+            end = i + 12 + plen
+            msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+            if end > n or msgid not in classes:
+                return None
+            cls = classes[msgid]
+            if cls is None:
+                out.append((msgid, None))
+            else:
+                if _CRC.unpack_from(data, end - 2)[0] != _crc(data[i + 1:end - 2] + bytes((cls.crc_extra,))):
+                    return None
+                payload = data[i + 10:end - 2]
+                size = cls.unpacker.size
+                if plen < size:
+                    payload += bytes(size - plen)
+                elif plen > size:
+                    return None
+                out.append((msgid, cls.unpacker.unpack(payload)))
+            i = end
+        return out
 
 
 class DatagramParser:
-    """Parses one UDP datagram at a time into messages; counts what it had to drop."""
+    """Parses one UDP datagram at a time into messages; counts what it had to drop.
 
-    def __init__(self):
+    With ``wanted`` (a set of message ids), well-formed MAVLink 2 frames of other ids are skipped
+    by their header alone, before any CRC or decoding: the controller decodes only the two
+    messages of each sample it needs.
+    """
+
+    def __init__(self, wanted=None):
         self.mav = mavlink.MAVLink(None, 0, 0)
         self.mav.robust_parsing = True
+        self.wanted = frozenset(wanted) if wanted is not None else None
         self.messages = 0  #: valid messages decoded
         self.bad = 0  #: corrupted, truncated or unparseable frames and stray bytes
         self.unknown = 0  #: frames with a message id outside the dialect
+        self.skipped = 0  #: frames left undecoded because their id is not wanted
 
     def parse(self, data: bytes) -> list:
         """Valid messages of ``data`` (bad data and unknown ids are counted and left out)."""
+        if self.wanted is not None:
+            data = self._select_frames(data)
         mav = self.mav
         mav.buf = bytearray()
         mav.buf_index = 0
@@ -62,6 +151,22 @@ class DatagramParser:
             self.bad += 1
         self.messages += len(out)
         return out
+
+    def _select_frames(self, data: bytes) -> bytes:
+        """The wanted frames of ``data`` (and, verbatim, anything that is not a clean v2 frame)."""
+        keep, i, n, wanted = [], 0, len(data), self.wanted
+        while i + 10 <= n and data[i] == 0xFD:
+            end = i + 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+            if end > n:
+                break
+            if (data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16) in wanted:
+                keep.append(data[i:end])
+            else:
+                self.skipped += 1
+            i = end
+        if i < n:
+            keep.append(data[i:])  # not a clean frame: let pymavlink judge (and count) it
+        return b"".join(keep)
 
 
 def parse_address(text: str, default_mode: str) -> tuple[str, str, int]:

@@ -9,12 +9,11 @@ non-blocking datagram reception.
 from __future__ import annotations
 
 import math
-import select
 import socket
 import time
 
 from quadftc.link import conventions as conv
-from quadftc.link.codec import MAX_DATAGRAM, DatagramParser, Encoder, mavlink, parse_address
+from quadftc.link.codec import MAX_DATAGRAM, DatagramParser, Encoder, HotFrames, mavlink, parse_address, udp_socket
 
 
 class LinkError(RuntimeError):
@@ -32,11 +31,10 @@ class VehicleLink:
         self.target = (host, port)
         self.target_system = target_system
         self.mav_type = mav_type
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind((bind_host, 0))
-        self.sock.setblocking(False)
+        self.sock = udp_socket(bind_host, 0)
         self.local_address = self.sock.getsockname()
         self.enc = Encoder(system, component)
+        self.hot = HotFrames(self.enc)
         self.parser = DatagramParser()
         self.foreign = 0  #: datagrams from addresses other than the vehicle's (parsed, then dropped)
         self.datagrams = 0
@@ -44,29 +42,51 @@ class VehicleLink:
     # -- raw I/O ----------------------------------------------------------------------------------
 
     def send(self, msg) -> None:
+        self.send_frame(self.enc.pack(msg))
+
+    def send_frame(self, frame: bytes) -> None:
         try:
-            self.sock.sendto(self.enc.pack(msg), self.target)
+            self.sock.sendto(frame, self.target)
         except OSError:
             pass  # the vehicle is gone; the caller notices the silence
 
     def receive(self, timeout: float) -> list:
-        """Messages from the vehicle that arrive within ``timeout`` s (all queued datagrams)."""
-        if not select.select([self.sock], [], [], max(timeout, 0.0))[0]:
-            return []
-        out = []
+        """The messages of the next datagram from the vehicle within ``timeout`` s ([] if none)."""
+        data = self.receive_datagram(timeout)
+        return self.parser.parse(data) if data is not None else []
+
+    def receive_datagram(self, timeout: float) -> bytes | None:
+        """The next datagram from the vehicle within ``timeout`` s, or None.
+
+        One datagram per call: each of the vehicle's samples is one datagram, and a single
+        blocking receive per sample is the cheapest loop Python can run. Datagrams from any
+        other address are counted (parsed, for the counters) and dropped.
+        """
+        deadline = time.monotonic() + timeout
+        flags = socket.MSG_DONTWAIT if timeout <= 0 else 0
         while True:
             try:
-                data, address = self.sock.recvfrom(MAX_DATAGRAM)
-            except (BlockingIOError, InterruptedError):
-                return out
+                data, address = self.sock.recvfrom(MAX_DATAGRAM, flags)
+            except (BlockingIOError, InterruptedError, socket.timeout):
+                if flags or time.monotonic() >= deadline:
+                    return []
+                continue
             except OSError:
+                if time.monotonic() >= deadline:
+                    return []
                 continue
             self.datagrams += 1
-            messages = self.parser.parse(data)
             if address != self.target:
                 self.foreign += 1  # only the vehicle speaks to us; anything else is ignored
+                self.parser.parse(data)
                 continue
-            out.extend(messages)
+            return data
+
+    def only(self, message_ids) -> None:
+        """From now on decode only these message ids (others are skipped unparsed)."""
+        old = self.parser
+        self.parser = DatagramParser(message_ids)
+        self.parser.bad, self.parser.unknown, self.parser.messages = old.bad, old.unknown, old.messages
 
     def heartbeat(self) -> None:
         self.send(mavlink.MAVLink_heartbeat_message(self.mav_type, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
