@@ -38,11 +38,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--initial", nargs=3, type=float, default=(0.0, 0.0, 0.0), metavar=("N", "E", "D"),
                    help="initial position in NED, m (default 0 0 0)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+    p.add_argument("--list-params", action="store_true", help="print every parameter as a Markdown table and exit")
     return p
+
+
+def params_table() -> str:
+    """Every parameter of the vehicle as a Markdown table (docs/mavlink.md includes it)."""
+    from quadftc.link.conventions import PARAMS
+
+    rows = ["| name | default | range | meaning |", "|---|---|---|---|"]
+    for spec in PARAMS:
+        rng = "read-only" if spec.readonly else f"{spec.lo:g} .. {spec.hi:g}" + (" (integer)" if spec.integer else "")
+        rows.append(f"| `{spec.name}` | {spec.default:g} | {rng} | {spec.doc} |")
+    return "\n".join(rows)
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    if args.list_params:
+        print(params_table())
+        return 0
     try:
         mode, host, port = parse_address(args.listen, "udpin")
         outs = []
