@@ -24,8 +24,6 @@ def _reproduce(args) -> int:
     mode = "fault-informed" if informed else "blind"
     print(f"case {case} ({CASES[case]}), configuration '{args.config}', {mode}")
     print(format_table(case, {name: r.metrics for name, r in results.items()}))
-    if case == "3":
-        print("\npaper columns: Table 3 of Mai et al. 2024; see docs/reproduction.md for what is comparable.")
     if args.json:
         write_json_atomic(args.json, to_json(case, results, args.config, informed))
         print(f"wrote {args.json}")

@@ -3,6 +3,10 @@
 This is the reference against which the MAVLink flights are checked, and what ``quadftc
 reproduce`` runs. The controller sees only what the vehicle reports (sensor faults included); in
 informed mode it is also told the channel fault status, as the paper's Fig. 2 assumes.
+
+The metrics of an in-process flight are computed on the *true* state (the vehicle's), so that a
+sensor fault shows as what it does to the flight, not as noise in the metric; a MAVLink flight
+(quadftc.node) only has what the controller measures. Without sensor faults the two agree.
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from dataclasses import dataclass, field
 
 from quadftc.airframe import Airframe
 from quadftc.control import nlesoppftc, smcftc
-from quadftc.control.cascade import CascadeController
+from quadftc.control.cascade import CascadeController, tracking_errors
 from quadftc.control.funnel import Funnel
 from quadftc.metrics import FlightMetrics
 from quadftc.scenario import Scenario
@@ -76,11 +80,12 @@ class FlightResult:
     log: FlightLog
 
 
-def log_row(t: float, state, ref, ctl: CascadeController, funnels) -> tuple:
-    """One row of :data:`LOG_COLUMNS` from the truth, the reference and the controller's internals."""
+def log_row(t: float, state, errors, ref, ctl: CascadeController, funnels) -> tuple:
+    """One row of :data:`LOG_COLUMNS` from a state and its tracking errors, the reference and the
+    controller's internals."""
     rho = tuple(f.prescribed(t) for f in funnels)
     return (t, state[0], state[1], state[2], state[6], state[7], state[8],
-            ref[0], ref[1], ref[2], *ctl.attitude_target, *ctl.error, *rho, *ctl.command, *ctl.d_hat,
+            ref[0], ref[1], ref[2], *ctl.attitude_target, *errors, *rho, *ctl.command, *ctl.d_hat,
             *(law.s for law in ctl.laws))
 
 
@@ -95,7 +100,7 @@ def fly(scenario: Scenario, controller: str = "nlesoppftc", config: str = "tuned
     trajectory = scenario.trajectory()
     funnels = prescribed_funnels(config if config in nlesoppftc.CONFIGS else "tuned")
     metrics = FlightMetrics(af, funnels)
-    y, ref, tau, bias = [0.0] * 12, [0.0] * 12, [0.0] * 4, [0.0] * 4
+    y, ref, tau, bias, true_error = [0.0] * 12, [0.0] * 12, [0.0] * 4, [0.0] * 4, [0.0] * 6
     vehicle.measure(y)
     trajectory.sample(0.0, ref)
     ctl.reset(0.0, y, ref)
@@ -112,10 +117,11 @@ def fly(scenario: Scenario, controller: str = "nlesoppftc", config: str = "tuned
             vehicle.faults.channel_status(t, tau, bias)
             cmd = ctl.step(t, y, ref, tau, bias)
             vehicle.set_command(cmd[0], cmd[1], cmd[2], cmd[3])
-            if not metrics.record(t, control_dt, ctl.error, cmd, (vehicle.state[6], vehicle.state[7])):
+            tracking_errors(vehicle.state, ref, ctl.attitude_target, true_error)
+            if not metrics.record(t, control_dt, true_error, cmd, (vehicle.state[6], vehicle.state[7])):
                 break
             if k % log_every == 0:
-                log.rows.append(log_row(t, vehicle.state, ref, ctl, funnels))
+                log.rows.append(log_row(t, vehicle.state, true_error, ref, ctl, funnels))
         vehicle.step()
         if not vehicle.is_finite():
             metrics.record(vehicle.t, 0.0, (math.nan,) * 6, cmd)

@@ -163,7 +163,7 @@ class ControllerNode:
             self._done = True
             return
         if k % self._log_every == 0:
-            self.log.rows.append(log_row(t, y, ref, ctl, self.funnels))
+            self.log.rows.append(log_row(t, y, ctl.error, ref, ctl, self.funnels))
         if self._diag_every and k % self._diag_every == 0:
             self.send_diagnostics(ms, t)
 

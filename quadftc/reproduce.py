@@ -67,36 +67,43 @@ def _fmt(v) -> str:
 
 
 def format_table(case: str, results: dict[str, dict]) -> str:
-    """Plain-text table of metrics per controller name, with the paper's values for case 3 (and
-    Table 2 beside the RMSE of case 2 with noise)."""
+    """Plain-text table of metrics per controller name, with the paper's values beside ours:
+    Table 3 (ITAE, energy) for case 3, Table 2 (normalised RMSE) for case 2 with noise."""
     names = list(results)
-    paper = TABLE3 if case == "3" else {}
-    head = ["metric"] + [f"{n}" for n in names] + [f"paper {n}" for n in names if n in paper]
+    table = TABLE3 if case == "3" else TABLE2 if case == "2-noise" else {}
+    paper_names = [n for n in names if n in table]
+    head = ["metric", *names, *(f"paper {n}" for n in paper_names)]
     rows = []
 
-    def add(group: str, key: str, ours_key: str | None = None, table: dict | None = None):
-        row = [f"{group} {key}"]
-        row += [_fmt(results[n][ours_key or group][key]) for n in names]
-        row += [_fmt(table[n][group][key]) for n in names if table and n in table]
-        rows.append(row)
+    def add(title: str, values: list, paper: list | None = None):
+        rows.append([title, *(_fmt(v) for v in values),
+                     *(_fmt(v) for v in (paper or [None] * len(paper_names)))])
 
     for key in ("x", "y", "z", "phi", "theta", "psi"):
-        add("itae", key, table=paper)
+        add(f"itae {key}", [results[n]["itae"][key] for n in names],
+            [table[n]["itae"][key] for n in paper_names] if case == "3" else None)
     for key in ("U1", "U2", "U3", "U4"):
-        add("energy", key, table=paper)
+        add(f"energy {key}", [results[n]["energy"][key] for n in names],
+            [table[n]["energy"][key] for n in paper_names] if case == "3" else None)
     for key in ("x", "y", "z", "phi", "theta", "psi"):
-        row = [f"rmse {key}"] + [_fmt(results[n]["rmse"][key]) for n in names]
-        if case == "2-noise" and key in TABLE2["nlesoppftc"]:
-            row += [_fmt(TABLE2[n][key]) + " (norm.)" for n in names if n in TABLE2]
-        rows.append(row)
+        add(f"rmse {key}", [results[n]["rmse"][key] for n in names],
+            [table[n].get(key) for n in paper_names] if case == "2-noise" else None)
     for key in ("x", "y", "z", "phi", "theta", "psi"):
-        rows.append([f"inside funnel {key}"] + [_fmt(results[n]["funnel_inside_fraction"][key]) for n in names])
+        add(f"inside funnel {key}", [results[n]["funnel_inside_fraction"][key] for n in names])
     for key in ("U1", "U2", "U3", "U4"):
-        rows.append([f"saturated s {key}"] + [_fmt(results[n]["saturation_time"][key]) for n in names])
-    rows.append(["diverged"] + [_fmt(results[n]["diverged"]) + (
-        f" at {results[n]['divergence_time']:.2f} s ({results[n]['divergence_reason']})"
-        if results[n]["diverged"] else "") for n in names])
-    width = [max(len(str(r[i])) if i < len(r) else 0 for r in [head] + rows) for i in range(len(head))]
-    lines = ["  ".join(str(c).ljust(w) for c, w in zip(r, width)).rstrip() for r in [head] + rows]
+        add(f"saturated s {key}", [results[n]["saturation_time"][key] for n in names])
+    rows.append(["diverged", *(_diverged(results[n]) for n in names), *([""] * len(paper_names))])
+    width = [max(len(r[i]) for r in [head] + rows) for i in range(len(head))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, width)).rstrip() for r in [head] + rows]
     lines.insert(1, "  ".join("-" * w for w in width))
+    if case == "3":
+        lines.append("paper columns: Table 3 of Mai et al. 2024 (its energies are not comparable: docs/reproduction.md)")
+    elif case == "2-noise":
+        lines.append("paper columns: Table 2, RMSE 'normalised' in a way the paper does not define (not comparable)")
     return "\n".join(lines)
+
+
+def _diverged(m: dict) -> str:
+    if not m["diverged"]:
+        return "no"
+    return f"yes, at {m['divergence_time']:.2f} s ({m['divergence_reason']})"

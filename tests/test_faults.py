@@ -488,7 +488,9 @@ def test_paper_case3_as_documented():
         fs.disturbances(t, d)
         s = math.sin(t)
         assert tau == pytest.approx([0.5 + 0.2 * s] + [0.64 + 0.2 * s] * 3)
-        assert bias == pytest.approx([4.0, 0.1 * math.sin(0.1 * math.pi * t), 2.0, 3.0 * math.sin(0.3 * math.pi * t)])
+        # additive attitude faults read as rad/s^2 (eq. 4) and written as torques I_i * u (N m)
+        assert bias == pytest.approx([1.2 * 4.0, 8.64e-3 * 0.1 * math.sin(0.1 * math.pi * t), 8.64e-3 * 2.0,
+                                      1.62e-2 * 3.0 * math.sin(0.3 * math.pi * t)])
         assert d == pytest.approx([0.0, 0.0, 5.0, 0.5, 2.0 * math.sin(0.5 * math.pi * t), 1.5])
 
 

@@ -8,7 +8,7 @@ Per step, with measurement y (12 floats, paper frame) and reference r (quadftc.r
    from the thrust, m/s^2) is  U1_i = X_d'' + e'' + F_i - D_hat_i  with drag F_i = K_i/m X_i';
 3. eq. (6) turns U1x, U1y, U1z into phi_d, theta_d and the thrust; phi_d, theta_d pass a
    second-order command filter that also gives their first and second derivatives;
-4. attitude loop: U_i = I_i (Theta_d'' + e'' - f_i - D_hat_i), f_i of eqs. (47)-(49);
+4. attitude loop: U_i = I_i (Theta_d'' + e'' - f_i - D_hat_i), f_i of eqs. (46)-(48);
 5. fault-informed mode inverts the channel fault status (tau, u^f) it is told (eq. 3, the dashed
    arrow of Fig. 2): U = (U_eff - u^f) / (1 - tau); blind mode sends U_eff as it is;
 6. saturation to the airframe limits.
@@ -44,6 +44,16 @@ class Safeguards:
     filter_omega: float = 40.0  #: natural frequency of the phi_d/theta_d command filter, rad/s
     filter_zeta: float = 1.0  #: damping ratio of that filter
     saturate: bool = True  #: clip the outputs to the airframe's channel limits
+
+
+def tracking_errors(state, ref, attitude_target, out: list) -> None:
+    """The six tracking errors (x, y, z, phi, theta, psi) of a paper-frame 12-state against the
+    reference and the attitude targets (phi_d, theta_d, psi_d), the controller's definitions."""
+    for i in range(3):
+        out[i] = state[i] - ref[i]
+    out[3] = state[6] - attitude_target[0]
+    out[4] = state[7] - attitude_target[1]
+    out[5] = wrap_angle(state[8] - attitude_target[2])
 
 
 class CommandFilter:

@@ -1,15 +1,15 @@
-"""Prescribed performance (PPC): the funnel rho(t) of eq. (11) and the error transform of eqs. (12)-(17).
+"""Prescribed performance (PPC): the funnel rho(t) of eq. (10) and the error transform of eqs. (11)-(16).
 
-With v = e/rho, the funnel is  -a < v < b  where (eq. 10) a = M, b = 1 if e(0) >= 0 and a = 1,
+With v = e/rho, the funnel is  -a < v < b  where (eq. 9) a = M, b = 1 if e(0) >= 0 and a = 1,
 b = M otherwise (0 < M <= 1). The transformation E(eps) = (b e^eps - a e^-eps)/(e^eps + e^-eps)
-maps R onto (-a, b); its inverse (eq. 14, the paper prints the a = b = 1 case) is
+maps R onto (-a, b) (eq. 12); its inverse (eqs. 13-14, the paper prints the a = b = 1 case) is
 
     eps = 1/2 ln((v + a)/(b - v)),   xi = d eps/dv = 1/2 (1/(v + a) + 1/(b - v))
 
-and with w = e' - e rho'/rho (so v' = w/rho) and chi = xi/rho (eq. 16):
+and with w = e' - e rho'/rho (so v' = w/rho) and chi = xi/rho (eq. 15):
 
     eps'  = chi w
-    eps'' = chi' w + chi (e'' - e' rho'/rho - e rho''/rho + e rho'^2/rho^2)         (eq. 17)
+    eps'' = chi' w + chi (e'' - e' rho'/rho - e rho''/rho + e rho'^2/rho^2)         (eq. 16)
     chi'  = xi'(v) w/rho^2 - xi rho'/rho^2,   xi'(v) = 1/2 (1/(b - v)^2 - 1/(v + a)^2)
 
 Safeguards (documented options):
@@ -28,7 +28,7 @@ import math
 
 
 class Funnel:
-    """Performance function rho(t) = (rho0 - rho_inf) exp(-l t) + rho_inf and the transform.
+    """Performance function rho(t) = (rho0 - rho_inf) exp(-l t) + rho_inf (eq. 10) and the transform.
 
     Parameters: ``rho0`` and ``rho_inf`` in the error's unit, ``rate`` l in 1/s, ``m_factor`` M
     (dimensionless), ``init_fill`` and ``v_limit`` fractions of the bound.
@@ -127,7 +127,7 @@ class Funnel:
         return e
 
     def error_accel(self, e: float, e_dot: float, eps_ddot: float) -> float:
-        """e'' that makes eps'' equal ``eps_ddot`` (eq. 17 solved for e'').
+        """e'' that makes eps'' equal ``eps_ddot`` (eq. 16 solved for e'').
 
         Call after :meth:`transform`, with the error it returned.
         """
@@ -142,6 +142,6 @@ def transform_error(v: float, a: float = 1.0, b: float = 1.0) -> float:
 
 
 def inverse_transform(eps: float, a: float = 1.0, b: float = 1.0) -> float:
-    """v = E(eps) of eq. (13): the normalised error from the transformed one."""
+    """v = E(eps) of eq. (12): the normalised error from the transformed one."""
     ep, em = math.exp(eps), math.exp(-eps)
     return (b * ep - a * em) / (ep + em)

@@ -47,7 +47,12 @@ class NLESO:
 
     def update(self, dt: float, rate: float, a_known: float) -> float:
         """Advance dt (s) on the measured rate (Euler sub-steps of at most max_step); returns D_hat."""
-        n = max(1, math.ceil(dt / self.max_step - 1e-6))
+        if dt <= self.max_step * 1.000001:  # the usual case: one step
+            fe = fal(self.z1 - rate, self.alpha, self.h)
+            self.z1 += dt * (a_known + self.z2 - self.beta1 * fe)
+            self.z2 -= dt * self.beta2 * fe
+            return self.z2
+        n = math.ceil(dt / self.max_step - 1e-6)
         h = dt / n
         alpha, width, beta1, beta2 = self.alpha, self.h, self.beta1, self.beta2
         z1, z2 = self.z1, self.z2

@@ -11,7 +11,7 @@ thrust and torques. Two laws share that interface:
     s'  = -k1 s - k2 delta(s),   delta(s) = (2/pi) arctan(s)  (reaching law, sgn replaced by delta)
 
   so eps'' = -k1 s - k2 delta(s) - b eps' - c (n/m) |eps|^(n/m-1) eps', and e'' follows from
-  eq. (17) (Funnel.error_accel). sig(x)^p = |x|^p sign(x) keeps the sign for any n/m (the paper
+  eq. (16) (Funnel.error_accel). sig(x)^p = |x|^p sign(x) keeps the sign for any n/m (the paper
   needs odd n, m for that). |eps|^(n/m - 1) is unbounded at eps = 0; it is evaluated at
   max(|eps|, eps_floor) (default 1e-6, a bound of 3.0 for n/m = 23/25).
 
