@@ -275,3 +275,38 @@ def test_watchdog_failsafe_and_a_restarted_controller_takes_over(vehicle):
         watcher.close()
     stats = v.stats()
     assert stats["failsafes"] == 1 and stats["commands_applied"] > 100
+
+
+# --- the tools around the processes --------------------------------------------------------------------------
+
+def test_fly_reports_a_missing_vehicle_clearly():
+    silent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    silent.bind(("127.0.0.1", 0))  # a port nobody answers on
+    port = silent.getsockname()[1]
+    try:
+        result = subprocess.run([sys.executable, "-m", "quadftc", "fly", "--connect", f"udpout:127.0.0.1:{port}",
+                                 "--timeout", "1"], capture_output=True, text=True, timeout=30)
+    finally:
+        silent.close()
+    assert result.returncode == 2
+    assert "no heartbeat" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_demo_writes_tlogs_that_mavlogdump_reads(tmp_path):
+    out = tmp_path / "demo"
+    result = subprocess.run([sys.executable, "-m", "quadftc", "demo", "--duration", "2", "--out", str(out)],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert "itae z" in result.stdout and "nlesoppftc" in result.stdout and "smcftc" in result.stdout
+    doc = json.loads((out / "demo.json").read_text())
+    assert set(doc["controllers"]) == {"nlesoppftc", "smcftc"}
+    for name in ("nlesoppftc", "smcftc"):
+        rows = (out / f"{name}.csv").read_text().splitlines()
+        assert rows[0].startswith("t,x,y,z") and len(rows) > 150
+        dump = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types",
+                               "ATTITUDE,SET_ACTUATOR_CONTROL_TARGET,PARAM_VALUE", str(out / f"{name}.tlog")],
+                              capture_output=True, text=True, timeout=120)
+        assert dump.returncode == 0, dump.stderr
+        assert dump.stdout.count("ATTITUDE {") > 1000
+        assert dump.stdout.count("SET_ACTUATOR_CONTROL_TARGET {") > 1000
+        assert "SIM_CF1_EN" in dump.stdout  # the faults set over MAVLink are in the log
