@@ -74,6 +74,9 @@ class Peer:
     parser: DatagramParser = field(default_factory=DatagramParser)
     last_rx: float = 0.0
     pinned: bool = False  #: an --out target: never expires
+    #: samples between two of each telemetry message for this peer (MAV_CMD_SET_MESSAGE_INTERVAL
+    #: is per link, as in ArduPilot: a TUI can slow its own stream without slowing the controller's)
+    decimation: dict = field(default_factory=lambda: {mid: 1 for mid in TELEMETRY_IDS})
 
 
 @dataclass
@@ -133,7 +136,6 @@ class VehicleServer:
                             "QF_TRQ_PITCH": af.torque_max[1], "QF_TRQ_YAW": af.torque_max[2], "QF_RATE_HZ": rate,
                             "QF_TLM_HZ": rate / self.steps_per_sample})
         self.group_faults: dict[str, tuple] = {}
-        self.decimation = {mid: 1 for mid in TELEMETRY_IDS}  # per-sample decimation of each telemetry message
         self.measurement = [0.0] * 12
         self.ned = [0.0] * 12
         self.sample_ms = -1  #: time_boot_ms of the last published sample
@@ -194,21 +196,33 @@ class VehicleServer:
         paper_to_ned(self.measurement, n)
         k = self.counters.samples
         self.counters.samples += 1
-        data = b""
-        dec = self.decimation
-        if k % dec[LPN.id] == 0:
-            data += self._hot(LPN, ms, n[0], n[1], n[2], n[3], n[4], n[5])
-        if k % dec[ATT.id] == 0:
-            data += self._hot(ATT, ms, n[6], n[7], n[8], n[9], n[10], n[11])
-        if k % dec[ATQ.id] == 0:
-            q0, q1, q2, q3 = euler_to_quaternion(n[6], n[7], n[8])
-            data += self._hot(ATQ, ms, q0, q1, q2, q3, n[9], n[10], n[11], 0.0, 0.0, 0.0, 0.0)
-        self.broadcast(data)
+        frames = [None, None, None]  # LPN, ATT, ATQ of this sample, packed at most once
+        datagrams = {}  # which of them a peer is due -> its datagram
+        for address, peer in self.peers.items():
+            dec = peer.decimation
+            due = (k % dec[LPN.id] == 0, k % dec[ATT.id] == 0, k % dec[ATQ.id] == 0)
+            data = datagrams.get(due)
+            if data is None:
+                data = datagrams[due] = b"".join(self._sample_frame(frames, i, ms) for i in range(3) if due[i])
+            if data:
+                self._send(data, address)
         self.awaiting = self.mode == "lockstep"
         if self.mode == "realtime":
             self.publish_wall[ms] = self.last_publish_wall
             if len(self.publish_wall) > 64:
                 self.publish_wall.pop(next(iter(self.publish_wall)))
+
+    def _sample_frame(self, frames: list, which: int, ms: int) -> bytes:
+        if frames[which] is None:
+            n = self.ned
+            if which == 0:
+                frames[0] = self._hot(LPN, ms, n[0], n[1], n[2], n[3], n[4], n[5])
+            elif which == 1:
+                frames[1] = self._hot(ATT, ms, n[6], n[7], n[8], n[9], n[10], n[11])
+            else:
+                q0, q1, q2, q3 = euler_to_quaternion(n[6], n[7], n[8])
+                frames[2] = self._hot(ATQ, ms, q0, q1, q2, q3, n[9], n[10], n[11], 0.0, 0.0, 0.0, 0.0)
+        return frames[which]
 
     def resend_sample(self) -> None:
         """Lockstep: send the waiting sample again (a late peer or a lost datagram)."""
@@ -422,15 +436,18 @@ class VehicleServer:
 
     def cmd_message_interval(self, msg, address) -> int:
         mid, interval = int(msg.param1), msg.param2
-        if mid not in self.decimation or not math.isfinite(interval):
-            return mavlink.MAV_RESULT_UNSUPPORTED if mid not in self.decimation else mavlink.MAV_RESULT_DENIED
+        if mid not in TELEMETRY_IDS:
+            return mavlink.MAV_RESULT_UNSUPPORTED
+        if not math.isfinite(interval):
+            return mavlink.MAV_RESULT_DENIED
+        decimation = self.peers[address].decimation
         period = self.vehicle.dt * self.steps_per_sample
         if interval == -1:
-            self.decimation[mid] = 1 << 62
+            decimation[mid] = 1 << 62
         elif interval == 0:
-            self.decimation[mid] = 1
+            decimation[mid] = 1
         elif interval > 0:
-            self.decimation[mid] = max(1, int(round(interval * 1e-6 / period)))
+            decimation[mid] = max(1, int(round(interval * 1e-6 / period)))
         else:
             return mavlink.MAV_RESULT_DENIED
         return mavlink.MAV_RESULT_ACCEPTED

@@ -310,3 +310,24 @@ def test_demo_writes_tlogs_that_mavlogdump_reads(tmp_path):
         assert dump.stdout.count("ATTITUDE {") > 1000
         assert dump.stdout.count("SET_ACTUATOR_CONTROL_TARGET {") > 1000
         assert "SIM_CF1_EN" in dump.stdout  # the faults set over MAVLink are in the log
+
+
+def test_message_interval_is_per_peer(vehicle):
+    v = vehicle("--mode", "realtime", "--armed", "--telemetry-rate", "200")
+    slow, other = connected_ground_link(v), connected_ground_link(v)
+    assert slow.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, -1) == \
+        mavlink.MAV_RESULT_ACCEPTED
+    assert slow.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, 50000) == \
+        mavlink.MAV_RESULT_ACCEPTED  # 20 Hz
+    counts = {"slow": {}, "other": {}}
+    deadline = time.monotonic() + 1.0
+    while time.monotonic() < deadline:
+        for name, link in (("slow", slow), ("other", other)):
+            for msg in link.receive(0.0):
+                counts[name][msg.get_type()] = counts[name].get(msg.get_type(), 0) + 1
+        time.sleep(0.001)
+    assert counts["slow"].get("ATTITUDE_QUATERNION", 0) == 0
+    assert 10 <= counts["slow"].get("ATTITUDE", 0) <= 30
+    assert counts["other"].get("ATTITUDE_QUATERNION", 0) > 100 and counts["other"].get("ATTITUDE", 0) > 100
+    slow.close()
+    other.close()
