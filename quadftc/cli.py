@@ -38,13 +38,17 @@ def _fly(args) -> int:
     from quadftc.reference import make_trajectory
     from quadftc.reproduce import format_table, write_json_atomic
 
+    from quadftc.node import parse_schedule
+
     airframe = load_airframe(args.airframe)
-    controller = build_controller(args.controller, airframe, args.config, informed=not args.blind)
+    controller = build_controller(args.controller, airframe, args.config, informed=not args.blind,
+                                  gains=_json_arg(args.gains, "--gains") if args.gains else None)
+    schedule = parse_schedule(_json_arg(args.schedule, "--schedule")) if args.schedule else None
     link = VehicleLink(args.connect)
     if not args.quiet:
         print(f"controller on {link.local_address[0]}:{link.local_address[1]} -> {args.connect}", flush=True)
     node = ControllerNode(link, controller, make_trajectory(args.trajectory), args.duration, args.config,
-                          diag_rate=args.diag_rate)
+                          diag_rate=args.diag_rate, schedule=schedule)
     try:
         node.setup(heartbeat_timeout=args.timeout)
         metrics = node.run()
@@ -63,12 +67,28 @@ def _fly(args) -> int:
              "cycles_per_s": round(node.samples / wall, 1)}
     print(f"stats: {json.dumps(stats, sort_keys=True)}", flush=True)
     document = {"case": args.trajectory, "config": args.config, "informed": not args.blind,
-                "controllers": {args.controller: metrics}}
+                "controllers": {args.controller: metrics}, "events": node.executed}
     if args.json:
         write_json_atomic(args.json, document)
     if args.csv:
         node.log.write_csv(args.csv)
     return 1 if metrics["diverged"] else 0
+
+
+def _json_arg(text: str, option: str):
+    """A JSON document given inline or as @FILE / a path to a .json file."""
+    from pathlib import Path
+
+    source = text[1:] if text.startswith("@") else text
+    if text.startswith("@") or source.endswith(".json"):
+        try:
+            text = Path(source).read_text()
+        except OSError as exc:
+            raise ValueError(f"{option}: cannot read {source}: {exc.strerror}") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{option}: not valid JSON: {exc}") from None
 
 
 def _demo(args) -> int:
@@ -121,6 +141,11 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the vehicle's heartbeat")
     fly.add_argument("--diag-rate", type=float, default=20.0,
                      help="DEBUG_FLOAT_ARRAY diagnostics per simulated second, 0 for none (default 20)")
+    fly.add_argument("--gains", metavar="JSON", help="override fields of the configuration, inline JSON or @FILE, "
+                     "e.g. '{\"z\": {\"k1\": 5}, \"beta_attitude\": [120, 14400]}'")
+    fly.add_argument("--schedule", metavar="JSON", help="fault events to send at simulated times, inline JSON or "
+                     "@FILE: {\"events\": [{\"t\": 8, \"set\": {\"SIM_CF1_EN\": 1}}, "
+                     "{\"t\": 9, \"inject\": {\"unit\": 101, \"type\": 1, \"instance\": 1}}]}")
     fly.add_argument("--json", metavar="PATH", help="write the metrics as JSON (the form of reproduce)")
     fly.add_argument("--csv", metavar="PATH", help="write the flight's time series as CSV")
     fly.add_argument("--quiet", action="store_true", help="print only the final stats line")

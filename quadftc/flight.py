@@ -12,6 +12,7 @@ sensor fault shows as what it does to the flight, not as noise in the metric; a 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -36,14 +37,58 @@ LOG_COLUMNS = (
 )
 
 
-def build_controller(name: str, airframe: Airframe, config: str = "tuned", informed: bool = True) -> CascadeController:
-    """A controller by name (nlesoppftc, smcftc) and named configuration (paper, tuned)."""
+def build_controller(name: str, airframe: Airframe, config: str = "tuned", informed: bool = True,
+                     gains: dict | None = None) -> CascadeController:
+    """A controller by name (nlesoppftc, smcftc) and named configuration (paper, tuned), with
+    optional ``gains`` overriding fields of that configuration (see :func:`override`)."""
     if name not in CONTROLLERS:
         raise ValueError(f"unknown controller '{name}'; known: {', '.join(CONTROLLERS)}")
     module = CONTROLLERS[name]
     if config not in module.CONFIGS:
         raise ValueError(f"unknown configuration '{config}' for {name}; known: {', '.join(module.CONFIGS)}")
-    return module.build(airframe, module.CONFIGS[config], informed=informed)
+    cfg = override(module.CONFIGS[config], gains or {}, name)
+    return module.build(airframe, cfg, informed=informed)
+
+
+def override(config, changes: dict, path: str):
+    """A copy of a (nested, frozen) configuration dataclass with ``changes`` applied, e.g.
+    ``{"z": {"k1": 5.0}, "beta_attitude": [120, 14400], "safeguards": {"tilt_max": 0.5}}``.
+    Unknown fields and values of the wrong type raise ValueError naming the field."""
+    fields = {f.name: f for f in dataclasses.fields(config)}
+    updates = {}
+    for key, value in changes.items():
+        where = f"{path}.{key}"
+        if key not in fields:
+            raise ValueError(f"{where}: unknown field; known: {', '.join(fields)}")
+        current = getattr(config, key)
+        if dataclasses.is_dataclass(current):
+            if not isinstance(value, dict):
+                raise ValueError(f"{where}: expected a table of fields")
+            updates[key] = override(current, value, where)
+        elif isinstance(current, tuple):
+            if not isinstance(value, (list, tuple)) or len(value) != len(current):
+                raise ValueError(f"{where}: expected {len(current)} numbers")
+            updates[key] = tuple(_number(v, where) for v in value)
+        elif isinstance(current, bool) or current is None:
+            if not isinstance(value, bool) and value is not None:
+                raise ValueError(f"{where}: expected true or false")
+            updates[key] = value
+        elif isinstance(current, int):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ValueError(f"{where}: expected an integer")
+            updates[key] = value
+        else:
+            updates[key] = _number(value, where)
+    try:
+        return dataclasses.replace(config, **updates)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+
+
+def _number(value, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{where}: expected a finite number, got {value!r}")
+    return float(value)
 
 
 def prescribed_funnels(config: str = "tuned") -> list[Funnel]:
@@ -91,12 +136,12 @@ def log_row(t: float, state, errors, ref, ctl: CascadeController, funnels) -> tu
 
 def fly(scenario: Scenario, controller: str = "nlesoppftc", config: str = "tuned", informed: bool = True,
         duration: float | None = None, rate_hz: float = 1000.0, control_divider: int = 1,
-        log_rate_hz: float = 100.0) -> FlightResult:
+        log_rate_hz: float = 100.0, gains: dict | None = None) -> FlightResult:
     """Fly ``scenario`` in process; the vehicle steps at ``rate_hz``, the controller every
     ``control_divider`` steps. Divergence ends the flight early and is reported in the metrics."""
     af = scenario.airframe
     vehicle = Vehicle(af, scenario.faults(), dt=1.0 / rate_hz, initial_state=scenario.initial_state)
-    ctl = build_controller(controller, af, config, informed)
+    ctl = build_controller(controller, af, config, informed, gains)
     trajectory = scenario.trajectory()
     funnels = prescribed_funnels(config if config in nlesoppftc.CONFIGS else "tuned")
     metrics = FlightMetrics(af, funnels)

@@ -8,6 +8,12 @@ vehicle's: lockstep runs as fast as the loop allows with no change here.
 Fault-informed mode learns the channel fault status from the vehicle's SIM_CF* parameters (the
 full list at start, then every PARAM_VALUE broadcast), the MAVLink form of Fig. 2's dashed arrow.
 Diagnostics go out as DEBUG_FLOAT_ARRAY (quadftc.link.conventions.DIAG_FIELDS) at ``diag_rate``.
+
+A fault *schedule* (:func:`parse_schedule`) is executed by this node: each event is sent to the
+vehicle (PARAM_SET confirmed by PARAM_VALUE, or COMMAND_LONG confirmed by COMMAND_ACK) when the
+first sample at or after its time arrives, *before* that sample is answered. In lockstep the
+vehicle is waiting for the answer, so the event takes effect exactly at its simulated time; only
+the peer that answers the samples can guarantee that, which is why campaigns schedule here.
 """
 
 from __future__ import annotations
@@ -31,11 +37,48 @@ SAMPLE_FRAMES = {LPN: mavlink.MAVLink_local_position_ned_message, ATT: mavlink.M
 COMMAND = mavlink.MAVLink_set_actuator_control_target_message
 
 
+def parse_schedule(document) -> list[dict]:
+    """Validate a schedule ``{"events": [{"t": 8.0, "set": {"SIM_CF1_EN": 1}},
+    {"t": 10.0, "inject": {"unit": 101, "type": 1, "instance": 1}}]}``; returns the events by time."""
+    if not isinstance(document, dict) or not isinstance(document.get("events"), list):
+        raise ValueError("schedule: expected {\"events\": [...]}")
+    events = []
+    for i, event in enumerate(document["events"]):
+        where = f"schedule.events[{i}]"
+        if not isinstance(event, dict) or set(event) - {"t", "set", "inject"} or len(event) != 2 or "t" not in event:
+            raise ValueError(f"{where}: expected {{t, set}} or {{t, inject}}")
+        t = event["t"]
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 <= t < math.inf:
+            raise ValueError(f"{where}.t: expected a time >= 0 s")
+        if "set" in event:
+            values = event["set"]
+            if not isinstance(values, dict) or not values:
+                raise ValueError(f"{where}.set: expected a table of parameter values")
+            for name, value in values.items():
+                spec = conv.PARAM_BY_NAME.get(name)
+                if spec is None:
+                    raise ValueError(f"{where}.set.{name}: unknown parameter")
+                if isinstance(value, bool) or not isinstance(value, (int, float)):
+                    raise ValueError(f"{where}.set.{name}: expected a number")
+                reason = spec.check(float(value))
+                if reason:
+                    raise ValueError(f"{where}.set.{name}: {reason}")
+            events.append({"t": float(t), "set": {k: float(v) for k, v in values.items()}})
+        else:
+            inject = event["inject"]
+            if not isinstance(inject, dict) or set(inject) != {"unit", "type", "instance"} or not all(
+                    isinstance(inject[k], int) and not isinstance(inject[k], bool) for k in inject):
+                raise ValueError(f"{where}.inject: expected integers unit, type, instance")
+            events.append({"t": float(t), "inject": dict(inject)})
+    return sorted(events, key=lambda e: e["t"])
+
+
 class ControllerNode:
     """Fly ``controller`` on the vehicle behind ``link`` for ``duration`` simulated seconds."""
 
     def __init__(self, link: VehicleLink, controller: CascadeController, trajectory: Trajectory, duration: float,
-                 config: str = "tuned", diag_rate: float = 20.0, log_rate: float = 100.0, sample_timeout: float = 5.0):
+                 config: str = "tuned", diag_rate: float = 20.0, log_rate: float = 100.0, sample_timeout: float = 5.0,
+                 schedule: list[dict] | None = None):
         self.link, self.ctl, self.trajectory, self.duration = link, controller, trajectory, duration
         self.diag_rate, self.log_rate, self.sample_timeout = diag_rate, log_rate, sample_timeout
         self.funnels = prescribed_funnels(config)
@@ -48,6 +91,8 @@ class ControllerNode:
         self.samples = 0
         self.last_ms = -1
         self.bad_samples = 0  #: samples with a non-finite value, skipped
+        self.schedule = list(schedule or [])
+        self.executed: list[dict] = []  #: schedule events done: {t, sim_time, event, result}
         self.first_period = 1e-3
 
     def setup(self, heartbeat_timeout: float = 10.0, arm: bool = True) -> None:
@@ -142,6 +187,8 @@ class ControllerNode:
         if t >= self._t0 + self.duration - 1e-9:
             self._done = True
             return
+        while self.schedule and self.schedule[0]["t"] <= t + 1e-9:
+            self.run_event(self.schedule.pop(0), t)
         tau, bias = self._tau, self._bias
         for i, window in enumerate(self.fault_windows):
             if window is None:
@@ -166,6 +213,26 @@ class ControllerNode:
             self.log.rows.append(log_row(t, y, ctl.error, ref, ctl, self.funnels))
         if self._diag_every and k % self._diag_every == 0:
             self.send_diagnostics(ms, t)
+
+    def run_event(self, event: dict, t: float) -> None:
+        """Send one schedule event and wait for the vehicle to confirm it."""
+        if "set" in event:
+            try:
+                self.link.set_params(event["set"])
+                result = "accepted"
+            except LinkError as exc:
+                result = f"refused: {exc}"
+            for name, value in event["set"].items():
+                self.params[name] = value
+            self.fault_windows = conv.channel_fault_windows(self._fault_values())
+        else:
+            e = event["inject"]
+            code = self.link.command(mavlink.MAV_CMD_INJECT_FAILURE, e["unit"], e["type"], e["instance"])
+            result = mavlink.enums["MAV_RESULT"][code].name if code in mavlink.enums["MAV_RESULT"] else str(code)
+            if code == mavlink.MAV_RESULT_ACCEPTED:  # its parameters changed: refresh the fault status
+                self.params.update(self.link.fetch_params())
+                self.fault_windows = conv.channel_fault_windows(self._fault_values())
+        self.executed.append({"t": event["t"], "sim_time": t, "event": event, "result": result})
 
     def send_diagnostics(self, ms: int, t: float) -> None:
         ctl = self.ctl

@@ -331,3 +331,38 @@ def test_message_interval_is_per_peer(vehicle):
     assert counts["other"].get("ATTITUDE_QUATERNION", 0) > 100 and counts["other"].get("ATTITUDE", 0) > 100
     slow.close()
     other.close()
+
+
+def test_schedule_events_take_effect_at_their_simulated_time(vehicle, tmp_path):
+    """A fault schedule run by quadftc fly equals the same faults in process, to float32 noise."""
+    v = vehicle()
+    schedule = {"events": [{"t": 1.0, "set": {"SIM_CF1_EN": 1, "SIM_CF1_TAU": 0.3, "SIM_CF1_START": 0.0}},
+                           {"t": 1.5, "inject": {"unit": mavlink.FAILURE_UNIT_SYSTEM_MOTOR,
+                                                 "type": mavlink.FAILURE_TYPE_WRONG, "instance": 2}}]}
+    out = tmp_path / "fly.json"
+    result = run_fly(v, "--trajectory", "hover", "--duration", "3", "--schedule", json.dumps(schedule),
+                     "--json", str(out), "--quiet")
+    assert result.returncode == 0, result.stderr
+    doc = json.loads(out.read_text())
+    assert [(e["sim_time"], e["result"]) for e in doc["events"]] == [(1.0, "accepted"), (1.5, "MAV_RESULT_ACCEPTED")]
+    base = load_scenario("case1")
+    same = base.__class__(**{**base.__dict__, "trajectory_spec": {"name": "hover"}, "fault_specs": [
+        {"kind": "channel", "channel": "thrust", "tau": 0.3, "start": 1.0},
+        {"kind": "motor", "motor": 2, "type": "loe", "value": 0.5, "start": 1.5}]})
+    local = fly_inprocess(same, "nlesoppftc", "tuned", True, duration=3.0).metrics
+    over_udp = doc["controllers"]["nlesoppftc"]
+    for key, value in local["itae"].items():
+        assert over_udp["itae"][key] == pytest.approx(value, rel=2e-3, abs=1e-6), key
+    clean = fly_inprocess(base.__class__(**{**base.__dict__, "trajectory_spec": {"name": "hover"}}),
+                          "nlesoppftc", "tuned", True, duration=3.0).metrics
+    assert abs(clean["itae"]["phi"] - local["itae"]["phi"]) > 1e-4  # the faults did change the flight
+
+
+def test_bad_schedule_and_gains_are_refused_clearly(vehicle):
+    v = vehicle()
+    for args, needle in ((["--schedule", '{"events": [{"t": 1, "set": {"SIM_NOPE": 1}}]}'], "unknown parameter"),
+                         (["--schedule", '{"events": [{"t": -1, "set": {"SIM_CF1_EN": 1}}]}'], "events[0].t"),
+                         (["--gains", '{"z": {"k9": 1}}'], "nlesoppftc.z.k9"),
+                         (["--gains", "{not json"], "not valid JSON")):
+        result = run_fly(v, *args, timeout=30)
+        assert result.returncode == 2 and needle in result.stderr and "Traceback" not in result.stderr, result.stderr
