@@ -75,6 +75,15 @@ def _fly(args) -> int:
     return 1 if metrics["diverged"] else 0
 
 
+def _tui(args) -> int:
+    from quadftc.link.codec import parse_address
+    from quadftc.tui.app import QuadftcTui
+
+    parse_address(args.connect, "udpout")  # a bad address is a user error, not a traceback
+    QuadftcTui(args.connect, rate=args.rate).run()
+    return 0
+
+
 def _json_arg(text: str, option: str):
     """A JSON document given inline or as @FILE / a path to a .json file."""
     from pathlib import Path
@@ -96,6 +105,10 @@ def _demo(args) -> int:
 
     from quadftc.demo import run_demo
 
+    if args.tui:
+        from quadftc.demo import run_demo_tui
+
+        return run_demo_tui(Path(args.out), args.config, not args.blind, args.duration)
     return run_demo(Path(args.out), args.config, not args.blind, args.duration)
 
 
@@ -159,7 +172,17 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--config", choices=("tuned", "paper"), default="tuned", help="gain set (default tuned)")
     _add_mode(demo)
     demo.add_argument("--duration", type=float, default=None, help="simulated seconds (default 20)")
+    demo.add_argument("--tui", action="store_true",
+                      help="fly NLESOPPFTC in real time with the TUI attached (q quits and stops everything)")
     demo.set_defaults(func=_demo)
+
+    tui = sub.add_parser("tui", help="watch a running vehicle and toggle its faults live",
+                         description="A terminal UI that is one more MAVLink peer of a running sim-vehicle: live plots, "
+                                     "the fault panel (from the vehicle's parameters), failure injection. Press ? for keys.")
+    tui.add_argument("--connect", default="udpout:127.0.0.1:14560", metavar="udpout:HOST:PORT",
+                     help="the vehicle's address (default %(default)s)")
+    tui.add_argument("--rate", type=float, default=10.0, help="redraws per second (default 10)")
+    tui.set_defaults(func=_tui)
     return parser
 
 

@@ -108,3 +108,39 @@ def run_demo(out: Path, config: str = "tuned", informed: bool = True, duration: 
         print("demo failed:\n  " + "\n  ".join(failures), file=sys.stderr)
         return 1
     return 0
+
+
+def run_demo_tui(out: Path, config: str = "tuned", informed: bool = True, duration: float | None = None,
+                 scenario: str = "case3") -> int:
+    """The demo in real time with the TUI attached: NLESOPPFTC flies case 3 (faults at t = 8 s)
+    while the TUI shows it; quitting the TUI stops the controller and the vehicle."""
+    from quadftc.tui.app import QuadftcTui
+
+    out.mkdir(parents=True, exist_ok=True)
+    case = load_scenario(scenario)
+    vehicle, port = start_vehicle(case.airframe.name, out / "tui-demo.tlog", ("--mode", "realtime"))
+    address = f"udpout:127.0.0.1:{port}"
+    flight = None
+    try:
+        link = ground_link(address)
+        link.wait_heartbeat(10.0)
+        link.set_params(params_for_faults(case.fault_specs))
+        link.close()
+        flight = subprocess.Popen([sys.executable, "-m", "quadftc", "fly", "--connect", address, "--controller",
+                                   "nlesoppftc", "--config", config, "--informed" if informed else "--blind",
+                                   "--trajectory", case.trajectory_spec["name"], "--airframe", case.airframe.name,
+                                   "--duration", str(duration or case.duration), "--json",
+                                   str(out / "tui-demo.json"), "--quiet"],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        QuadftcTui(address).run()
+    finally:
+        if flight is not None and flight.poll() is None:
+            stop_process(flight)
+        stop_process(vehicle)
+    result = out / "tui-demo.json"
+    if result.exists():
+        metrics = json.loads(result.read_text())["controllers"]["nlesoppftc"]
+        print(format_table("3" if scenario == "case3" else "", {"nlesoppftc": metrics}))
+        return 1 if metrics["diverged"] else 0
+    print("the flight did not finish before the TUI was closed")
+    return 0

@@ -239,7 +239,8 @@ class ControllerNode:
         rho = [f.prescribed(t) for f in self.funnels]
         data = [*ctl.error, *rho, *(law.s for law in ctl.laws), *ctl.d_hat, *ctl.attitude_target, *ctl.command]
         data += [0.0] * (58 - len(data))
-        self.link.send(mavlink.MAVLink_debug_float_array_message(ms * 1000, conv.DIAG_NAME.encode(), 1, data))
+        array_id = conv.DIAG_ARRAY_IDS.get((ctl.name, ctl.informed), 0)
+        self.link.send(mavlink.MAVLink_debug_float_array_message(ms * 1000, conv.DIAG_NAME.encode(), array_id, data))
 
     def finish(self) -> None:
         """Disarm (best effort) and close the link."""

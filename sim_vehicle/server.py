@@ -70,10 +70,15 @@ MOTOR_FAILURES = {  # FAILURE_TYPE -> (SIM_MOTn_TYPE, SIM_MOTn_VAL)
 
 @dataclass
 class Peer:
+    """One link. Like an autopilot's channel it has its own sequence numbers (``enc``), so a peer
+    can count what it lost, and its own telemetry rates."""
+
     address: tuple
+    enc: Encoder
     parser: DatagramParser = field(default_factory=DatagramParser)
     last_rx: float = 0.0
     pinned: bool = False  #: an --out target: never expires
+    hot: HotFrames | None = None  #: hand framing of the sample messages, with ``enc``'s sequence
     #: samples between two of each telemetry message for this peer (MAV_CMD_SET_MESSAGE_INTERVAL
     #: is per link, as in ArduPilot: a TUI can slow its own stream without slowing the controller's)
     decimation: dict = field(default_factory=lambda: {mid: 1 for mid in TELEMETRY_IDS})
@@ -122,11 +127,9 @@ class VehicleServer:
         self.system, self.component = system, component
         self.sock = udp_socket(*listen)
         self.address = self.sock.getsockname()
-        self.enc = Encoder(system, component)
-        self.hot = HotFrames(self.enc)
         self.peers: dict[tuple, Peer] = {}
         for host_port in outs:
-            self.peers[host_port] = Peer(host_port, pinned=True)
+            self.peers[host_port] = self._new_peer(host_port, pinned=True)
         self.counters = Counters()
         self.tlog = TlogWriter(tlog_path) if tlog_path else None
         af = vehicle.airframe
@@ -149,17 +152,21 @@ class VehicleServer:
 
     # -- sending ----------------------------------------------------------------------------------
 
-    def _frame(self, msg) -> bytes:
-        frame = self.enc.pack(msg)
-        if self.tlog:
-            self.tlog.write(frame)
-        return frame
+    def _new_peer(self, address, parser: DatagramParser | None = None, pinned: bool = False) -> Peer:
+        enc = Encoder(self.system, self.component)
+        return Peer(address, enc, parser or DatagramParser(), pinned=pinned, hot=HotFrames(enc))
 
-    def _hot(self, cls, *values) -> bytes:
-        frame = self.hot.pack(cls, *values)
-        if self.tlog:
+    def send_msg(self, msg, address, log: bool = True) -> None:
+        """Pack ``msg`` with the sequence numbers of the peer at ``address`` and send it."""
+        frame = self.peers[address].enc.pack(msg)
+        if log and self.tlog:
             self.tlog.write(frame)
-        return frame
+        self._send(frame, address)
+
+    def broadcast_msg(self, msg) -> None:
+        """Send ``msg`` to every peer (logged once)."""
+        for k, address in enumerate(list(self.peers)):
+            self.send_msg(msg, address, log=k == 0)
 
     def _send(self, data: bytes, address) -> None:
         try:
@@ -172,8 +179,13 @@ class VehicleServer:
             if address != exclude:
                 self._send(data, address)
 
-    def send_statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
-        self.broadcast(self._frame(mavlink.MAVLink_statustext_message(severity, text[:50].encode())))
+    def send_statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO, address=None) -> None:
+        """STATUSTEXT to one peer, or to all."""
+        msg = mavlink.MAVLink_statustext_message(severity, text[:50].encode())
+        if address is None:
+            self.broadcast_msg(msg)
+        else:
+            self.send_msg(msg, address)
 
     def heartbeat(self) -> None:
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
@@ -181,7 +193,7 @@ class VehicleServer:
                   mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY)
         msg = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC, base,
                                                 0 if self.mode == "lockstep" else 1, status, 3)
-        self.broadcast(self._frame(msg))
+        self.broadcast_msg(msg)
 
     def publish_sample(self) -> None:
         """Measure (sensor faults apply) and send the telemetry of the current instant."""
@@ -196,40 +208,43 @@ class VehicleServer:
         paper_to_ned(self.measurement, n)
         k = self.counters.samples
         self.counters.samples += 1
-        frames = [None, None, None]  # LPN, ATT, ATQ of this sample, packed at most once
-        datagrams = {}  # which of them a peer is due -> its datagram
+        logged = [False, False, False]  # the tlog keeps one copy of each message of the sample
+        quaternion = None
         for address, peer in self.peers.items():
-            dec = peer.decimation
-            due = (k % dec[LPN.id] == 0, k % dec[ATT.id] == 0, k % dec[ATQ.id] == 0)
-            data = datagrams.get(due)
-            if data is None:
-                data = datagrams[due] = b"".join(self._sample_frame(frames, i, ms) for i in range(3) if due[i])
-            if data:
-                self._send(data, address)
+            dec, hot = peer.decimation, peer.hot
+            parts = []
+            if k % dec[LPN.id] == 0:
+                parts.append(hot.pack(LPN, ms, n[0], n[1], n[2], n[3], n[4], n[5]))
+                self._log_once(logged, 0, parts[-1])
+            if k % dec[ATT.id] == 0:
+                parts.append(hot.pack(ATT, ms, n[6], n[7], n[8], n[9], n[10], n[11]))
+                self._log_once(logged, 1, parts[-1])
+            if k % dec[ATQ.id] == 0:
+                if quaternion is None:
+                    quaternion = euler_to_quaternion(n[6], n[7], n[8])
+                q0, q1, q2, q3 = quaternion
+                parts.append(hot.pack(ATQ, ms, q0, q1, q2, q3, n[9], n[10], n[11], 0.0, 0.0, 0.0, 0.0))
+                self._log_once(logged, 2, parts[-1])
+            if parts:
+                self._send(b"".join(parts), address)
         self.awaiting = self.mode == "lockstep"
         if self.mode == "realtime":
             self.publish_wall[ms] = self.last_publish_wall
             if len(self.publish_wall) > 64:
                 self.publish_wall.pop(next(iter(self.publish_wall)))
 
-    def _sample_frame(self, frames: list, which: int, ms: int) -> bytes:
-        if frames[which] is None:
-            n = self.ned
-            if which == 0:
-                frames[0] = self._hot(LPN, ms, n[0], n[1], n[2], n[3], n[4], n[5])
-            elif which == 1:
-                frames[1] = self._hot(ATT, ms, n[6], n[7], n[8], n[9], n[10], n[11])
-            else:
-                q0, q1, q2, q3 = euler_to_quaternion(n[6], n[7], n[8])
-                frames[2] = self._hot(ATQ, ms, q0, q1, q2, q3, n[9], n[10], n[11], 0.0, 0.0, 0.0, 0.0)
-        return frames[which]
+    def _log_once(self, logged: list, which: int, frame: bytes) -> None:
+        if self.tlog and not logged[which]:
+            self.tlog.write(frame)
+            logged[which] = True
 
     def resend_sample(self) -> None:
         """Lockstep: send the waiting sample again (a late peer or a lost datagram)."""
         n, ms = self.ned, self.sample_ms
         self.last_publish_wall = time.monotonic()
-        self.broadcast(self._hot(LPN, ms, n[0], n[1], n[2], n[3], n[4], n[5])
-                       + self._hot(ATT, ms, n[6], n[7], n[8], n[9], n[10], n[11]))
+        for address, peer in self.peers.items():
+            self._send(peer.hot.pack(LPN, ms, n[0], n[1], n[2], n[3], n[4], n[5])
+                       + peer.hot.pack(ATT, ms, n[6], n[7], n[8], n[9], n[10], n[11]), address)
 
     # -- physics ----------------------------------------------------------------------------------
 
@@ -283,7 +298,7 @@ class VehicleServer:
                     if block:
                         return
                     continue
-                peer = self.peers[address] = Peer(address, parser)
+                peer = self.peers[address] = self._new_peer(address, parser)
                 self.send_statustext(f"new peer {address[0]}:{address[1]}")
             peer.last_rx = time.monotonic()
             for msg in messages:
@@ -359,31 +374,29 @@ class VehicleServer:
 
     def on_param_request_list(self, msg, address) -> None:
         for spec in conv.PARAMS:
-            self._send(self._frame(self.param_value(spec.name)), address)
+            self.send_msg(self.param_value(spec.name), address)
 
     def on_param_request_read(self, msg, address) -> None:
         name = msg.param_id
         if msg.param_index >= 0:
             name = conv.PARAMS[msg.param_index].name if msg.param_index < len(conv.PARAMS) else ""
         if name in self.params:
-            self._send(self._frame(self.param_value(name)), address)
+            self.send_msg(self.param_value(name), address)
         else:
             self.counters.param_rejected += 1
-            self._send(self._frame(mavlink.MAVLink_statustext_message(
-                mavlink.MAV_SEVERITY_WARNING, f"unknown parameter {name}"[:50].encode())), address)
+            self.send_statustext(f"unknown parameter {name}", mavlink.MAV_SEVERITY_WARNING, address)
 
     def on_param_set(self, msg, address) -> None:
         name = msg.param_id
         spec = conv.PARAM_BY_NAME.get(name)
         if spec is None:
             self.counters.param_rejected += 1
-            self._send(self._frame(mavlink.MAVLink_statustext_message(
-                mavlink.MAV_SEVERITY_WARNING, f"unknown parameter {name}"[:50].encode())), address)
+            self.send_statustext(f"unknown parameter {name}", mavlink.MAV_SEVERITY_WARNING, address)
             return
         error = self.set_params({name: float(msg.param_value)})
         if error:
-            self._send(self._frame(mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_WARNING, error[:50].encode())), address)
-            self._send(self._frame(self.param_value(name)), address)  # the unchanged value: refused
+            self.send_statustext(error, mavlink.MAV_SEVERITY_WARNING, address)
+            self.send_msg(self.param_value(name), address)  # the unchanged value: refused
 
     def set_params(self, changes: dict[str, float]) -> str:
         """Apply parameter changes atomically; '' on success, else the reason (nothing changed)."""
@@ -410,15 +423,15 @@ class VehicleServer:
         self.params = trial
         self.counters.param_sets += len(changes)
         for name in changes:
-            self.broadcast(self._frame(self.param_value(name)))
+            self.broadcast_msg(self.param_value(name))
         return ""
 
     # commands
 
     def ack(self, msg, result: int, address) -> None:
         self.counters.command_acks += 1
-        self._send(self._frame(mavlink.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(),
-                                                                   msg.get_srcComponent())), address)
+        self.send_msg(mavlink.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(),
+                                                          msg.get_srcComponent()), address)
 
     def on_command(self, msg, address) -> None:
         handler = self.COMMANDS.get(msg.command)
@@ -472,7 +485,7 @@ class VehicleServer:
             return mavlink.MAV_RESULT_ACCEPTED
         else:
             return mavlink.MAV_RESULT_UNSUPPORTED
-        self._send(self._frame(reply), address)
+        self.send_msg(reply, address)
         return mavlink.MAV_RESULT_ACCEPTED
 
     def cmd_inject_failure(self, msg, address) -> int:

@@ -55,6 +55,9 @@ WAVE_SUFFIXES = ("", "_A", "_W", "_P", "_R")
 BIG = 1e6
 
 DIAG_NAME = "QFTC"
+#: DEBUG_FLOAT_ARRAY.array_id of the diagnostics: which controller flies, and how
+DIAG_ARRAY_IDS = {("nlesoppftc", True): 1, ("nlesoppftc", False): 2, ("smcftc", True): 3, ("smcftc", False): 4}
+DIAG_ARRAY_NAMES = {v: f"{name} {'fault-informed' if informed else 'blind'}" for (name, informed), v in DIAG_ARRAY_IDS.items()}
 DIAG_FIELDS = (
     "e_x", "e_y", "e_z", "e_phi", "e_theta", "e_psi",
     "rho_x", "rho_y", "rho_z", "rho_phi", "rho_theta", "rho_psi",
@@ -245,17 +248,25 @@ def group_fault_specs(group: str, values) -> list[dict]:
     return []
 
 
+def _windowed(spec: dict, key: str) -> Window:
+    return Window(parse_waveform(spec[key]), spec["start"], spec.get("stop", math.inf))
+
+
 def channel_fault_windows(values) -> list[tuple[Waveform, Waveform] | None]:
     """For the controller's fault status: per channel (tau, bias) as windowed paper-frame waveforms."""
     out = []
     for n in range(1, 5):
         specs = group_fault_specs(f"CF{n}", values)
-        if not specs:
-            out.append(None)
-            continue
-        s = specs[0]
-        start, stop = s["start"], s.get("stop", math.inf)
-        out.append((Window(parse_waveform(s["tau"]), start, stop), Window(parse_waveform(s["bias"]), start, stop)))
+        out.append((_windowed(specs[0], "tau"), _windowed(specs[0], "bias")) if specs else None)
+    return out
+
+
+def disturbance_windows(values) -> list[Waveform | None]:
+    """The injected disturbance d per axis (x, y, z, phi, theta, psi; paper frame), or None."""
+    out = []
+    for name in AXIS_NAMES:
+        specs = group_fault_specs(f"D_{name}", values)
+        out.append(_windowed(specs[0], "value") if specs else None)
     return out
 
 

@@ -1,0 +1,242 @@
+"""One run (a sim-vehicle and a ``quadftc fly`` process), the results store, and the campaign loop.
+
+A run flies in a temporary folder of whichever machine executes it and comes back as a
+:class:`RunOutcome` (its record and the bytes of its files), so that one process, the
+campaign's, writes the results folder::
+
+    DIR/campaign.json        the expanded campaign (every run's spec), rewritten by each `run`
+    DIR/runs/NAME/           a run's files: vehicle.tlog, series.csv (quadftc.flight.LOG_COLUMNS),
+                             flight.json (the metrics and the schedule as `quadftc fly` wrote them)
+    DIR/runs/NAME.json       a run's record, written last and atomically: a run is finished
+                             exactly when this file exists
+
+A killed campaign loses only the runs in flight; running it again flies those that have no
+record and reuses the others (after checking that their flight spec is unchanged).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+from quadftc.campaign.spec import Campaign, CampaignError, RunSpec
+from quadftc.demo import ProcessError, start_vehicle, stop_process
+from quadftc.reproduce import write_json_atomic
+
+RUN_FILES = ("vehicle.tlog", "series.csv", "flight.json")
+STATUSES = ("ok", "diverged", "failed")
+
+
+@dataclass
+class RunOutcome:
+    """A finished run: ``record`` (JSON-able; ``status`` is one of STATUSES) and its files' bytes."""
+
+    record: dict
+    files: dict[str, bytes]
+
+
+class RunError(RuntimeError):
+    """A run that did not produce a flight."""
+
+
+def default_timeout(run: RunSpec) -> float:
+    """Wall-clock seconds a run may take: 60 s of start-up slack plus 5 s per simulated second."""
+    return 60.0 + 5.0 * run.duration
+
+
+def fly_run(run: RunSpec, timeout: float | None = None) -> RunOutcome:
+    """Fly one run: sim-vehicle (lockstep, free loopback port) and ``quadftc fly`` with the run's
+    schedule, which the controller sends over MAVLink at the exact simulated times.
+
+    Never raises for a failed run: the outcome records the failure and its error.
+    """
+    started = time.monotonic()
+    record = {"name": run.name, "status": "failed", "error": "", "metrics": None, "events": [],
+              "vehicle_stats": {}, "fly_stats": {}, "host": socket.gethostname(), "spec": run.to_dict()}
+    with tempfile.TemporaryDirectory(prefix=f"quadftc-{run.name}-") as folder:
+        tmp = Path(folder)
+        try:
+            record.update(_fly(run, tmp, timeout or default_timeout(run)))
+        except (RunError, ProcessError, OSError) as exc:
+            record["error"] = str(exc)
+        files = {name: (tmp / name).read_bytes() for name in RUN_FILES if (tmp / name).exists()}
+    record["wall_s"] = round(time.monotonic() - started, 3)
+    return RunOutcome(record, files)
+
+
+def _fly(run: RunSpec, tmp: Path, timeout: float) -> dict:
+    (tmp / "schedule.json").write_text(json.dumps({"events": run.schedule}))
+    (tmp / "gains.json").write_text(json.dumps(run.gains))
+    vehicle, port = start_vehicle(run.airframe, tmp / "vehicle.tlog")
+    fly = None
+    try:
+        fly = subprocess.Popen(
+            [sys.executable, "-m", "quadftc", "fly", "--connect", f"udpout:127.0.0.1:{port}",
+             "--controller", run.controller, "--config", run.config, "--informed" if run.informed else "--blind",
+             "--trajectory", run.trajectory, "--airframe", run.airframe, "--duration", repr(run.duration),
+             "--gains", f"@{tmp / 'gains.json'}", "--schedule", f"@{tmp / 'schedule.json'}",
+             "--json", str(tmp / "flight.json"), "--csv", str(tmp / "series.csv"), "--quiet"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            out, err = fly.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise RunError(f"quadftc fly did not finish within {timeout:g} s") from None
+    finally:
+        if fly is not None and fly.poll() is None:
+            fly.kill()
+            fly.communicate()
+        vehicle_out = stop_process(vehicle)
+    if fly.returncode not in (0, 1) or not (tmp / "flight.json").exists():
+        lines = (err or out).strip().splitlines()
+        raise RunError(f"quadftc fly exited with status {fly.returncode}: {lines[-1] if lines else 'no output'}")
+    flight = json.loads((tmp / "flight.json").read_text())
+    metrics, events = flight["controllers"][run.controller], flight["events"]
+    result = {"status": "diverged" if metrics["diverged"] else "ok", "metrics": metrics, "events": events,
+              "vehicle_stats": _stats_line(vehicle_out), "fly_stats": _stats_line(out)}
+    refused = [e for e in events if e["result"] not in ("accepted", "MAV_RESULT_ACCEPTED")]
+    if refused:
+        e = refused[0]
+        result.update(status="failed", error=f"the vehicle refused the event at t = {e['t']:g} s: {e['result']}")
+    elif len(events) < len(run.schedule) and not metrics["diverged"]:
+        result.update(status="failed", error=f"only {len(events)} of {len(run.schedule)} events were sent")
+    return result
+
+
+def _stats_line(text: str) -> dict:
+    """The ``stats: {...}`` line that sim-vehicle and quadftc fly print at the end."""
+    for line in reversed(text.splitlines()):
+        if line.startswith("stats: "):
+            return json.loads(line[len("stats: "):])
+    return {}
+
+
+# --- the results folder ----------------------------------------------------------------------------------
+
+class ResultStore:
+    """The results folder of one campaign (layout in the module docstring). One writer at a time."""
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        self.runs = self.root / "runs"
+
+    def open(self) -> "ResultStore":
+        """Create the folder and remove what an interrupted commit left (hidden temporaries)."""
+        self.runs.mkdir(parents=True, exist_ok=True)
+        for leftover in self.runs.glob(".*"):
+            shutil.rmtree(leftover) if leftover.is_dir() else leftover.unlink()
+        return self
+
+    def records(self) -> dict[str, dict]:
+        """The record of every finished run, by name."""
+        out = {}
+        for path in sorted(self.runs.glob("[!.]*.json")):
+            try:
+                out[path.stem] = json.loads(path.read_text())
+            except (OSError, json.JSONDecodeError) as exc:
+                raise CampaignError(f"{path}: unreadable run record ({exc}); delete it to fly the run again") from None
+        return out
+
+    def commit(self, outcome: RunOutcome) -> None:
+        """Store a finished run: its files first (a folder renamed into place), then its record."""
+        name = outcome.record["name"]
+        staging, final = self.runs / f".{name}.tmp", self.runs / name
+        shutil.rmtree(staging, ignore_errors=True)
+        staging.mkdir()
+        for filename, data in outcome.files.items():
+            (staging / filename).write_bytes(data)
+        shutil.rmtree(final, ignore_errors=True)  # files of a run that never got its record
+        staging.rename(final)
+        write_json_atomic(self.runs / f"{name}.json", outcome.record)
+
+    def save_campaign(self, campaign: Campaign) -> None:
+        write_json_atomic(self.root / "campaign.json", campaign.to_dict())
+
+    def load_campaign(self) -> Campaign:
+        path = self.root / "campaign.json"
+        try:
+            return Campaign.from_dict(json.loads(path.read_text()))
+        except FileNotFoundError:
+            raise CampaignError(f"{self.root}: not a campaign results folder (no campaign.json)") from None
+        except (OSError, json.JSONDecodeError, KeyError, TypeError) as exc:
+            raise CampaignError(f"{path}: unreadable ({exc})") from None
+
+
+def check_resumable(campaign: Campaign, records: dict[str, dict], root: Path) -> None:
+    """Refuse to mix: a finished run must have been flown with the spec the campaign now gives it."""
+    for run in campaign.runs:
+        record = records.get(run.name)
+        if record is None:
+            continue
+        before, now = RunSpec.from_dict(record["spec"]).flight(), run.flight()
+        changed = [k for k in now if before[k] != now[k]]
+        if changed:
+            raise CampaignError(f"{root}: run '{run.name}' was flown with another {changed[0]} "
+                                f"({before[changed[0]]!r}, now {now[changed[0]]!r}); use another --out, "
+                                f"or delete {root / 'runs' / run.name}.json to fly it again")
+
+
+# --- the campaign loop ---------------------------------------------------------------------------------
+
+def run_campaign(campaign: Campaign, out: str | Path, executor, timeout: float | None = None,
+                 retry_failed: bool = False, progress: bool = True) -> Counter:
+    """Fly every run of ``campaign`` that ``out`` has no record of, on ``executor``
+    (quadftc.campaign.executors), committing each as it ends.
+
+    Returns the count of the campaign's runs per status, plus ``skipped`` (finished before) and
+    ``flown``. ``retry_failed`` flies the failed runs again.
+    """
+    store = ResultStore(out).open()
+    records = store.records()
+    check_resumable(campaign, records, store.root)
+    store.save_campaign(campaign)
+    todo = [r for r in campaign.runs if r.name not in records
+            or (retry_failed and records[r.name]["status"] == "failed")]
+    names = {r.name for r in todo}
+    counts = Counter(records[r.name]["status"] for r in campaign.runs if r.name in records and r.name not in names)
+    counts["skipped"] = sum(counts[s] for s in STATUSES)
+    bar = Progress(campaign.name, len(todo), enabled=progress)
+    try:
+        for outcome in executor.map(functools.partial(fly_run, timeout=timeout), todo):
+            store.commit(outcome)
+            counts[outcome.record["status"]] += 1
+            counts["flown"] += 1
+            bar.update(outcome.record)
+    finally:
+        bar.close()
+    return counts
+
+
+class Progress:
+    """A progress bar (tqdm: runs done, failed, time left) and one line per finished run on stderr."""
+
+    def __init__(self, name: str, total: int, enabled: bool = True):
+        from tqdm import tqdm
+
+        self.tqdm, self.enabled = tqdm, enabled
+        self.total, self.done, self.failed, self.started = total, 0, 0, time.monotonic()
+        self.bar = tqdm(total=total, desc=name, unit="run", file=sys.stderr, dynamic_ncols=True,
+                        disable=not (enabled and total and sys.stderr.isatty()))
+
+    def update(self, record: dict) -> None:
+        self.done += 1
+        self.failed += record["status"] == "failed"
+        self.bar.set_postfix(failed=self.failed, refresh=False)
+        self.bar.update(1)
+        if self.enabled:
+            left = (time.monotonic() - self.started) / self.done * (self.total - self.done)
+            detail = f": {record['error']}" if record["error"] else ""
+            self.tqdm.write(f"[{self.done}/{self.total}] {record['name']}: {record['status']} in "
+                            f"{record['wall_s']:.1f} s{detail} ({self.failed} failed, "
+                            f"{self.tqdm.format_interval(left)} left)", file=sys.stderr)
+
+    def close(self) -> None:
+        self.bar.close()
