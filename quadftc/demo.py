@@ -118,7 +118,8 @@ def run_demo_tui(out: Path, config: str = "tuned", informed: bool = True, durati
 
     out.mkdir(parents=True, exist_ok=True)
     case = load_scenario(scenario)
-    vehicle, port = start_vehicle(case.airframe.name, out / "tui-demo.tlog", ("--mode", "realtime"))
+    # armed from the start, so that it hovers at the origin (hover thrust) until the controller takes over
+    vehicle, port = start_vehicle(case.airframe.name, out / "tui-demo.tlog", ("--mode", "realtime", "--armed"))
     address = f"udpout:127.0.0.1:{port}"
     flight = None
     try:

@@ -1,0 +1,119 @@
+"""Where runs execute: a process pool on this machine, or a Dask distributed cluster.
+
+An executor is a context manager with ``map(fn, items)``, which yields ``fn(item)`` in the
+order the items finish. Leaving the ``with`` block on an exception (Ctrl-C, SIGTERM) stops the
+runs in flight; each run stops its own vehicle and controller processes in ``finally`` blocks
+(quadftc.campaign.runner.fly_run). Both executors fly the same lockstep processes, so they give
+the same results for the same runs.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import signal
+import threading
+import time
+
+from quadftc.campaign.spec import CampaignError
+
+
+class LocalExecutor:
+    """A pool of ``workers`` processes on this machine (default: one per core)."""
+
+    name = "local"
+
+    def __init__(self, workers: int | None = None):
+        self.workers = workers or os.cpu_count() or 1
+        self.pool = None
+
+    def map(self, fn, items):
+        items = list(items)
+        if not items:
+            return
+        context = multiprocessing.get_context("spawn")  # no fork of a process with threads (tqdm, dask)
+        self.pool = context.Pool(min(self.workers, len(items)), initializer=_worker_init, initargs=(os.getpid(),))
+        yield from self.pool.imap_unordered(fn, items, chunksize=1)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, value, traceback):
+        if self.pool is not None:
+            if kind is None:
+                self.pool.close()
+            else:
+                self.pool.terminate()  # SIGTERM: each worker stops its run's processes (_worker_init)
+            self.pool.join()
+
+
+def _worker_init(parent: int) -> None:
+    """In each pool process: leave the terminal's process group (Ctrl-C is for the campaign process
+    to handle), make SIGTERM raise SystemExit so that a run's ``finally`` stops its processes, and
+    stop when the campaign process dies (killed with no chance to terminate the pool)."""
+    os.setpgrp()
+    signal.signal(signal.SIGTERM, _exit_on_signal)
+    threading.Thread(target=_watch_parent, args=(parent,), name="watch-parent", daemon=True).start()
+
+
+def _exit_on_signal(signum, frame):
+    raise SystemExit(128 + signum)
+
+
+def _watch_parent(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(0.5)
+    os.kill(os.getpid(), signal.SIGTERM)
+
+
+class DaskExecutor:
+    """Tasks on a Dask distributed cluster: the one at ``scheduler`` (``tcp://HOST:PORT``), or a
+    LocalCluster of ``workers`` processes bound to 127.0.0.1. Every worker needs quadftc
+    installed, and the files a campaign names by path at the same path."""
+
+    name = "dask"
+
+    def __init__(self, workers: int | None = None, scheduler: str | None = None):
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            raise CampaignError("the dask executor needs the optional extra: pip install 'quadftc[dask]'") from None
+        self.workers = workers or os.cpu_count() or 1
+        self.scheduler = scheduler
+        self.cluster = self.client = None
+        self.futures = []
+
+    def map(self, fn, items):
+        from distributed import Client, LocalCluster, as_completed
+
+        items = list(items)
+        if not items:
+            return
+        if self.scheduler:
+            self.client = Client(self.scheduler, timeout="10s")
+        else:
+            self.cluster = LocalCluster(n_workers=min(self.workers, len(items)), threads_per_worker=1, processes=True,
+                                        host="127.0.0.1", dashboard_address=None, silence_logs=logging.ERROR)
+            self.client = Client(self.cluster)
+        self.futures = self.client.map(fn, items, pure=False)
+        for future in as_completed(self.futures):
+            yield future.result()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, value, traceback):
+        if self.client is not None:
+            if kind is not None:
+                self.client.cancel(self.futures)
+            self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+def make_executor(name: str, workers: int | None = None, scheduler: str | None = None):
+    """An executor by name (local, dask); ``scheduler`` only for dask."""
+    if scheduler and name != "dask":
+        raise CampaignError("--scheduler needs --executor dask")
+    return DaskExecutor(workers, scheduler) if name == "dask" else LocalExecutor(workers)
