@@ -4,9 +4,17 @@ An airframe is a TOML data file (``quadftc/data/airframes/NAME.toml`` or any pat
 at load time; every error names the file and the field. Both the vehicle (the truth) and the
 controller (its model of the vehicle) read the same :class:`Airframe`.
 
-Frame: the paper's, z up (see :mod:`quadftc.frames`). Cross ("+") configuration, motors numbered
-as in eq. (2): 1 on +x, 2 on -y, 3 on -x, 4 on +y; motors 2 and 4 spin so that their reaction
-torque is +z, motors 1 and 3 the opposite way.
+Frame: the paper's, z up (see :mod:`quadftc.frames`); body x forward, y left, z up (FLU).
+
+Rotors: four, each at (x, y) in the body frame with a ``spin`` of +1 or -1, the sign of its
+reaction torque about body z, and an ``output``, the index of its command in a simulator's
+``controls[]`` (PX4 simulator API). Without a ``[[rotors]]`` list an airframe has the paper's
+cross ("+") layout of eq. (2): 1 on +x, 2 on -y, 3 on -x, 4 on +y, spins -1, +1, -1, +1. The mixer
+is then U = A T with rows  U1 = sum T_i,  U2 = sum y_i T_i,  U3 = sum -x_i T_i,
+U4 = (C_d/C_t) sum spin_i T_i, which for the cross layout is exactly eq. (2).
+
+``[simulator]`` (optional) describes how a PX4-API simulator flying this airframe reads its
+commands and reports its state: see :class:`SimulatorTarget`.
 """
 
 from __future__ import annotations
@@ -22,6 +30,51 @@ AIRFRAME_DIR = "data/airframes"
 
 class AirframeError(ValueError):
     """A bad airframe file; the message names the file and the field."""
+
+
+@dataclass(frozen=True)
+class Rotor:
+    """One rotor: position x, y (m, body FLU), reaction-torque sign, simulator output index."""
+
+    x: float
+    y: float
+    spin: int
+    output: int
+
+
+@dataclass(frozen=True)
+class SimulatorTarget:
+    """How a PX4-simulator-API target reads HIL_ACTUATOR_CONTROLS and fills HIL_STATE_QUATERNION."""
+
+    command: str = "speed"  #: controls[i] is a fraction of the maximum rotor speed ("speed") or thrust ("thrust")
+    rotor_speed_max: float = 1000.0  #: rad/s at controls[i] = 1 ("speed")
+    body_rates: str = "frd"  #: frame of the reported body rates: "frd" (the API) or "flu"
+    altitude: str = "amsl"  #: what the alt field carries: "amsl" altitude (mm) or "ned_z" (mm, down)
+
+
+def cross_layout(arm: float) -> tuple[Rotor, ...]:
+    """The paper's "+" layout of eq. (2)."""
+    return (Rotor(arm, 0.0, -1, 0), Rotor(0.0, -arm, 1, 1), Rotor(-arm, 0.0, -1, 2), Rotor(0.0, arm, 1, 3))
+
+
+def _invert4(m: list[list[float]]) -> tuple[tuple[float, ...], ...]:
+    """Inverse of a 4 x 4 matrix (Gauss-Jordan with partial pivoting), load time only."""
+    a = [row[:] + [1.0 if i == j else 0.0 for j in range(4)] for i, row in enumerate(m)]
+    for c in range(4):
+        pivot = max(range(c, 4), key=lambda r: abs(a[r][c]))
+        if abs(a[pivot][c]) < 1e-12:
+            raise ZeroDivisionError("singular mixer")
+        a[c], a[pivot] = a[pivot], a[c]
+        inv = 1.0 / a[c][c]
+        a[c] = [v * inv for v in a[c]]
+        for r in range(4):
+            if r != c and a[r][c]:
+                f = a[r][c]
+                a[r] = [v - f * w for v, w in zip(a[r], a[c])]
+    # round off the elimination's last-bit noise, so that simple layouts keep exact entries
+    # (0.25, 0) and the hover equilibrium stays exact
+    scale = max(abs(v) for row in a for v in row[4:])
+    return tuple(tuple(0.0 if abs(v) < 1e-12 * scale else float(f"{v:.14g}") for v in row[4:]) for row in a)
 
 
 @dataclass(frozen=True)
@@ -49,6 +102,16 @@ class Airframe:
     torque_max: tuple[float, float, float]  #: |U2|, |U3|, |U4| bounds, N m
     motor_thrust_max: float | None = None  #: per-motor thrust bound, N (None: channel limits only)
     description: str = ""
+    rotors: tuple[Rotor, ...] = ()  #: the four rotors (empty: the paper's cross layout)
+    simulator: SimulatorTarget = SimulatorTarget()
+
+    def __post_init__(self):
+        rotors = self.rotors or cross_layout(self.arm_length)
+        object.__setattr__(self, "rotors", rotors)
+        ratio = self.drag_coefficient / self.thrust_coefficient
+        mix = [[1.0] * 4, [r.y for r in rotors], [-r.x for r in rotors], [ratio * r.spin for r in rotors]]
+        object.__setattr__(self, "mixer", tuple(tuple(row) for row in mix))
+        object.__setattr__(self, "unmixer", _invert4(mix))
 
     @property
     def hover_thrust(self) -> float:
@@ -72,37 +135,34 @@ class Airframe:
 
 
 def channels_to_motors(af: Airframe, u1: float, u2: float, u3: float, u4: float) -> tuple[float, float, float, float]:
-    """Inverse of eq. (2): rotor thrusts T_i = C_t * Omega_i^2 (N) that produce U1..U4."""
-    base = 0.25 * u1
-    roll = u2 / (2.0 * af.arm_length)
-    pitch = u3 / (2.0 * af.arm_length)
-    yaw = u4 / (4.0 * af.yaw_ratio)
-    return (base - pitch - yaw, base - roll + yaw, base + pitch - yaw, base + roll + yaw)
+    """Inverse of the mixer (eq. 2): rotor thrusts T_i = C_t Omega_i^2 (N) that produce U1..U4."""
+    a, b, c, d = af.unmixer
+    return (a[0] * u1 + a[1] * u2 + a[2] * u3 + a[3] * u4,
+            b[0] * u1 + b[1] * u2 + b[2] * u3 + b[3] * u4,
+            c[0] * u1 + c[1] * u2 + c[2] * u3 + c[3] * u4,
+            d[0] * u1 + d[1] * u2 + d[2] * u3 + d[3] * u4)
 
 
 def motors_to_channels(af: Airframe, t1: float, t2: float, t3: float, t4: float) -> tuple[float, float, float, float]:
-    """Eq. (2): channel inputs U1..U4 from rotor thrusts T_i (N)."""
-    return (
-        t1 + t2 + t3 + t4,
-        af.arm_length * (t4 - t2),
-        af.arm_length * (t3 - t1),
-        af.yaw_ratio * (-t1 + t2 - t3 + t4),
-    )
+    """The mixer (eq. 2): channel inputs U1..U4 from rotor thrusts T_i (N)."""
+    a, b, c, d = af.mixer
+    return (a[0] * t1 + a[1] * t2 + a[2] * t3 + a[3] * t4,
+            b[0] * t1 + b[1] * t2 + b[2] * t3 + b[3] * t4,
+            c[0] * t1 + c[1] * t2 + c[2] * t3 + c[3] * t4,
+            d[0] * t1 + d[1] * t2 + d[2] * t3 + d[3] * t4)
 
 
 def rotor_speed_residual(af: Airframe, t1: float, t2: float, t3: float, t4: float) -> float:
-    """The gyroscopic rotor speed varpi = -Omega_1 + Omega_2 - Omega_3 + Omega_4, rad/s.
+    """The gyroscopic rotor speed varpi = sum spin_i Omega_i (-O1 + O2 - O3 + O4 for eq. 2), rad/s.
 
     The paper calls it "the sum of the rotor speeds"; the signed sum is the standard form (equal
     and opposite rotors cancel). Negative thrusts (possible under the paper's channel limits) are
     taken as zero speed.
     """
     k = 1.0 / af.thrust_coefficient
-    w1 = math.sqrt(max(t1, 0.0) * k)
-    w2 = math.sqrt(max(t2, 0.0) * k)
-    w3 = math.sqrt(max(t3, 0.0) * k)
-    w4 = math.sqrt(max(t4, 0.0) * k)
-    return -w1 + w2 - w3 + w4
+    r1, r2, r3, r4 = af.rotors
+    return (r1.spin * math.sqrt(max(t1, 0.0) * k) + r2.spin * math.sqrt(max(t2, 0.0) * k)
+            + r3.spin * math.sqrt(max(t3, 0.0) * k) + r4.spin * math.sqrt(max(t4, 0.0) * k))
 
 
 # --- loading -------------------------------------------------------------------------------------
@@ -149,13 +209,17 @@ def airframe_from_dict(data: dict, source: str = "<airframe>") -> Airframe:
     ct = _number(r, rotor, "thrust_coefficient", positive=True)
     cd = _number(r, rotor, "drag_coefficient", positive=True)
     arm = _number(b, body, "arm_length", positive=True)
+    rotors = _rotors(source, data.get("rotors"), arm)
     motor_max = None
     if "motor_thrust_max" in limits:
         if "thrust" in limits or "torque" in limits:
             raise AirframeError(f"{lim}: give either 'motor_thrust_max' or 'thrust'+'torque', not both")
         motor_max = _number(lim, limits, "motor_thrust_max", positive=True)
         thrust_min, thrust_max = 0.0, 4.0 * motor_max
-        torque_max = (arm * motor_max, arm * motor_max, 2.0 * motor_max * cd / ct)
+        # the largest torque each axis gets with every motor in [0, max] and the others at 0
+        torque_max = (motor_max * sum(max(r.y, 0.0) for r in rotors),
+                      motor_max * sum(max(-r.x, 0.0) for r in rotors),
+                      motor_max * cd / ct * sum(max(r.spin, 0) for r in rotors))
     else:
         thrust = limits.get("thrust")
         if not isinstance(thrust, list) or len(thrust) != 2:
@@ -176,12 +240,61 @@ def airframe_from_dict(data: dict, source: str = "<airframe>") -> Airframe:
         drag_rotational=_triple(d, drag, "rotational", minimum=0.0),
         thrust_coefficient=ct,
         drag_coefficient=cd,
+        rotors=rotors,
+        simulator=_simulator(source, data.get("simulator", {})),
         rotor_inertia=_number(r, rotor, "inertia", minimum=0.0),
         thrust_min=thrust_min,
         thrust_max=thrust_max,
         torque_max=torque_max,
         motor_thrust_max=motor_max,
     )
+
+
+def _rotors(source: str, table, arm: float) -> tuple[Rotor, ...]:
+    if table is None:
+        return cross_layout(arm)
+    if not isinstance(table, list) or len(table) != 4:
+        raise AirframeError(f"{source}: [[rotors]] must list exactly 4 rotors")
+    out = []
+    for i, rotor in enumerate(table):
+        where = f"{source}: rotors[{i}]"
+        if not isinstance(rotor, dict) or set(rotor) - {"position", "spin", "output"}:
+            raise AirframeError(f"{where}: expected fields position = [x, y], spin = +1/-1, output = N")
+        pos = rotor.get("position")
+        if not isinstance(pos, list) or len(pos) != 2:
+            raise AirframeError(f"{where}: field 'position' must be [x, y] in m (body x forward, y left)")
+        x = _number(where, {"position[0]": pos[0]}, "position[0]")
+        y = _number(where, {"position[1]": pos[1]}, "position[1]")
+        spin, output = rotor.get("spin"), rotor.get("output", i)
+        if spin not in (1, -1) or isinstance(spin, bool):
+            raise AirframeError(f"{where}: field 'spin' must be 1 or -1 (sign of the reaction torque about body z up)")
+        if isinstance(output, bool) or not isinstance(output, int) or not 0 <= output < 16:
+            raise AirframeError(f"{where}: field 'output' must be an index 0..15 of HIL_ACTUATOR_CONTROLS.controls")
+        out.append(Rotor(x, y, spin, output))
+    if len({r.output for r in out}) != 4:
+        raise AirframeError(f"{source}: rotors: every rotor needs its own output")
+    try:
+        ratio = 1.0
+        _invert4([[1.0] * 4, [r.y for r in out], [-r.x for r in out], [ratio * r.spin for r in out]])
+    except ZeroDivisionError:
+        raise AirframeError(f"{source}: rotors: this layout cannot produce independent thrust, roll, pitch and yaw") from None
+    return tuple(out)
+
+
+def _simulator(source: str, table) -> SimulatorTarget:
+    where = f"{source}: [simulator]"
+    if not isinstance(table, dict) or set(table) - {"command", "rotor_speed_max", "body_rates", "altitude"}:
+        raise AirframeError(f"{where}: allowed fields are command, rotor_speed_max, body_rates, altitude")
+    choices = {"command": ("speed", "thrust"), "body_rates": ("frd", "flu"), "altitude": ("amsl", "ned_z")}
+    values = {}
+    for key, allowed in choices.items():
+        if key in table:
+            if table[key] not in allowed:
+                raise AirframeError(f"{where}: field '{key}' must be one of {', '.join(allowed)}, got {table[key]!r}")
+            values[key] = table[key]
+    if "rotor_speed_max" in table:
+        values["rotor_speed_max"] = _number(where, table, "rotor_speed_max", positive=True)
+    return SimulatorTarget(**values)
 
 
 def builtin_airframes() -> list[str]:

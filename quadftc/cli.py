@@ -38,17 +38,30 @@ def _fly(args) -> int:
     from quadftc.reference import make_trajectory
     from quadftc.reproduce import format_table, write_json_atomic
 
-    from quadftc.node import parse_schedule
+    from quadftc.link.px4sim import Px4SimLink, SimulatorLost
+    from quadftc.node import Px4SimNode, parse_schedule
 
     airframe = load_airframe(args.airframe)
     controller = build_controller(args.controller, airframe, args.config, informed=not args.blind,
                                   gains=_json_arg(args.gains, "--gains") if args.gains else None)
     schedule = parse_schedule(_json_arg(args.schedule, "--schedule")) if args.schedule else None
-    link = VehicleLink(args.connect)
-    if not args.quiet:
+    trajectory = make_trajectory(args.trajectory, **(_json_arg(args.trajectory_params, "--trajectory-params")
+                                                     if args.trajectory_params else {}))
+    try:
+        if args.link == "px4-sim":
+            if schedule:
+                raise ValueError("--schedule needs the quadftc MAVLink link (the PX4 simulator API has no fault protocol)")
+            link = Px4SimLink(args.connect, airframe, connect_timeout=args.timeout)
+            node = Px4SimNode(link, controller, trajectory, args.duration, args.config)
+        else:
+            link = VehicleLink(args.connect)
+            node = ControllerNode(link, controller, trajectory, args.duration, args.config,
+                                  diag_rate=args.diag_rate, schedule=schedule)
+    except SimulatorLost as exc:
+        print(f"quadftc fly: {exc}", file=sys.stderr)
+        return 2
+    if not args.quiet and args.link == "mavlink":
         print(f"controller on {link.local_address[0]}:{link.local_address[1]} -> {args.connect}", flush=True)
-    node = ControllerNode(link, controller, make_trajectory(args.trajectory), args.duration, args.config,
-                          diag_rate=args.diag_rate, schedule=schedule)
     try:
         node.setup(heartbeat_timeout=args.timeout)
         metrics = node.run()
@@ -62,9 +75,12 @@ def _fly(args) -> int:
         print(f"{args.controller} ({args.config}, {mode}) flew {metrics['duration']:.3f} s of simulated time")
         print(format_table("", {args.controller: metrics}))
     wall = max(node.wall_end - node.wall_start, 1e-9)
-    stats = {"samples": node.samples, "bad_frames": link.parser.bad, "unknown_ids": link.parser.unknown,
-             "foreign_datagrams": link.foreign, "bad_samples": node.bad_samples, "wall_s": round(wall, 4),
+    stats = {"samples": node.samples, "bad_samples": node.bad_samples, "wall_s": round(wall, 4),
              "cycles_per_s": round(node.samples / wall, 1)}
+    if args.link == "px4-sim":
+        stats.update(bad_frames=link.bad, motor_saturations=link.saturated)
+    else:
+        stats.update(bad_frames=link.parser.bad, unknown_ids=link.parser.unknown, foreign_datagrams=link.foreign)
     print(f"stats: {json.dumps(stats, sort_keys=True)}", flush=True)
     document = {"case": args.trajectory, "config": args.config, "informed": not args.blind,
                 "controllers": {args.controller: metrics}, "events": node.executed}
@@ -143,12 +159,17 @@ def build_parser() -> argparse.ArgumentParser:
     fly = sub.add_parser("fly", help="fly a running sim-vehicle (or any vehicle speaking our MAVLink conventions)",
                          description="Wait for the vehicle's heartbeat, read its limits and fault parameters, arm, fly "
                                      "the trajectory for the duration (vehicle time), print the metrics.")
-    fly.add_argument("--connect", default="udpout:127.0.0.1:14560", metavar="udpout:HOST:PORT",
-                     help="the vehicle's address (default %(default)s)")
+    fly.add_argument("--link", choices=("mavlink", "px4-sim"), default="mavlink",
+                     help="mavlink: a quadftc sim-vehicle (SET_ACTUATOR_CONTROL_TARGET); px4-sim: be the autopilot of a "
+                          "PX4 simulator API simulator (HIL_* over TCP; RotorPy, jMAVSim, Gazebo, sim-vehicle --px4-sim)")
+    fly.add_argument("--connect", default="udpout:127.0.0.1:14560", metavar="ADDRESS",
+                     help="the vehicle: udpout:HOST:PORT (mavlink) or tcp:HOST:PORT (px4-sim) (default %(default)s)")
     fly.add_argument("--controller", choices=tuple(CONTROLLERS), default="nlesoppftc")
     fly.add_argument("--config", choices=("tuned", "paper"), default="tuned", help="gain set (default tuned)")
     _add_mode(fly)
     fly.add_argument("--trajectory", default="paper", help="paper, hover, step, circle or figure8 (default paper)")
+    fly.add_argument("--trajectory-params", metavar="JSON",
+                     help="keyword parameters of the trajectory, e.g. '{\"radius\": 0.5, \"z\": 1.0}'")
     fly.add_argument("--airframe", default="paper", help="the controller's model of the vehicle (default paper)")
     fly.add_argument("--duration", type=float, default=20.0, help="simulated seconds to fly (default 20)")
     fly.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the vehicle's heartbeat")

@@ -27,6 +27,7 @@ from quadftc.frames import ned_to_paper
 from quadftc.link import conventions as conv
 from quadftc.link.codec import HotFrames, mavlink
 from quadftc.link.mavlink import LinkError, VehicleLink
+from quadftc.link.px4sim import SimulatorLost
 from quadftc.metrics import FlightMetrics
 from quadftc.reference import Trajectory
 
@@ -165,15 +166,21 @@ class ControllerNode:
         if pos[0] != ms or ms <= self.last_ms:
             return
         self.last_ms = ms
-        self._last_sample_wall = time.monotonic()
-        ned, y, ref, ctl = self._ned, self._y, self._ref, self.ctl
+        ned = self._ned
         ned[0], ned[1], ned[2], ned[3], ned[4], ned[5] = pos[1], pos[2], pos[3], pos[4], pos[5], pos[6]
         ned[6], ned[7], ned[8], ned[9], ned[10], ned[11] = att[1], att[2], att[3], att[4], att[5], att[6]
+        self.on_state(ms * 1000, ned)
+
+    def on_state(self, time_usec: int, ned: list) -> None:
+        """The state at ``time_usec`` (vehicle clock) as 12 NED/FRD values: control and answer."""
+        self._last_sample_wall = time.monotonic()
+        y, ref, ctl = self._y, self._ref, self.ctl
+        ms = time_usec // 1000
         if not math.isfinite(sum(ned)):
             self.bad_samples += 1
             return
         ned_to_paper(ned, y)
-        t = ms / 1000.0
+        t = time_usec / 1e6
         self.trajectory.sample(t, ref)
         if self._t0 is None:
             self._t0 = self._t_prev = t
@@ -197,10 +204,7 @@ class ControllerNode:
                 tau[i] = min(max(window[0](t), 0.0), 1.0)
                 bias[i] = window[1](t)
         cmd = ctl.step(t, y, ref, tau, bias)
-        c = self._controls
-        conv.normalise_command(cmd[0], cmd[1], cmd[2], cmd[3], self.limits, c)
-        self.link.send_frame(self.link.hot.pack(COMMAND, ms * 1000, c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7],
-                                                conv.CONTROL_GROUP, self.link.target_system, 1))
+        self.send_command(time_usec, cmd)
         # off the critical path: the vehicle is stepping while we book-keep
         dt = t - self._t_prev if t > self._t_prev else self.first_period
         self._t_prev = t
@@ -213,6 +217,13 @@ class ControllerNode:
             self.log.rows.append(log_row(t, y, ctl.error, ref, ctl, self.funnels))
         if self._diag_every and k % self._diag_every == 0:
             self.send_diagnostics(ms, t)
+
+    def send_command(self, time_usec: int, cmd: list) -> None:
+        """SET_ACTUATOR_CONTROL_TARGET, group 0, echoing the sample's time."""
+        c = self._controls
+        conv.normalise_command(cmd[0], cmd[1], cmd[2], cmd[3], self.limits, c)
+        self.link.send_frame(self.link.hot.pack(COMMAND, time_usec, c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7],
+                                                conv.CONTROL_GROUP, self.link.target_system, 1))
 
     def run_event(self, event: dict, t: float) -> None:
         """Send one schedule event and wait for the vehicle to confirm it."""
@@ -248,4 +259,57 @@ class ControllerNode:
             self.link.arm(False)
         except LinkError:
             pass
+        self.link.close()
+
+
+class Px4SimNode(ControllerNode):
+    """The same controller as the autopilot of a PX4-API simulator (quadftc.link.px4sim).
+
+    Every HIL_SENSOR is answered with one HIL_ACTUATOR_CONTROLS built from the latest
+    HIL_STATE_QUATERNION. There are no fault parameters to read: informed mode is told no fault.
+    """
+
+    def __init__(self, link, controller: CascadeController, trajectory: Trajectory, duration: float,
+                 config: str = "tuned", log_rate: float = 100.0, sample_timeout: float = 5.0):
+        super().__init__(link, controller, trajectory, duration, config, diag_rate=0.0, log_rate=log_rate,
+                         sample_timeout=sample_timeout)
+        self.state_msg = None
+        self.sensor_samples = 0
+
+    def setup(self, heartbeat_timeout: float = 10.0, arm: bool = True) -> None:
+        """Nothing to ask: the simulator started streaming when it saw our heartbeat."""
+
+    def run(self) -> dict:
+        link = self.link
+        self._y, self._ref, self._tau, self._bias = [0.0] * 12, [0.0] * 12, [0.0] * 4, [0.0] * 4
+        self._ned = [0.0] * 12
+        self._t0 = self._t_prev = None
+        self._done = False
+        self.params = {"QF_TLM_HZ": 250.0}
+        next_beat = self.wall_start = self._last_sample_wall = time.monotonic()
+        try:
+            while not self._done:
+                now = time.monotonic()
+                if now >= next_beat:
+                    link.heartbeat()
+                    next_beat = now + 1.0
+                if now - self._last_sample_wall > self.sample_timeout:
+                    raise LinkError(f"no HIL_SENSOR from the simulator for {self.sample_timeout:g} s")
+                for msg in link.receive():
+                    kind = msg.get_type()
+                    if kind == "HIL_STATE_QUATERNION":
+                        self.state_msg = msg
+                    elif kind == "HIL_SENSOR" and self.state_msg is not None and not self._done:
+                        self.sensor_samples += 1
+                        link.state_ned(self.state_msg, self._ned)
+                        self.on_state(msg.time_usec, self._ned)
+        except SimulatorLost as exc:
+            raise LinkError(str(exc)) from None
+        self.wall_end = time.monotonic()
+        return self.metrics.result()
+
+    def send_command(self, time_usec: int, cmd: list) -> None:
+        self.link.send_command(time_usec, cmd[0], cmd[1], cmd[2], cmd[3])
+
+    def finish(self) -> None:
         self.link.close()

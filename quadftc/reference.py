@@ -104,11 +104,50 @@ class FigureEight(Trajectory):
         out[9], out[10], out[11] = self.psi, 0.0, 0.0
 
 
-TRAJECTORIES = {cls.name: cls for cls in (PaperTrajectory, Hover, StepTrajectory, Circle, FigureEight)}
+class TakeoffCircle(Trajectory):
+    """Take off from the origin to height ``z`` (m) in ``climb`` s (a smooth quintic), hover until
+    ``hover_until`` s, then fly a horizontal circle of ``radius`` (m) that passes through the
+    take-off point, its angle a smooth (quintic) start over ``climb`` s up to ``omega`` (rad/s),
+    so that no velocity or acceleration steps; yaw held at ``psi``."""
+
+    name = "takeoff-circle"
+
+    def __init__(self, z: float = 1.0, climb: float = 3.0, hover_until: float = 5.0, radius: float = 0.5,
+                 omega: float = 0.3, psi: float = 0.0):
+        if not (climb > 0 and hover_until >= climb):
+            raise ValueError("takeoff-circle needs climb > 0 and hover_until >= climb")
+        self.z, self.climb, self.hover_until, self.radius, self.omega, self.psi = z, climb, hover_until, radius, omega, psi
+
+    def sample(self, t: float, out: list) -> None:
+        s = min(max(t / self.climb, 0.0), 1.0)
+        smooth = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+        rate = 30.0 * s * s * (1.0 - s) ** 2 / self.climb
+        accel = 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / (self.climb * self.climb)
+        out[2], out[5], out[8] = self.z * smooth, self.z * rate, self.z * accel
+        # circle angle: omega * (tau - climb/2) after the start-up, a quintic ramp of the rate before
+        r, w, T = self.radius, self.omega, self.climb
+        tau = max(t - self.hover_until, 0.0)
+        if tau < T:
+            q = tau / T
+            angle = w * T * (q ** 4 * (2.5 - 3.0 * q + q * q))  # integral of w * smoothstep(q)
+            rate = w * q * q * q * (10.0 - 15.0 * q + 6.0 * q * q)
+            accel = w * 30.0 * q * q * (1.0 - q) ** 2 / T
+        else:
+            angle, rate, accel = w * (tau - 0.5 * T), w, 0.0
+        c, sn = math.cos(angle), math.sin(angle)
+        out[0], out[1] = -r + r * c, r * sn
+        out[3], out[4] = -r * rate * sn, r * rate * c
+        out[6] = -r * (accel * sn + rate * rate * c)
+        out[7] = r * (accel * c - rate * rate * sn)
+        out[9], out[10], out[11] = self.psi, 0.0, 0.0
+
+
+TRAJECTORIES = {cls.name: cls for cls in (PaperTrajectory, Hover, StepTrajectory, Circle, FigureEight, TakeoffCircle)}
 
 
 def make_trajectory(name: str, **params) -> Trajectory:
-    """Build a trajectory by name (paper, hover, step, circle, figure8) with keyword parameters."""
+    """Build a trajectory by name (paper, hover, step, circle, figure8, takeoff-circle) with keyword
+    parameters."""
     if name not in TRAJECTORIES:
         raise ValueError(f"unknown trajectory '{name}'; known: {', '.join(TRAJECTORIES)}")
     try:

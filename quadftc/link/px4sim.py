@@ -1,0 +1,136 @@
+"""The autopilot side of the PX4 simulator MAVLink API, for simulators other than ours.
+
+jMAVSim, Gazebo Classic, AirSim, Pegasus and RotorPy's PX4Multirotor listen on TCP (4560 by
+default) and wait for an autopilot's HEARTBEAT; then, in lockstep, they send HIL_SENSOR (and
+HIL_STATE_QUATERNION, HIL_GPS) each step and wait for one HIL_ACTUATOR_CONTROLS. This link
+connects, announces an armed PX4-type quadrotor autopilot, asks for HIL_STATE_QUATERNION with
+MAV_CMD_SET_MESSAGE_INTERVAL, turns HIL_STATE_QUATERNION into the NED state quadftc uses (local
+frame with its origin at the first sample) and per-motor outputs back into HIL_ACTUATOR_CONTROLS,
+through the airframe's rotor layout and ``[simulator]`` options (command type, quirks).
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+
+from quadftc.airframe import Airframe, channels_to_motors
+from quadftc.link.codec import Encoder, mavlink
+
+EARTH_RADIUS = 6378137.0  #: m, WGS-84 semi-major axis (the local frame is equirectangular)
+ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+LOCKSTEP_FLAG = 1  #: HIL_ACTUATOR_CONTROLS.flags bit 0: the simulation runs in lockstep
+
+
+class SimulatorLost(RuntimeError):
+    """The simulator closed the connection or fell silent."""
+
+
+def parse_tcp(text: str) -> tuple[str, int]:
+    """``tcp:HOST:PORT`` -> (host, port)."""
+    mode, _, rest = text.partition(":")
+    host, _, port = rest.rpartition(":")
+    if mode != "tcp" or not host or not port.isdigit():
+        raise ValueError(f"bad simulator address '{text}': expected tcp:HOST:PORT")
+    return host, int(port)
+
+
+def quaternion_to_euler(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """Unit quaternion -> ZYX Euler angles (roll, pitch, yaw), rad."""
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+class Px4SimLink:
+    """A TCP connection to a PX4-API simulator, from the autopilot's side."""
+
+    def __init__(self, address: str, airframe: Airframe, connect_timeout: float = 10.0):
+        self.host, self.port = parse_tcp(address)
+        self.airframe = airframe
+        self.enc = Encoder(1, 1)
+        self.parser = mavlink.MAVLink(None, 0, 0)
+        self.parser.robust_parsing = True
+        self.bad = 0
+        self.origin = None  #: (lat, lon, alt) of the first HIL_STATE_QUATERNION
+        self.saturated = 0  #: motor commands clipped to [0, max]
+        self.controls = [0.0] * 16
+        deadline = time.monotonic() + connect_timeout
+        while True:  # the simulator may still be starting
+            try:
+                self.sock = socket.create_connection((self.host, self.port), timeout=1.0)
+                break
+            except OSError as exc:
+                if time.monotonic() > deadline:
+                    raise SimulatorLost(f"no simulator listening on tcp:{self.host}:{self.port} "
+                                        f"after {connect_timeout:g} s ({exc.strerror})") from None
+                time.sleep(0.2)
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.sock.settimeout(0.1)
+        self.heartbeat()
+        self.send(mavlink.MAVLink_command_long_message(0, 0, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                       mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, 4000, 0, 0, 0, 0, 0))
+
+    def send(self, msg) -> None:
+        try:
+            self.sock.sendall(self.enc.pack(msg))
+        except OSError as exc:
+            raise SimulatorLost(f"the simulator closed the connection ({exc.strerror})") from None
+
+    def heartbeat(self) -> None:
+        self.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, ARMED, 0,
+                                                    mavlink.MAV_STATE_ACTIVE, 3))
+
+    def receive(self) -> list:
+        """Messages that arrived within 0.1 s ([] if none); raises SimulatorLost on EOF."""
+        try:
+            data = self.sock.recv(65536)
+        except socket.timeout:
+            return []
+        except OSError as exc:
+            raise SimulatorLost(f"the simulator connection failed ({exc.strerror})") from None
+        if not data:
+            raise SimulatorLost("the simulator closed the connection")
+        out = []
+        for msg in self.parser.parse_buffer(data) or []:
+            if isinstance(msg, (mavlink.MAVLink_bad_data, mavlink.MAVLink_unknown)):
+                self.bad += 1
+            else:
+                out.append(msg)
+        return out
+
+    def state_ned(self, msg, out: list) -> None:
+        """HIL_STATE_QUATERNION -> the 12 NED/FRD values of quadftc.frames (position, velocity,
+        Euler angles, body rates), position relative to the first sample."""
+        sim = self.airframe.simulator
+        if self.origin is None:
+            self.origin = (msg.lat, msg.lon, msg.alt)
+        lat0, lon0, alt0 = self.origin
+        k = math.pi / 180.0 * 1e-7 * EARTH_RADIUS
+        out[0] = (msg.lat - lat0) * k
+        out[1] = (msg.lon - lon0) * k * math.cos(lat0 * 1e-7 * math.pi / 180.0)
+        out[2] = (msg.alt - alt0) * 1e-3 * (1.0 if sim.altitude == "ned_z" else -1.0)
+        out[3], out[4], out[5] = msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01
+        w, x, y, z = msg.attitude_quaternion
+        out[6], out[7], out[8] = quaternion_to_euler(w, x, y, z)
+        flip = -1.0 if sim.body_rates == "flu" else 1.0
+        out[9], out[10], out[11] = msg.rollspeed, flip * msg.pitchspeed, flip * msg.yawspeed
+
+    def send_command(self, time_usec: int, u1: float, u2: float, u3: float, u4: float) -> None:
+        """Allocate paper-frame U1..U4 to the rotors and send HIL_ACTUATOR_CONTROLS."""
+        af, sim, c = self.airframe, self.airframe.simulator, self.controls
+        top = af.motor_thrust_max if af.motor_thrust_max is not None else af.thrust_max / 4.0
+        for rotor, thrust in zip(af.rotors, channels_to_motors(af, u1, u2, u3, u4)):
+            if thrust < 0.0 or thrust > top:
+                self.saturated += 1
+                thrust = min(max(thrust, 0.0), top)
+            if sim.command == "speed":
+                c[rotor.output] = math.sqrt(thrust / af.thrust_coefficient) / sim.rotor_speed_max
+            else:
+                c[rotor.output] = thrust / top
+        self.send(mavlink.MAVLink_hil_actuator_controls_message(time_usec, c, ARMED, LOCKSTEP_FLAG))
+
+    def close(self) -> None:
+        self.sock.close()

@@ -1,0 +1,118 @@
+"""quadftc fly --link px4-sim against RotorPy's PX4Multirotor, a third-party PX4-API simulator."""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from quadftc.airframe import load_airframe
+from quadftc.link.px4sim import quaternion_to_euler
+from quadftc.reference import make_trajectory
+
+pytest.importorskip("rotorpy")
+
+RUNNER = Path(__file__).with_name("rotorpy_runner.py")
+#: softer attitude gains: RotorPy's motors lag by tau_m = 0.05 s, which the tuned gains do not expect
+GAINS = json.dumps({"phi": {"b": 6, "c": 2, "k1": 6, "k2": 1}, "theta": {"b": 6, "c": 2, "k1": 6, "k2": 1},
+                    "psi": {"b": 4, "c": 1, "k1": 4, "k2": 1}, "beta_attitude": [60, 3600]})
+TRAJECTORY = {"z": 1.0, "climb": 3.0, "hover_until": 100.0, "psi": -math.pi / 2}  # RotorPy starts facing east
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _start_rotorpy(port: int, seconds: float, log: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, str(RUNNER), str(port), str(seconds), str(log)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _fly(port: int, duration: float, *extra: str, timeout: float = 120.0):
+    cmd = [sys.executable, "-m", "quadftc", "fly", "--link", "px4-sim", "--connect", f"tcp:127.0.0.1:{port}",
+           "--airframe", "rotorpy-px4", "--trajectory", "takeoff-circle", "--trajectory-params",
+           json.dumps(TRAJECTORY), "--gains", GAINS, "--duration", str(duration), "--timeout", "30", *extra]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+
+
+def test_takes_off_and_hovers_at_a_set_altitude_in_rotorpy(tmp_path):
+    port, log = _free_port(), tmp_path / "rotorpy.jsonl"
+    sim = _start_rotorpy(port, 6.2, log)
+    try:
+        result = _fly(port, 6.0, "--json", str(tmp_path / "fly.json"))
+        sim.wait(timeout=60)
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+            sim.wait()
+    assert result.returncode == 0, result.stderr + result.stdout
+    # judge the flight from RotorPy's own state (ENU), not from what our link reported
+    states = [json.loads(line) for line in log.read_text().splitlines()]
+    states = [s for s in states if s["t"] <= 5.98]  # after 6 s the controller has stopped
+    assert states[-1]["t"] > 5.9
+    reference, ref = make_trajectory("takeoff-circle", **TRAJECTORY), [0.0] * 12
+    worst_late = 0.0
+    for s in states:
+        reference.sample(s["t"], ref)
+        east, north, up = s["x"]
+        error = math.dist((north, -east, up), (ref[0], ref[1], ref[2]))  # paper frame: x north, y west, z up
+        if s["t"] >= 4.0:
+            worst_late = max(worst_late, error)
+    assert states[-1]["x"][2] == pytest.approx(1.0, abs=0.05)
+    assert worst_late < 0.05
+    metrics = json.loads((tmp_path / "fly.json").read_text())["controllers"]["nlesoppftc"]
+    assert not metrics["diverged"]
+
+
+def test_losing_the_simulator_ends_the_flight_with_a_clear_message(tmp_path):
+    port = _free_port()
+    sim = _start_rotorpy(port, 60.0, tmp_path / "rotorpy.jsonl")
+    try:
+        flight = subprocess.Popen([sys.executable, "-m", "quadftc", "fly", "--link", "px4-sim", "--connect",
+                                   f"tcp:127.0.0.1:{port}", "--airframe", "rotorpy-px4", "--trajectory", "hover",
+                                   "--duration", "60", "--timeout", "30"],
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 30
+        log = tmp_path / "rotorpy.jsonl"
+        while time.monotonic() < deadline and not (log.exists() and log.stat().st_size > 2000):
+            time.sleep(0.2)
+        sim.kill()
+        sim.wait()
+        started = time.monotonic()
+        _, err = flight.communicate(timeout=30)
+        assert time.monotonic() - started < 10  # no hang
+    finally:
+        for p in (sim,):
+            if p.poll() is None:
+                p.kill()
+    assert flight.returncode == 2
+    assert "simulator" in err and "Traceback" not in err
+
+
+def test_no_simulator_is_reported_clearly():
+    port = _free_port()
+    result = subprocess.run([sys.executable, "-m", "quadftc", "fly", "--link", "px4-sim", "--connect",
+                             f"tcp:127.0.0.1:{port}", "--airframe", "rotorpy-px4", "--timeout", "1"],
+                            capture_output=True, text=True, timeout=30)
+    assert result.returncode == 2
+    assert "no simulator listening" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_quaternion_and_airframe_conventions():
+    # yaw of 90 degrees (facing east) about NED down
+    half = math.sqrt(0.5)
+    roll, pitch, yaw = quaternion_to_euler(half, 0.0, 0.0, half)
+    assert (roll, pitch) == pytest.approx((0.0, 0.0), abs=1e-12) and yaw == pytest.approx(math.pi / 2)
+    af = load_airframe("rotorpy-px4")
+    assert [r.output for r in af.rotors] == [0, 1, 2, 3]
+    assert af.simulator.command == "speed" and af.simulator.body_rates == "flu"
+    jm = load_airframe("jmavsim")
+    assert jm.simulator.command == "thrust" and jm.simulator.altitude == "ned_z" and jm.thrust_max == 16.0
