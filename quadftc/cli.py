@@ -43,7 +43,7 @@ def _fly(args) -> int:
 
     airframe = load_airframe(args.airframe)
     controller = build_controller(args.controller, airframe, args.config, informed=not args.blind,
-                                  gains=_json_arg(args.gains, "--gains") if args.gains else None)
+                                  gains=_gains_arg(args.gains) if args.gains else None)
     schedule = parse_schedule(_json_arg(args.schedule, "--schedule")) if args.schedule else None
     trajectory = make_trajectory(args.trajectory, **(_json_arg(args.trajectory_params, "--trajectory-params")
                                                      if args.trajectory_params else {}))
@@ -98,6 +98,15 @@ def _tui(args) -> int:
     parse_address(args.connect, "udpout")  # a bad address is a user error, not a traceback
     QuadftcTui(args.connect, rate=args.rate).run()
     return 0
+
+
+def _gains_arg(text: str) -> dict:
+    """--gains: inline JSON, @FILE.json, or the name of a shipped gain file (quadftc/data/gains)."""
+    from quadftc.datafiles import read_toml, shipped
+
+    if text in shipped("data/gains") or text.endswith(".toml"):
+        return read_toml(text, "data/gains", "gain file", ValueError)[0]
+    return _json_arg(text, "--gains")
 
 
 def _json_arg(text: str, option: str):
@@ -175,7 +184,8 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the vehicle's heartbeat")
     fly.add_argument("--diag-rate", type=float, default=20.0,
                      help="DEBUG_FLOAT_ARRAY diagnostics per simulated second, 0 for none (default 20)")
-    fly.add_argument("--gains", metavar="JSON", help="override fields of the configuration, inline JSON or @FILE, "
+    fly.add_argument("--gains", metavar="JSON", help="override fields of the configuration: inline JSON, @FILE.json, "
+                     "a .toml file or a shipped gain file by name (rotorpy-px4), "
                      "e.g. '{\"z\": {\"k1\": 5}, \"beta_attitude\": [120, 14400]}'")
     fly.add_argument("--schedule", metavar="JSON", help="fault events to send at simulated times, inline JSON or "
                      "@FILE: {\"events\": [{\"t\": 8, \"set\": {\"SIM_CF1_EN\": 1}}, "

@@ -19,10 +19,8 @@ from quadftc.reference import make_trajectory
 pytest.importorskip("rotorpy")
 
 RUNNER = Path(__file__).with_name("rotorpy_runner.py")
-#: softer attitude gains: RotorPy's motors lag by tau_m = 0.05 s, which the tuned gains do not expect
-GAINS = json.dumps({"phi": {"b": 6, "c": 2, "k1": 6, "k2": 1}, "theta": {"b": 6, "c": 2, "k1": 6, "k2": 1},
-                    "psi": {"b": 4, "c": 1, "k1": 4, "k2": 1}, "beta_attitude": [60, 3600]})
-TRAJECTORY = {"z": 1.0, "climb": 3.0, "hover_until": 100.0, "psi": -math.pi / 2}  # RotorPy starts facing east
+#: take off to 1 m in 2.5 s, hover, then a 0.5 m circle from 4 s; RotorPy starts facing east
+TRAJECTORY = {"z": 1.0, "climb": 2.5, "hover_until": 4.0, "radius": 0.5, "omega": 0.3, "psi": -math.pi / 2}
 
 
 def _free_port() -> int:
@@ -39,15 +37,15 @@ def _start_rotorpy(port: int, seconds: float, log: Path) -> subprocess.Popen:
 def _fly(port: int, duration: float, *extra: str, timeout: float = 120.0):
     cmd = [sys.executable, "-m", "quadftc", "fly", "--link", "px4-sim", "--connect", f"tcp:127.0.0.1:{port}",
            "--airframe", "rotorpy-px4", "--trajectory", "takeoff-circle", "--trajectory-params",
-           json.dumps(TRAJECTORY), "--gains", GAINS, "--duration", str(duration), "--timeout", "30", *extra]
+           json.dumps(TRAJECTORY), "--gains", "rotorpy-px4", "--duration", str(duration), "--timeout", "30", *extra]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
 
 
-def test_takes_off_and_hovers_at_a_set_altitude_in_rotorpy(tmp_path):
+def test_takes_off_hovers_and_tracks_a_slow_circle_in_rotorpy(tmp_path):
     port, log = _free_port(), tmp_path / "rotorpy.jsonl"
-    sim = _start_rotorpy(port, 6.2, log)
+    sim = _start_rotorpy(port, 10.2, log)
     try:
-        result = _fly(port, 6.0, "--json", str(tmp_path / "fly.json"))
+        result = _fly(port, 10.0, "--json", str(tmp_path / "fly.json"))
         sim.wait(timeout=60)
     finally:
         if sim.poll() is None:
@@ -56,18 +54,22 @@ def test_takes_off_and_hovers_at_a_set_altitude_in_rotorpy(tmp_path):
     assert result.returncode == 0, result.stderr + result.stdout
     # judge the flight from RotorPy's own state (ENU), not from what our link reported
     states = [json.loads(line) for line in log.read_text().splitlines()]
-    states = [s for s in states if s["t"] <= 5.98]  # after 6 s the controller has stopped
-    assert states[-1]["t"] > 5.9
+    states = [s for s in states if s["t"] <= 9.98]  # after 10 s the controller has stopped
+    assert states[-1]["t"] > 9.9
     reference, ref = make_trajectory("takeoff-circle", **TRAJECTORY), [0.0] * 12
-    worst_late = 0.0
+    hover = circle = 0.0
     for s in states:
         reference.sample(s["t"], ref)
         east, north, up = s["x"]
         error = math.dist((north, -east, up), (ref[0], ref[1], ref[2]))  # paper frame: x north, y west, z up
-        if s["t"] >= 4.0:
-            worst_late = max(worst_late, error)
-    assert states[-1]["x"][2] == pytest.approx(1.0, abs=0.05)
-    assert worst_late < 0.05
+        if 3.0 <= s["t"] < 4.0:
+            hover = max(hover, error)
+        elif s["t"] >= 4.0:
+            circle = max(circle, error)
+    east, north, up = states[-1]["x"]
+    assert up == pytest.approx(1.0, abs=0.05)
+    assert math.hypot(north + 0.5, east) == pytest.approx(0.5, abs=0.05)  # on the circle around (-0.5, 0)
+    assert hover < 0.05 and circle < 0.05
     metrics = json.loads((tmp_path / "fly.json").read_text())["controllers"]["nlesoppftc"]
     assert not metrics["diverged"]
 

@@ -188,7 +188,7 @@ def campaign_from_dict(data: dict, source: str = "<campaign>", base: Path | None
 # --- one run ------------------------------------------------------------------------------------------
 
 class _Builder:
-    """Merges run tables (built-in < scenario < [defaults] < the run's fields) and validates them."""
+    """Merges run tables (built-in < [defaults] < the run's scenario < the run's fields) and validates them."""
 
     def __init__(self, defaults: dict, base: Path, source: str):
         self.defaults, self.base, self.source = defaults, base, source
@@ -250,12 +250,12 @@ class _Builder:
     def resolve(self, table: dict) -> tuple[dict, str]:
         """The merged run table (a deep copy) and the name of its scenario ('' if none)."""
         merged = copy.deepcopy(BUILTIN)
+        merged.update(copy.deepcopy(self.defaults))
         ref = table.get("scenario", self.defaults.get("scenario"))
         scenario = ""
         if ref is not None:
             scenario, fields = self.scenario(ref)
             merged.update(copy.deepcopy(fields))
-        merged.update(copy.deepcopy(self.defaults))
         merged.update(copy.deepcopy(table))
         merged.pop("scenario", None)
         return merged, scenario

@@ -1,0 +1,421 @@
+"""``quadftc campaign report DIR``: summary tables, the paper's tables beside ours, and figures.
+
+Written into ``DIR/report/`` (or ``--out``):
+
+- ``runs.csv`` / ``runs.md``: one row per run: its fields, status and metrics;
+- ``groups.csv`` / ``groups.md``: per controller x group (the scenario, sweep or run name):
+  counts by status and the mean metrics of the runs that neither failed nor diverged;
+- ``paper_table3.*`` / ``paper_table2.*``: for runs of the scenarios ``case3`` and
+  ``case2-noise``, the paper's Table 3 (ITAE, energy) and Table 2 (RMSE) beside our values;
+- ``figures/``: per group of runs outside sweeps, the figure set of the paper's Section 4 (3D
+  trajectory, position and attitude tracking, errors in their prescribed funnels, observer
+  estimation error, commands), and per sweep the metrics against the swept fields (a heat map
+  for two numeric axes, curves otherwise);
+- ``report.md``: all of it on one page.
+
+Metric names are those of the metrics JSON (docs/running.md): ``itae.z`` is ITAE of z (m s).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from quadftc.airframe import load_airframe
+from quadftc.campaign.runner import STATUSES, ResultStore
+from quadftc.campaign.spec import Campaign, RunSpec, Sweep
+from quadftc.flight import LOG_COLUMNS
+from quadftc.link import conventions as conv
+from quadftc.metrics import ERROR_CHANNELS, INPUT_CHANNELS
+from quadftc.reproduce import TABLE2, TABLE3
+from sim_vehicle.faults import parse_faults
+
+#: the metrics of the summary tables, as "group.key" of the metrics JSON
+TABLE_METRICS = (tuple(f"itae.{c}" for c in ERROR_CHANNELS) + tuple(f"rmse.{c}" for c in ERROR_CHANNELS)
+                 + tuple(f"energy.{u}" for u in INPUT_CHANNELS)
+                 + tuple(f"funnel_inside_fraction.{c}" for c in ERROR_CHANNELS))
+#: scenario -> (file stem, title, the paper's values by controller, the metrics compared)
+PAPER_TABLES = {
+    "case3": ("paper_table3", "Table 3 (case 3): ITAE and energy", TABLE3,
+              tuple(f"itae.{c}" for c in ERROR_CHANNELS) + tuple(f"energy.{u}" for u in INPUT_CHANNELS)),
+    "case2-noise": ("paper_table2", "Table 2 (case 2 with noise): RMSE", {k: {"rmse": v} for k, v in TABLE2.items()},
+                    tuple(f"rmse.{c}" for c in ("z", "phi", "theta", "psi"))),
+}
+PAPER_NOTES = {
+    "case3": "The paper's energies are not comparable with ours (docs/reproduction.md).",
+    "case2-noise": "The paper 'normalises' its RMSE in a way it does not define: not comparable (docs/reproduction.md).",
+}
+UNITS = {"x": "m", "y": "m", "z": "m", "phi": "rad", "theta": "rad", "psi": "rad"}
+ACCEL_UNITS = {"x": "m/s$^2$", "y": "m/s$^2$", "z": "m/s$^2$", "phi": "rad/s$^2$", "theta": "rad/s$^2$",
+               "psi": "rad/s$^2$"}
+COMMAND_UNITS = {"U1": "N", "U2": "N m", "U3": "N m", "U4": "N m"}
+
+
+@dataclass
+class RunResult:
+    """A run of the campaign and what it produced (``record`` None: not flown yet)."""
+
+    spec: RunSpec
+    record: dict | None
+    folder: Path
+
+    @property
+    def status(self) -> str:
+        return self.record["status"] if self.record else "not run"
+
+    def metric(self, name: str) -> float:
+        """A metric by "group.key" (NaN if the run produced none)."""
+        metrics = (self.record or {}).get("metrics")
+        group, key = name.split(".")
+        value = metrics[group][key] if metrics else None
+        return math.nan if value is None else float(value)
+
+    def series(self) -> dict[str, list[float]] | None:
+        """The time series (LOG_COLUMNS, 100 Hz) or None."""
+        path = self.folder / "series.csv"
+        if not path.exists():
+            return None
+        with open(path, newline="") as fh:
+            rows = list(csv.reader(fh))
+        return {name: [float(r[k]) for r in rows[1:]] for k, name in enumerate(rows[0])}
+
+
+def load_results(root: str | Path) -> tuple[Campaign, list[RunResult]]:
+    """The campaign of a results folder and each of its runs with its record, if finished."""
+    store = ResultStore(root)
+    campaign = store.load_campaign()
+    records = store.records()
+    return campaign, [RunResult(r, records.get(r.name), store.runs / r.name) for r in campaign.runs]
+
+
+def write_report(root: str | Path, out: str | Path | None = None, figures: bool = True) -> Path:
+    """Write the report of a results folder; returns its folder."""
+    campaign, results = load_results(root)
+    out = Path(out) if out else Path(root) / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    sections = [f"# Campaign {campaign.name}", "", campaign.description, "", _status_line(results), ""]
+    failed = [r for r in results if r.status == "failed"]
+    if failed:
+        sections += ["## Failed runs", ""] + [f"- `{r.spec.name}`: {r.record['error']}" for r in failed] + [""]
+    sections += ["## Per group", "", "Means over the runs that neither failed nor diverged "
+                 "(a diverged run's metrics cover only the time before it diverged).", "",
+                 _write_table(out / "groups", *_group_table(results)), "",
+                 "Every run: [runs.md](runs.md) ([runs.csv](runs.csv)).", ""]
+    _write_table(out / "runs", *_run_table(results))
+    for scenario, (stem, title, paper, metrics) in PAPER_TABLES.items():
+        runs = [r for r in results if r.spec.scenario == scenario and r.record and r.record["metrics"]]
+        if runs:
+            sections += [f"## The paper's {title}", "", _write_table(out / stem, *_paper_table(runs, paper, metrics)),
+                         "", PAPER_NOTES[scenario], ""]
+    if figures:
+        sections += _figures(campaign, results, out / "figures")
+    (out / "report.md").write_text("\n".join(sections).rstrip() + "\n")
+    return out
+
+
+def _status_line(results: list[RunResult]) -> str:
+    counts = {s: sum(r.status == s for r in results) for s in (*STATUSES, "not run")}
+    return f"{len(results)} runs: " + ", ".join(f"{n} {s}" for s, n in counts.items() if n or s in STATUSES) + "."
+
+
+# --- tables --------------------------------------------------------------------------------------------
+
+def _run_table(results: list[RunResult]) -> tuple[list[str], list[list]]:
+    columns = ["name", "group", "controller", "config", "informed", "sweep values", "status", *TABLE_METRICS,
+               "divergence time", "error"]
+    rows = []
+    for r in results:
+        s, rec = r.spec, r.record or {}
+        metrics = rec.get("metrics") or {}
+        sweep = "; ".join(f"{k} = {v}" for k, v in s.sweep["values"].items()) if s.sweep else ""
+        rows.append([s.name, s.group, s.controller, s.config, s.informed, sweep, r.status,
+                     *(r.metric(m) for m in TABLE_METRICS), metrics.get("divergence_time"), rec.get("error", "")])
+    return columns, rows
+
+
+def _group_table(results: list[RunResult]) -> tuple[list[str], list[list]]:
+    columns = ["group", "controller", "runs", *STATUSES, *TABLE_METRICS]
+    groups: dict[tuple[str, str], list[RunResult]] = {}
+    for r in results:
+        groups.setdefault((r.spec.group, r.spec.controller), []).append(r)
+    rows = []
+    for (group, controller), members in groups.items():
+        good = [r for r in members if r.status == "ok"]
+        means = [math.fsum(r.metric(m) for r in good) / len(good) if good else math.nan for m in TABLE_METRICS]
+        rows.append([group, controller, len(members), *(sum(r.status == s for r in members) for s in STATUSES), *means])
+    return columns, rows
+
+
+def _paper_table(runs: list[RunResult], paper: dict, metrics: tuple[str, ...]) -> tuple[list[str], list[list]]:
+    columns = ["metric", *(f"paper {c}" for c in paper), *(r.spec.name for r in runs)]
+    rows = []
+    for m in metrics:
+        group, key = m.split(".")
+        rows.append([m, *(paper[c][group][key] for c in paper), *(r.metric(m) for r in runs)])
+    return columns, rows
+
+
+def _write_table(stem: Path, columns: list[str], rows: list[list]) -> str:
+    """Write ``stem``.csv (full precision) and ``stem``.md (4 significant digits); returns the Markdown."""
+    with open(stem.with_suffix(".csv"), "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(columns)
+        writer.writerows([["" if v is None or (isinstance(v, float) and math.isnan(v)) else v for v in row]
+                          for row in rows])
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(_cell(v) for v in row) + " |" for row in rows]
+    markdown = "\n".join(lines)
+    stem.with_suffix(".md").write_text(markdown + "\n")
+    return markdown
+
+
+def _cell(value) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value).replace("|", "\\|")
+
+
+# --- figures -------------------------------------------------------------------------------------------
+
+def _figures(campaign: Campaign, results: list[RunResult], folder: Path) -> list[str]:
+    """Draw every figure; returns the Markdown section that shows them."""
+    try:
+        import matplotlib
+    except ImportError:
+        return ["Figures skipped: matplotlib is not installed (pip install 'quadftc[figures]')."]
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder.mkdir(parents=True, exist_ok=True)
+    lines = ["## Figures", ""]
+    groups: dict[str, list[tuple[RunResult, dict]]] = {}
+    for r in results:
+        series = r.series() if r.spec.sweep is None else None
+        if series:
+            groups.setdefault(r.spec.group, []).append((r, series))
+    for group, runs in groups.items():
+        lines += [f"### {group}", ""]
+        for kind, draw in GROUP_FIGURES.items():
+            fig = draw(plt, group, runs)
+            if fig is not None:
+                lines.append(_save(plt, fig, folder, f"{group}_{kind}.png"))
+        lines.append("")
+    for sweep in campaign.sweeps:
+        members = [r for r in results if r.spec.sweep and r.spec.sweep["name"] == sweep.name]
+        lines += [f"### Sweep {sweep.name}", "", _save(plt, _sweep_figure(plt, sweep, members), folder,
+                                                         f"sweep_{sweep.name}.png"), ""]
+    return lines
+
+
+def _save(plt, fig, folder: Path, name: str) -> str:
+    fig.tight_layout()
+    fig.savefig(folder / name, dpi=100)
+    plt.close(fig)
+    return f"![{name}](figures/{name})"
+
+
+def _event_times(runs) -> list[float]:
+    """When faults were set or engage (event times and SIM_*_START values), for dotted markers."""
+    times = set()
+    for r, _ in runs:
+        for event in r.spec.schedule:
+            times.add(event["t"])
+            times.update(v for k, v in event.get("set", {}).items() if k.endswith("_START"))
+    return sorted(t for t in times if t > 0)
+
+
+def _panels(plt, runs, names: tuple[str, ...], title: str, draw, ylabel):
+    """A figure of one panel per name (3 rows, or 2 x 2 for four), ``draw(ax, name, k, run, series)``
+    for each run, fault markers, labels; ``ylabel(name)`` gives each panel's label."""
+    rows, cols = (2, 2) if len(names) == 4 else (3, len(names) // 3)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.6 * cols, 2.3 * rows + 0.7), sharex=True, squeeze=False)
+    marks = _event_times(runs)
+    for i, name in enumerate(names):
+        ax = axes[i % rows, i // rows]
+        for k, (r, series) in enumerate(runs):
+            draw(ax, name, k, r, series)
+        for t in marks:
+            ax.axvline(t, color="0.6", lw=0.8, ls=":")
+        ax.set_ylabel(ylabel(name))
+        ax.grid(alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("t (s)")
+    axes[0, 0].legend(loc="best", fontsize=7)
+    fig.suptitle(title)
+    return fig
+
+
+def _color(k: int) -> str:
+    return f"C{k % 10}"
+
+
+def _trajectory3d(plt, group, runs):
+    fig = plt.figure(figsize=(7.0, 6.0))
+    ax = fig.add_subplot(projection="3d")
+    first = runs[0][1]
+    ax.plot(first["x_d"], first["y_d"], first["z_d"], color="k", ls="--", lw=1.0, label="reference")
+    for k, (r, s) in enumerate(runs):
+        ax.plot(s["x"], s["y"], s["z"], color=_color(k), lw=1.2, label=r.spec.name)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.set_title(f"{group}: 3D trajectory")
+    ax.legend(loc="upper left", fontsize=7)
+    return fig
+
+
+def _position(plt, group, runs):
+    def draw(ax, ch, k, r, s):
+        if k == 0:
+            ax.plot(s["t"], s[f"{ch}_d"], color="k", ls="--", lw=1.0, label="reference")
+        ax.plot(s["t"], s[ch], color=_color(k), lw=1.2, label=r.spec.name)
+    return _panels(plt, runs, ("x", "y", "z"), f"{group}: position tracking", draw, lambda ch: f"{ch} (m)")
+
+
+def _attitude(plt, group, runs):
+    def draw(ax, ch, k, r, s):
+        ax.plot(s["t"], s[f"{ch}_d"], color=_color(k), ls="--", lw=0.9, label=f"{r.spec.name} desired")
+        ax.plot(s["t"], s[ch], color=_color(k), lw=1.2, label=r.spec.name)
+    return _panels(plt, runs, ("phi", "theta", "psi"), f"{group}: attitude tracking (dashed: desired)", draw,
+                   lambda ch: f"$\\{ch}$ (rad)")
+
+
+def _errors(plt, group, runs):
+    def draw(ax, ch, k, r, s):
+        rho = s[f"rho_{ch}"]
+        ax.plot(s["t"], rho, color=_color(k), ls="--", lw=0.8, label=r"$\pm\rho$ " + r.spec.config)
+        ax.plot(s["t"], [-v for v in rho], color=_color(k), ls="--", lw=0.8)
+        ax.plot(s["t"], s[f"e_{ch}"], color=_color(k), lw=1.2, label=r.spec.name)
+        ax.set_ylim(-1.3 * max(rho), 1.3 * max(rho))
+    return _panels(plt, runs, ERROR_CHANNELS, f"{group}: tracking errors in the prescribed funnels", draw,
+                   lambda ch: f"$e_{{{_symbol(ch)}}}$ ({UNITS[ch]})")
+
+
+def _observer(plt, group, runs):
+    observed = [(r, s) for r, s in runs if any(v for ch in ERROR_CHANNELS for v in s[f"dhat_{ch}"])]
+    if not observed:
+        return None
+    injected = {r.spec.name: _injected_disturbance(r.spec, s["t"]) for r, s in observed}
+
+    def draw(ax, ch, k, r, s):
+        i = ERROR_CHANNELS.index(ch)
+        d = injected[r.spec.name]
+        ax.plot(s["t"], [dh - row[i] for dh, row in zip(s[f"dhat_{ch}"], d)], color=_color(k), lw=1.1,
+                label=r.spec.name)
+    return _panels(plt, observed, ERROR_CHANNELS, f"{group}: observer estimation error $\\hat D - d$ "
+                   "(d: injected disturbance; blind, D also holds the channel faults)", draw,
+                   lambda ch: f"$\\hat D_{{{_symbol(ch)}}} - d$ ({ACCEL_UNITS[ch]})")
+
+
+def _commands(plt, group, runs):
+    limits = {r.spec.name: _limits(r.spec.airframe) for r, _ in runs}
+
+    def draw(ax, u, k, r, s):
+        j = INPUT_CHANNELS.index(u)
+        low, high = limits[r.spec.name][j]
+        ax.plot(s["t"], s[u], color=_color(k), lw=1.0, label=r.spec.name)
+        for bound in (low, high):
+            ax.axhline(bound, color=_color(k), ls="--", lw=0.7)
+    return _panels(plt, runs, INPUT_CHANNELS, f"{group}: commands (dashed: limits)", draw,
+                   lambda u: f"{u} ({COMMAND_UNITS[u]})")
+
+
+GROUP_FIGURES = {"trajectory3d": _trajectory3d, "position": _position, "attitude": _attitude, "errors": _errors,
+                 "observer": _observer, "commands": _commands}
+
+
+def _symbol(ch: str) -> str:
+    return f"\\{ch}" if ch in ("phi", "theta", "psi") else ch
+
+
+def _limits(airframe: str) -> list[tuple[float, float]]:
+    af = load_airframe(airframe)
+    return [(af.thrust_min, af.thrust_max)] + [(-m, m) for m in af.torque_max]
+
+
+def _injected_disturbance(run: RunSpec, times: list[float]) -> list[list[float]]:
+    """The disturbance d(t) (paper frame) that the run's schedule set on the vehicle, at ``times``."""
+    values, segments = conv.default_values(), []
+    for event in run.schedule:
+        if "set" in event:
+            values.update(event["set"])
+            specs = [s for g in conv.GROUPS if g.startswith("D_") for s in conv.group_fault_specs(g, values)]
+            segments.append((event["t"], parse_faults(specs)))
+    out, d = [], [0.0] * 6
+    for t in times:
+        active = [fs for start, fs in segments if start <= t + 1e-9]
+        if active:
+            active[-1].disturbances(t, d)
+        out.append(list(d) if active else [0.0] * 6)
+    return out
+
+
+def _sweep_figure(plt, sweep: Sweep, runs: list[RunResult]):
+    """The sweep's metrics against its numeric axes: heat maps for two numeric axes of a product,
+    curves (one line per value of the other axes) otherwise. Diverged runs are marked x."""
+    values = {a: [r.spec.sweep["values"][a] for r in runs] for a in sweep.axes}
+    numeric = [a for a in sweep.axes if all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                               for v in values[a])]
+    others = [a for a in sweep.axes if a not in numeric]
+
+    def label(r):
+        return ", ".join(f"{a} = {r.spec.sweep['values'][a]}" for a in others) or sweep.name
+
+    series: dict[str, list[RunResult]] = {}
+    for r in runs:
+        series.setdefault(label(r), []).append(r)
+    if len(numeric) == 2 and sweep.combine == "product":
+        return _heat_maps(plt, sweep, numeric, series)
+    xs = numeric or [None]
+    fig, axes = plt.subplots(len(sweep.metrics), len(xs), figsize=(5.0 * len(xs), 2.6 * len(sweep.metrics) + 0.6),
+                             squeeze=False)
+    for i, metric in enumerate(sweep.metrics):
+        for j, axis in enumerate(xs):
+            ax = axes[i, j]
+            for k, (name, members) in enumerate(series.items()):
+                points = sorted((r.spec.sweep["values"][axis] if axis else k, r.metric(metric), r.status)
+                                for r in members)
+                style = "-o" if len(numeric) == 1 else "o"
+                ax.plot([p[0] for p in points], [p[1] if p[2] == "ok" else math.nan for p in points], style,
+                        color=_color(k), ms=4, label=name)
+                gone = [p for p in points if p[2] == "diverged"]
+                ax.plot([p[0] for p in gone], [p[1] for p in gone], "x", color=_color(k), ms=7)
+            ax.set_xlabel(axis or "")
+            ax.set_ylabel(metric)
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(loc="best", fontsize=7)
+    fig.suptitle(f"Sweep {sweep.name} (x: diverged, metrics before divergence)")
+    return fig
+
+
+def _heat_maps(plt, sweep: Sweep, numeric: list[str], series: dict[str, list[RunResult]]):
+    ax_x, ax_y = numeric
+    fig, axes = plt.subplots(len(sweep.metrics), len(series), figsize=(4.8 * len(series), 3.4 * len(sweep.metrics)),
+                             squeeze=False)
+    for i, metric in enumerate(sweep.metrics):
+        for j, (name, members) in enumerate(series.items()):
+            xs = sorted({r.spec.sweep["values"][ax_x] for r in members})
+            ys = sorted({r.spec.sweep["values"][ax_y] for r in members})
+            grid = [[math.nan] * len(xs) for _ in ys]
+            ax = axes[i, j]
+            for r in members:
+                col, row = xs.index(r.spec.sweep["values"][ax_x]), ys.index(r.spec.sweep["values"][ax_y])
+                if r.status == "ok":
+                    grid[row][col] = r.metric(metric)
+                elif r.status == "diverged":
+                    ax.text(col, row, "x", ha="center", va="center", color="k")
+            image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis")
+            fig.colorbar(image, ax=ax, label=metric)
+            ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs])
+            ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])
+            ax.set_xlabel(ax_x)
+            ax.set_ylabel(ax_y)
+            ax.set_title(name, fontsize=9)
+    fig.suptitle(f"Sweep {sweep.name} (x: diverged)")
+    return fig
