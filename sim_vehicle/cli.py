@@ -38,6 +38,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--initial", nargs=3, type=float, default=(0.0, 0.0, 0.0), metavar=("N", "E", "D"),
                    help="initial position in NED, m (default 0 0 0)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+    p.add_argument("--px4-sim", metavar="tcpin:HOST:PORT",
+                   help="also be the simulator side of the PX4 simulator MAVLink API: wait for a PX4-API autopilot "
+                        "(PX4 SITL, quadftc fly --link px4-sim) on this TCP address and run in lockstep with it "
+                        "(HIL_SENSOR + HIL_STATE_QUATERNION out, HIL_ACTUATOR_CONTROLS in, at --telemetry-rate); "
+                        "port 0 picks a free one")
     p.add_argument("--list-params", action="store_true", help="print every parameter as a Markdown table and exit")
     return p
 
@@ -77,10 +82,26 @@ def main(argv=None) -> int:
     except (ValueError, AirframeError, OSError) as exc:
         print(f"sim-vehicle: {exc}", file=sys.stderr)
         return 2
+    px4 = None
+    if args.px4_sim:
+        from sim_vehicle.px4_server import Px4ApiServer
+
+        try:
+            mode, px4_host, px4_port = args.px4_sim.partition(":")[0], *args.px4_sim.split(":")[1:3]
+            if mode != "tcpin" or not px4_port.isdigit():
+                raise ValueError(f"--px4-sim takes tcpin:HOST:PORT, got '{args.px4_sim}'")
+            px4 = Px4ApiServer(server, (px4_host, int(px4_port)))
+        except (ValueError, OSError) as exc:
+            print(f"sim-vehicle: {exc}", file=sys.stderr)
+            server.close()
+            return 2
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     print(f"sim-vehicle listening on {server.address[0]}:{server.address[1]} ({args.mode}, {airframe.name})", flush=True)
+    if px4 is not None:
+        print(f"px4-sim listening on tcp:{px4.address[0]}:{px4.address[1]}", flush=True)
+    until = args.duration if args.duration is not None else float("inf")
     try:
-        server.run(args.duration if args.duration is not None else float("inf"))
+        (px4 or server).run(until)
     except KeyboardInterrupt:
         pass
     print(f"stats: {server.stats_json()}", flush=True)

@@ -118,3 +118,46 @@ def test_quaternion_and_airframe_conventions():
     assert af.simulator.command == "speed" and af.simulator.body_rates == "flu"
     jm = load_airframe("jmavsim")
     assert jm.simulator.command == "thrust" and jm.simulator.altitude == "ned_z" and jm.thrust_max == 16.0
+
+
+def _px4_vehicle(airframe: str = "jmavsim"):
+    from mavlink_helpers import VehicleProcess
+
+    port = _free_port()
+    return VehicleProcess("--px4-sim", f"tcpin:127.0.0.1:{port}", "--telemetry-rate", "250", airframe=airframe), port
+
+
+def _fly_px4(port: int, airframe: str, tmp_path, name: str) -> dict:
+    out = tmp_path / f"{name}.json"
+    result = subprocess.run([sys.executable, "-m", "quadftc", "fly", "--link", "px4-sim", "--connect",
+                             f"tcp:127.0.0.1:{port}", "--airframe", airframe, "--trajectory", "takeoff-circle",
+                             "--duration", "10", "--json", str(out), "--quiet"],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    return json.loads(out.read_text())["controllers"]["nlesoppftc"]
+
+
+def test_the_same_link_flies_sim_vehicles_px4_api_server_with_a_fault_mid_flight(tmp_path):
+    """jMAVSim's conventions (thrust commands, NED z in the altitude field) served by our vehicle."""
+    from mavlink_helpers import connected_ground_link
+
+    clean_vehicle, port = _px4_vehicle()
+    try:
+        clean = _fly_px4(port, "jmavsim", tmp_path, "clean")
+    finally:
+        clean_vehicle.stop()
+    faulty_vehicle, port = _px4_vehicle()
+    try:
+        link = connected_ground_link(faulty_vehicle)  # the fault goes in over MAVLink, on the UDP hub
+        link.set_params({"SIM_MOT1_TYPE": 1.0, "SIM_MOT1_VAL": 0.3, "SIM_MOT1_START": 6.0})
+        link.close()
+        faulty = _fly_px4(port, "jmavsim", tmp_path, "faulty")
+    finally:
+        stats = faulty_vehicle.stats()
+    for m in (clean, faulty):
+        assert not m["diverged"]
+        assert max(m["rmse"]["x"], m["rmse"]["y"], m["rmse"]["z"]) < 0.05
+    # the 30 % loss of motor 1 from 6 s changed the flight (the observer then carries the difference)
+    assert abs(clean["energy"]["U1"] - faulty["energy"]["U1"]) > 1e-3 or \
+        abs(clean["itae"]["phi"] - faulty["itae"]["phi"]) > 1e-3
+    assert stats["param_sets"] == 3 and stats["sim_time"] >= 10.0

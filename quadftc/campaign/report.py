@@ -47,6 +47,8 @@ PAPER_NOTES = {
     "case3": "The paper's energies are not comparable with ours (docs/reproduction.md).",
     "case2-noise": "The paper 'normalises' its RMSE in a way it does not define: not comparable (docs/reproduction.md).",
 }
+FAMILIES = {"itae": "ITAE (m s, rad s)", "rmse": "RMSE (m, rad)", "energy": "Energy (N s, N m s)",
+            "funnel_inside_fraction": "Funnel containment (fraction of the flight inside the prescribed funnel)"}
 UNITS = {"x": "m", "y": "m", "z": "m", "phi": "rad", "theta": "rad", "psi": "rad"}
 ACCEL_UNITS = {"x": "m/s$^2$", "y": "m/s$^2$", "z": "m/s$^2$", "phi": "rad/s$^2$", "theta": "rad/s$^2$",
                "psi": "rad/s$^2$"}
@@ -95,14 +97,20 @@ def write_report(root: str | Path, out: str | Path | None = None, figures: bool 
     campaign, results = load_results(root)
     out = Path(out) if out else Path(root) / "report"
     out.mkdir(parents=True, exist_ok=True)
-    sections = [f"# Campaign {campaign.name}", "", campaign.description, "", _status_line(results), ""]
+    sections = [f"# Campaign {campaign.name}", "", *([campaign.description, ""] if campaign.description else []),
+                _status_line(results), ""]
     failed = [r for r in results if r.status == "failed"]
     if failed:
         sections += ["## Failed runs", ""] + [f"- `{r.spec.name}`: {r.record['error']}" for r in failed] + [""]
-    sections += ["## Per group", "", "Means over the runs that neither failed nor diverged "
-                 "(a diverged run's metrics cover only the time before it diverged).", "",
-                 _write_table(out / "groups", *_group_table(results)), "",
-                 "Every run: [runs.md](runs.md) ([runs.csv](runs.csv)).", ""]
+    columns, rows = _group_table(results)
+    _write_table(out / "groups", columns, rows)
+    sections += ["## Per group", "", "Controller x group ([groups.csv](groups.csv)); the metrics are means over the "
+                 "runs that neither failed nor diverged (a diverged run's metrics cover only the time before it "
+                 "diverged). Every run: [runs.md](runs.md) ([runs.csv](runs.csv)).", "",
+                 _markdown(*_select(columns, rows, ("group", "controller", "runs", *STATUSES))), ""]
+    for family, title in FAMILIES.items():
+        wanted = ("group", "controller", *(m for m in TABLE_METRICS if m.startswith(family + ".")))
+        sections += [f"### {title}", "", _markdown(*_select(columns, rows, wanted)), ""]
     _write_table(out / "runs", *_run_table(results))
     for scenario, (stem, title, paper, metrics) in PAPER_TABLES.items():
         runs = [r for r in results if r.spec.scenario == scenario and r.record and r.record["metrics"]]
@@ -164,11 +172,19 @@ def _write_table(stem: Path, columns: list[str], rows: list[list]) -> str:
         writer.writerow(columns)
         writer.writerows([["" if v is None or (isinstance(v, float) and math.isnan(v)) else v for v in row]
                           for row in rows])
-    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    lines += ["| " + " | ".join(_cell(v) for v in row) + " |" for row in rows]
-    markdown = "\n".join(lines)
+    markdown = _markdown(columns, rows)
     stem.with_suffix(".md").write_text(markdown + "\n")
     return markdown
+
+
+def _markdown(columns: list[str], rows: list[list]) -> str:
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    return "\n".join(lines + ["| " + " | ".join(_cell(v) for v in row) + " |" for row in rows])
+
+
+def _select(columns: list[str], rows: list[list], wanted) -> tuple[list[str], list[list]]:
+    index = [columns.index(c) for c in wanted]
+    return [columns[i] for i in index], [[row[i] for i in index] for row in rows]
 
 
 def _cell(value) -> str:
