@@ -38,6 +38,7 @@ def _fly(args) -> int:
     from quadftc.reference import make_trajectory
     from quadftc.reproduce import format_table, write_json_atomic
 
+    from quadftc.link.codec import load_key
     from quadftc.link.px4sim import Px4SimLink, SimulatorLost
     from quadftc.node import Px4SimNode, parse_schedule
 
@@ -54,7 +55,7 @@ def _fly(args) -> int:
             link = Px4SimLink(args.connect, airframe, connect_timeout=args.timeout)
             node = Px4SimNode(link, controller, trajectory, args.duration, args.config)
         else:
-            link = VehicleLink(args.connect)
+            link = VehicleLink(args.connect, key=load_key(args.signing_key) if args.signing_key else None)
             node = ControllerNode(link, controller, trajectory, args.duration, args.config,
                                   diag_rate=args.diag_rate, schedule=schedule)
     except SimulatorLost as exc:
@@ -96,7 +97,20 @@ def _tui(args) -> int:
     from quadftc.tui.app import QuadftcTui
 
     parse_address(args.connect, "udpout")  # a bad address is a user error, not a traceback
-    QuadftcTui(args.connect, rate=args.rate).run()
+    key = load_key(args.signing_key) if args.signing_key else None
+    QuadftcTui(args.connect, rate=args.rate, key=key).run()
+    return 0
+
+
+def _keygen(args) -> int:
+    import os
+    import secrets
+
+    fd = os.open(args.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(secrets.token_bytes(32).hex() + "\n")
+    print(f"wrote a new MAVLink 2 signing key to {args.path} (keep it secret; give it to every process with "
+          "--signing-key)")
     return 0
 
 
@@ -190,6 +204,8 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--schedule", metavar="JSON", help="fault events to send at simulated times, inline JSON or "
                      "@FILE: {\"events\": [{\"t\": 8, \"set\": {\"SIM_CF1_EN\": 1}}, "
                      "{\"t\": 9, \"inject\": {\"unit\": 101, \"type\": 1, \"instance\": 1}}]}")
+    fly.add_argument("--signing-key", metavar="FILE", help="sign every frame with this MAVLink 2 key (and accept "
+                     "only signed frames from the vehicle but its heartbeats)")
     fly.add_argument("--json", metavar="PATH", help="write the metrics as JSON (the form of reproduce)")
     fly.add_argument("--csv", metavar="PATH", help="write the flight's time series as CSV")
     fly.add_argument("--quiet", action="store_true", help="print only the final stats line")
@@ -213,7 +229,12 @@ def build_parser() -> argparse.ArgumentParser:
     tui.add_argument("--connect", default="udpout:127.0.0.1:14560", metavar="udpout:HOST:PORT",
                      help="the vehicle's address (default %(default)s)")
     tui.add_argument("--rate", type=float, default=10.0, help="redraws per second (default 10)")
+    tui.add_argument("--signing-key", metavar="FILE", help="sign every frame with this MAVLink 2 key")
     tui.set_defaults(func=_tui)
+
+    keygen = sub.add_parser("keygen", help="write a new MAVLink 2 signing key file (32 random bytes as 64 hex digits)")
+    keygen.add_argument("path", help="the key file to create (it must not exist)")
+    keygen.set_defaults(func=_keygen)
     return parser
 
 

@@ -135,7 +135,7 @@ class ControllerNode:
             data = link.receive_datagram(0.1)
             if data is None:
                 continue
-            frames = HotFrames.unpack(data, SAMPLE_FRAMES)
+            frames = HotFrames.unpack(data, SAMPLE_FRAMES) if link.hot is not None else None  # signed: verify
             if frames is not None and len(frames) >= 2 and frames[0][0] == LPN and frames[1][0] == ATT:
                 self.on_sample(frames[0][1], frames[1][1])
             else:
@@ -220,10 +220,13 @@ class ControllerNode:
 
     def send_command(self, time_usec: int, cmd: list) -> None:
         """SET_ACTUATOR_CONTROL_TARGET, group 0, echoing the sample's time."""
-        c = self._controls
+        c, link = self._controls, self.link
         conv.normalise_command(cmd[0], cmd[1], cmd[2], cmd[3], self.limits, c)
-        self.link.send_frame(self.link.hot.pack(COMMAND, time_usec, c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7],
-                                                conv.CONTROL_GROUP, self.link.target_system, 1))
+        if link.hot is not None:
+            link.send_frame(link.hot.pack(COMMAND, time_usec, c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7],
+                                          conv.CONTROL_GROUP, link.target_system, 1))
+        else:  # signed: pymavlink frames it
+            link.send(COMMAND(time_usec, conv.CONTROL_GROUP, link.target_system, 1, c))
 
     def run_event(self, event: dict, t: float) -> None:
         """Send one schedule event and wait for the vehicle to confirm it."""

@@ -7,7 +7,7 @@ import signal
 import sys
 
 from quadftc.airframe import AirframeError, builtin_airframes, load_airframe
-from quadftc.link.codec import parse_address
+from quadftc.link.codec import load_key, parse_address
 from sim_vehicle.server import FAILSAFE_ACTIONS, VehicleServer
 from sim_vehicle.vehicle import Vehicle
 
@@ -43,6 +43,15 @@ def build_parser() -> argparse.ArgumentParser:
                         "(PX4 SITL, quadftc fly --link px4-sim) on this TCP address and run in lockstep with it "
                         "(HIL_SENSOR + HIL_STATE_QUATERNION out, HIL_ACTUATOR_CONTROLS in, at --telemetry-rate); "
                         "port 0 picks a free one")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing key (64 hex digits, 'quadftc keygen FILE'): then PARAM_SET, COMMAND_LONG/INT "
+                        "and actuator commands are accepted only signed with it, replays are refused, and every frame "
+                        "sent is signed; heartbeats may stay unsigned")
+    p.add_argument("--allow-sysid", metavar="ID,ID", help="only these system ids may set parameters, send commands or "
+                   "command the actuators (e.g. 1,255)")
+    p.add_argument("--allow-remote", action="store_true",
+                   help="allow --listen / --px4-sim on an address other than 127.0.0.1: anyone who can reach it can then "
+                        "read the telemetry and, without --signing-key, inject faults and fly the vehicle")
     p.add_argument("--list-params", action="store_true", help="print every parameter as a Markdown table and exit")
     return p
 
@@ -73,12 +82,24 @@ def main(argv=None) -> int:
             raise ValueError("--listen takes a udpin: address")
         if not (args.rate > 0):
             raise ValueError("--rate must be positive")
+        if not args.allow_remote:
+            for where, addr_host in (("--listen", host), ("--px4-sim", (args.px4_sim or "tcpin:127.0.0.1:0").split(":")[1])):
+                if addr_host not in ("127.0.0.1", "localhost"):
+                    raise ValueError(f"{where} on {addr_host} exposes the vehicle beyond this machine; "
+                                     "add --allow-remote if that is what you want (see docs/mavlink.md, Security)")
+        key = load_key(args.signing_key) if args.signing_key else None
+        allow = None
+        if args.allow_sysid:
+            try:
+                allow = {int(v) for v in args.allow_sysid.split(",")}
+            except ValueError:
+                raise ValueError(f"--allow-sysid takes system ids separated by commas, got '{args.allow_sysid}'") from None
         airframe = load_airframe(args.airframe)
         n, e, d = args.initial
         vehicle = Vehicle(airframe, dt=1.0 / args.rate, initial_state=[n, -e, -d] + [0.0] * 9)
         server = VehicleServer(vehicle, (host, port), outs, args.mode,
                                args.telemetry_rate or min(args.rate, 1000.0), args.armed, args.failsafe,
-                               args.failsafe_timeout, args.log)
+                               args.failsafe_timeout, args.log, key=key, allow_sysids=allow)
     except (ValueError, AirframeError, OSError) as exc:
         print(f"sim-vehicle: {exc}", file=sys.stderr)
         return 2

@@ -26,7 +26,8 @@ from dataclasses import dataclass, field
 
 from quadftc.frames import euler_to_quaternion, paper_to_ned
 from quadftc.link import conventions as conv
-from quadftc.link.codec import MAX_DATAGRAM, DatagramParser, Encoder, HotFrames, mavlink, udp_socket
+from quadftc.link.codec import (MAX_DATAGRAM, PROTECTED, DatagramParser, Encoder, HotFrames, mavlink, signing_state,
+                                 udp_socket)
 from quadftc.link.tlog import TlogWriter
 from sim_vehicle.faults import FaultError, parse_faults
 from sim_vehicle.vehicle import Vehicle
@@ -104,6 +105,8 @@ class Counters:
     samples: int = 0
     deadline_misses: int = 0
     peers_refused: int = 0
+    refused_sysid: int = 0  #: protected messages from a system id outside the allow-list
+    bad_signatures: int = 0  #: signed frames with a wrong signature (dropped)
 
 
 class VehicleServer:
@@ -112,7 +115,7 @@ class VehicleServer:
     def __init__(self, vehicle: Vehicle, listen=("127.0.0.1", 14560), outs=(), mode: str = "lockstep",
                  telemetry_rate: float = 1000.0, armed: bool = False, failsafe: str = "land",
                  failsafe_timeout: float = 0.5, tlog_path=None, resend_interval: float = 0.2,
-                 system: int = 1, component: int = 1):
+                 system: int = 1, component: int = 1, key: bytes | None = None, allow_sysids=None):
         if mode not in ("lockstep", "realtime"):
             raise ValueError(f"mode must be lockstep or realtime, got {mode!r}")
         if failsafe not in FAILSAFE_ACTIONS:
@@ -125,6 +128,11 @@ class VehicleServer:
         self.failsafe, self.failsafe_timeout = failsafe, failsafe_timeout
         self.resend_interval = resend_interval
         self.system, self.component = system, component
+        self.key = key
+        #: with a key: PARAM_SET, COMMAND_* and actuator commands only when signed (replays refused);
+        #: heartbeats and other read-only traffic may stay unsigned. One state for all peers.
+        self.signing = signing_state(key, accept_unsigned=lambda msg_id: msg_id not in PROTECTED) if key else None
+        self.allow_sysids = frozenset(allow_sysids) if allow_sysids else None
         self.sock = udp_socket(*listen)
         self.address = self.sock.getsockname()
         self.peers: dict[tuple, Peer] = {}
@@ -153,8 +161,9 @@ class VehicleServer:
     # -- sending ----------------------------------------------------------------------------------
 
     def _new_peer(self, address, parser: DatagramParser | None = None, pinned: bool = False) -> Peer:
-        enc = Encoder(self.system, self.component)
-        return Peer(address, enc, parser or DatagramParser(), pinned=pinned, hot=HotFrames(enc))
+        enc = Encoder(self.system, self.component, self.key)
+        return Peer(address, enc, parser or DatagramParser(signing=self.signing), pinned=pinned,
+                    hot=None if self.key else HotFrames(enc))
 
     def send_msg(self, msg, address, log: bool = True) -> None:
         """Pack ``msg`` with the sequence numbers of the peer at ``address`` and send it."""
@@ -211,19 +220,19 @@ class VehicleServer:
         logged = [False, False, False]  # the tlog keeps one copy of each message of the sample
         quaternion = None
         for address, peer in self.peers.items():
-            dec, hot = peer.decimation, peer.hot
+            dec, pack = peer.decimation, self._packer(peer)
             parts = []
             if k % dec[LPN.id] == 0:
-                parts.append(hot.pack(LPN, ms, n[0], n[1], n[2], n[3], n[4], n[5]))
+                parts.append(pack(LPN, ms, n[0], n[1], n[2], n[3], n[4], n[5]))
                 self._log_once(logged, 0, parts[-1])
             if k % dec[ATT.id] == 0:
-                parts.append(hot.pack(ATT, ms, n[6], n[7], n[8], n[9], n[10], n[11]))
+                parts.append(pack(ATT, ms, n[6], n[7], n[8], n[9], n[10], n[11]))
                 self._log_once(logged, 1, parts[-1])
             if k % dec[ATQ.id] == 0:
                 if quaternion is None:
                     quaternion = euler_to_quaternion(n[6], n[7], n[8])
                 q0, q1, q2, q3 = quaternion
-                parts.append(hot.pack(ATQ, ms, q0, q1, q2, q3, n[9], n[10], n[11], 0.0, 0.0, 0.0, 0.0))
+                parts.append(pack(ATQ, ms, q0, q1, q2, q3, n[9], n[10], n[11], 0.0, 0.0, 0.0, 0.0))
                 self._log_once(logged, 2, parts[-1])
             if parts:
                 self._send(b"".join(parts), address)
@@ -232,6 +241,13 @@ class VehicleServer:
             self.publish_wall[ms] = self.last_publish_wall
             if len(self.publish_wall) > 64:
                 self.publish_wall.pop(next(iter(self.publish_wall)))
+
+    @staticmethod
+    def _packer(peer: Peer):
+        """pack(cls, *wire values) for a peer: hand framing, or pymavlink when frames are signed."""
+        if peer.hot is not None:
+            return peer.hot.pack
+        return lambda cls, *values: peer.enc.pack(cls(*_constructor_order(cls, values)))
 
     def _log_once(self, logged: list, which: int, frame: bytes) -> None:
         if self.tlog and not logged[which]:
@@ -243,8 +259,9 @@ class VehicleServer:
         n, ms = self.ned, self.sample_ms
         self.last_publish_wall = time.monotonic()
         for address, peer in self.peers.items():
-            self._send(peer.hot.pack(LPN, ms, n[0], n[1], n[2], n[3], n[4], n[5])
-                       + peer.hot.pack(ATT, ms, n[6], n[7], n[8], n[9], n[10], n[11]), address)
+            pack = self._packer(peer)
+            self._send(pack(LPN, ms, n[0], n[1], n[2], n[3], n[4], n[5])
+                       + pack(ATT, ms, n[6], n[7], n[8], n[9], n[10], n[11]), address)
 
     # -- physics ----------------------------------------------------------------------------------
 
@@ -279,15 +296,16 @@ class VehicleServer:
                 return  # e.g. ICMP port unreachable reported on the socket
             self.counters.datagrams += 1
             peer = self.peers.get(address)
-            if peer is not None and self._hot_command(data, address, peer):
+            if peer is not None and self.signing is None and self._hot_command(data, address, peer):
                 if block:
                     return
                 continue
-            parser = peer.parser if peer else DatagramParser()
+            parser = peer.parser if peer else DatagramParser(signing=self.signing)
             messages = parser.parse(data)
             self.counters.bad_frames += parser.bad
             self.counters.unknown_ids += parser.unknown
-            parser.bad = parser.unknown = 0
+            self.counters.bad_signatures += parser.bad_signatures
+            parser.bad = parser.unknown = parser.bad_signatures = 0
             if not messages:
                 if block:
                     return
@@ -316,8 +334,8 @@ class VehicleServer:
         if frames is None or len(frames) != 1:
             return False
         values = frames[0][1]
-        if values[10] != self.system:
-            return False
+        if values[10] != self.system or (self.allow_sysids is not None and data[5] not in self.allow_sysids):
+            return False  # not for us, or from a system id the general path must refuse
         peer.last_rx = time.monotonic()
         self.counters.messages += 1
         if self.tlog:
@@ -335,6 +353,16 @@ class VehicleServer:
         handler = self.HANDLERS.get(msg.get_msgId())
         if handler is None:
             self.counters.ignored += 1
+            return
+        if self.allow_sysids is not None and msg.get_msgId() in PROTECTED and msg.get_srcSystem() not in self.allow_sysids:
+            self.counters.refused_sysid += 1
+            if msg.get_type() in ("COMMAND_LONG", "COMMAND_INT"):
+                self.ack(msg, mavlink.MAV_RESULT_DENIED, address)
+            elif msg.get_type() == "PARAM_SET":
+                self.send_statustext(f"system {msg.get_srcSystem()} may not set parameters",
+                                     mavlink.MAV_SEVERITY_WARNING, address)
+                if msg.param_id in self.params:
+                    self.send_msg(self.param_value(msg.param_id), address)  # the unchanged value: refused
             return
         handler(self, msg, address)
 
@@ -606,6 +634,9 @@ class VehicleServer:
 
     def stats(self) -> dict:
         out = dict(self.counters.__dict__)
+        if self.signing is not None:
+            out.update(signed_ok=self.signing.goodsig_count, replays=self.signing.badsig_count,
+                       refused_unsigned=self.signing.reject_count)
         out["sim_time"] = self.vehicle.t
         out["peers"] = len(self.peers)
         if self.latencies:
@@ -616,3 +647,14 @@ class VehicleServer:
 
     def stats_json(self) -> str:
         return json.dumps(self.stats(), sort_keys=True)
+
+
+def _constructor_order(cls, wire_values) -> list:
+    """Wire-order values (arrays flattened) -> the message constructor's argument order."""
+    values, i = {}, 0
+    for name, length in zip(cls.ordered_fieldnames, cls.array_lengths):
+        if length:
+            values[name], i = list(wire_values[i:i + length]), i + length
+        else:
+            values[name], i = wire_values[i], i + 1
+    return [values[name] for name in cls.fieldnames]

@@ -7,9 +7,11 @@ datagram can never poison the next one.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import socket
 import struct
+import time
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -35,11 +37,57 @@ def udp_socket(host: str, port: int) -> socket.socket:
     return sock
 
 
-class Encoder:
-    """Packs messages from one (system, component) with its own sequence numbers."""
+#: messages a signing vehicle accepts unsigned (MAVLink's advice; PX4 keeps heartbeats unsigned)
+UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
+#: messages that change the vehicle, refused unsigned when a key is set
+PROTECTED = frozenset({mavlink.MAVLINK_MSG_ID_PARAM_SET, mavlink.MAVLINK_MSG_ID_COMMAND_LONG,
+                       mavlink.MAVLINK_MSG_ID_COMMAND_INT, mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET,
+                       mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS})
+_EPOCH_2015 = 1420070400  #: MAVLink signing timestamps count 10 us units from 2015-01-01 UTC
 
-    def __init__(self, system: int, component: int):
+
+class SigningKeyError(ValueError):
+    """A signing key file that cannot be used."""
+
+
+def load_key(path) -> bytes:
+    """A MAVLink 2 signing key: a file holding 64 hexadecimal digits (32 bytes), see ``quadftc keygen``."""
+    try:
+        text = open(path).read().strip()
+    except OSError as exc:
+        raise SigningKeyError(f"{path}: cannot read signing key: {exc.strerror}") from None
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = b""
+    if len(key) != 32:
+        raise SigningKeyError(f"{path}: a signing key is 64 hexadecimal digits (32 bytes); make one with 'quadftc keygen'")
+    return key
+
+
+def signing_state(key: bytes, link_id: int = 0, accept_unsigned=None):
+    """A pymavlink signing state for ``key``, its clock set to now (replays older than what was
+    already seen on a stream are refused). ``accept_unsigned(msg_id) -> bool`` decides which
+    unsigned messages pass (None: none)."""
+    state = mavlink.MAVLinkSigning()
+    state.secret_key = key
+    state.link_id = link_id
+    state.timestamp = int((time.time() - _EPOCH_2015) * 1e5)
+    if accept_unsigned is not None:
+        state.allow_unsigned_callback = lambda _mav, msg_id: accept_unsigned(msg_id)
+    return state
+
+
+class Encoder:
+    """Packs messages from one (system, component) with its own sequence numbers; signs them when
+    given a key (then :class:`HotFrames` must not be used, as it cannot sign)."""
+
+    def __init__(self, system: int, component: int, key: bytes | None = None, link_id: int = 0):
         self.mav = mavlink.MAVLink(None, system, component)
+        self.signed = key is not None
+        if key is not None:
+            self.mav.signing = signing_state(key, link_id)
+            self.mav.signing.sign_outgoing = True
 
     def pack(self, msg) -> bytes:
         """The frame of ``msg``; advances the sequence number (msg.pack alone does not)."""
@@ -116,9 +164,14 @@ class DatagramParser:
     messages of each sample it needs.
     """
 
-    def __init__(self, wanted=None):
+    def __init__(self, wanted=None, signing=None):
         self.mav = mavlink.MAVLink(None, 0, 0)
         self.mav.robust_parsing = True
+        self.key = None
+        if signing is not None:  # shared between parsers, so a replay from another address is caught too
+            self.mav.signing = signing
+            self.key = signing.secret_key
+        self.bad_signatures = 0  #: signed frames whose signature is wrong, dropped before pymavlink sees them
         self.wanted = frozenset(wanted) if wanted is not None else None
         self.messages = 0  #: valid messages decoded
         self.bad = 0  #: corrupted, truncated or unparseable frames and stray bytes
@@ -127,6 +180,8 @@ class DatagramParser:
 
     def parse(self, data: bytes) -> list:
         """Valid messages of ``data`` (bad data and unknown ids are counted and left out)."""
+        if self.key is not None:
+            data = self._verified_frames(data)
         if self.wanted is not None:
             data = self._select_frames(data)
         mav = self.mav
@@ -151,6 +206,30 @@ class DatagramParser:
             self.bad += 1
         self.messages += len(out)
         return out
+
+    def _verified_frames(self, data: bytes) -> bytes:
+        """Drop signed frames with a wrong signature, and anything not cleanly framed.
+
+        pymavlink records a stream's timestamp *before* it checks the signature, so one forged
+        frame with a large timestamp would make the genuine sender's next frames look like replays.
+        Checking the signature first keeps forged frames from touching that state.
+        """
+        keep, i, n = [], 0, len(data)
+        while i < n:
+            if n - i < 12 or data[i] != 0xFD:
+                self.bad += 1
+                break
+            signed = data[i + 2] & 1
+            end = i + 12 + data[i + 1] + (13 if signed else 0)
+            if end > n:
+                self.bad += 1
+                break
+            if signed and hashlib.sha256(self.key + data[i:end - 6]).digest()[:6] != data[end - 6:end]:
+                self.bad_signatures += 1
+            else:
+                keep.append(data[i:end])
+            i = end
+        return b"".join(keep)
 
     def _select_frames(self, data: bytes) -> bytes:
         """The wanted frames of ``data`` (and, verbatim, anything that is not a clean v2 frame)."""

@@ -13,7 +13,8 @@ import socket
 import time
 
 from quadftc.link import conventions as conv
-from quadftc.link.codec import MAX_DATAGRAM, DatagramParser, Encoder, HotFrames, mavlink, parse_address, udp_socket
+from quadftc.link.codec import (MAX_DATAGRAM, UNSIGNED_OK, DatagramParser, Encoder, HotFrames, mavlink, parse_address,
+                                 signing_state, udp_socket)
 
 
 class LinkError(RuntimeError):
@@ -24,7 +25,8 @@ class VehicleLink:
     """One UDP socket to one vehicle (system ``target_system``, component 1)."""
 
     def __init__(self, address: str, system: int = 1, component: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER,
-                 mav_type: int = mavlink.MAV_TYPE_ONBOARD_CONTROLLER, target_system: int = 1, bind_host: str = "127.0.0.1"):
+                 mav_type: int = mavlink.MAV_TYPE_ONBOARD_CONTROLLER, target_system: int = 1, bind_host: str = "127.0.0.1",
+                 key: bytes | None = None):
         mode, host, port = parse_address(address, "udpout")
         if mode != "udpout":
             raise ValueError(f"connect to a vehicle with udpout:HOST:PORT, got '{address}'")
@@ -33,9 +35,10 @@ class VehicleLink:
         self.mav_type = mav_type
         self.sock = udp_socket(bind_host, 0)
         self.local_address = self.sock.getsockname()
-        self.enc = Encoder(system, component)
-        self.hot = HotFrames(self.enc)
-        self.parser = DatagramParser()
+        #: with a key every frame we send is signed, and of the vehicle's only heartbeats may be unsigned
+        self.enc = Encoder(system, component, key)
+        self.hot = None if key else HotFrames(self.enc)
+        self.parser = DatagramParser(signing=signing_state(key, accept_unsigned=UNSIGNED_OK.__contains__) if key else None)
         self.foreign = 0  #: datagrams from addresses other than the vehicle's (parsed, then dropped)
         self.datagrams = 0
 
@@ -85,7 +88,7 @@ class VehicleLink:
     def only(self, message_ids) -> None:
         """From now on decode only these message ids (others are skipped unparsed)."""
         old = self.parser
-        self.parser = DatagramParser(message_ids)
+        self.parser = DatagramParser(message_ids, signing=old.mav.signing if old.mav.signing.secret_key else None)
         self.parser.bad, self.parser.unknown, self.parser.messages = old.bad, old.unknown, old.messages
 
     def heartbeat(self) -> None:
@@ -174,6 +177,7 @@ class VehicleLink:
         self.sock.close()
 
 
-def ground_link(address: str) -> VehicleLink:
+def ground_link(address: str, key: bytes | None = None) -> VehicleLink:
     """A link for ground tools (demo, TUI, campaigns, tests): system 255, a GCS."""
-    return VehicleLink(address, system=255, component=mavlink.MAV_COMP_ID_MISSIONPLANNER, mav_type=mavlink.MAV_TYPE_GCS)
+    return VehicleLink(address, system=255, component=mavlink.MAV_COMP_ID_MISSIONPLANNER, mav_type=mavlink.MAV_TYPE_GCS,
+                       key=key)

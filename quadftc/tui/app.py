@@ -101,9 +101,9 @@ class QuadftcTui(App):
         Binding("q", "quit", "quit"),
     ]
 
-    def __init__(self, address: str, rate: float = 10.0, save_dir: str | Path = "."):
+    def __init__(self, address: str, rate: float = 10.0, save_dir: str | Path = ".", key: bytes | None = None):
         super().__init__()
-        self.monitor = VehicleMonitor(address)
+        self.monitor = VehicleMonitor(address, key)
         self.rate = rate
         self.save_dir = Path(save_dir)
         self.channel = 0

@@ -126,9 +126,9 @@ def parse_assignments(text: str) -> dict[str, float]:
 class VehicleMonitor:
     """The TUI's MAVLink peer of one vehicle; ``start()`` runs its thread, ``stop()`` ends it."""
 
-    def __init__(self, address: str):
+    def __init__(self, address: str, key: bytes | None = None):
         self.address = address
-        self.link = ground_link(address)
+        self.link = ground_link(address, key)
         self.lock = threading.Lock()
         self.outbox: queue.Queue = queue.Queue()
         self.running = False
