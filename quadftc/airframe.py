@@ -229,25 +229,28 @@ def airframe_from_dict(data: dict, source: str = "<airframe>") -> Airframe:
         if thrust_max <= thrust_min:
             raise AirframeError(f"{lim}: field 'thrust' needs min < max, got {thrust!r}")
         torque_max = _triple(lim, limits, "torque", positive=True)
-    return Airframe(
-        name=name,
-        description=str(data.get("description", "")),
-        mass=_number(b, body, "mass", positive=True),
-        gravity=_number(b, body, "gravity", positive=True),
-        inertia=_triple(b, body, "inertia", positive=True),
-        arm_length=arm,
-        drag_translational=_triple(d, drag, "translational", minimum=0.0),
-        drag_rotational=_triple(d, drag, "rotational", minimum=0.0),
-        thrust_coefficient=ct,
-        drag_coefficient=cd,
-        rotors=rotors,
-        simulator=_simulator(source, data.get("simulator", {})),
-        rotor_inertia=_number(r, rotor, "inertia", minimum=0.0),
-        thrust_min=thrust_min,
-        thrust_max=thrust_max,
-        torque_max=torque_max,
-        motor_thrust_max=motor_max,
-    )
+    try:
+        return Airframe(
+            name=name,
+            description=str(data.get("description", "")),
+            mass=_number(b, body, "mass", positive=True),
+            gravity=_number(b, body, "gravity", positive=True),
+            inertia=_triple(b, body, "inertia", positive=True),
+            arm_length=arm,
+            drag_translational=_triple(d, drag, "translational", minimum=0.0),
+            drag_rotational=_triple(d, drag, "rotational", minimum=0.0),
+            thrust_coefficient=ct,
+            drag_coefficient=cd,
+            rotors=rotors,
+            simulator=_simulator(source, data.get("simulator", {})),
+            rotor_inertia=_number(r, rotor, "inertia", minimum=0.0),
+            thrust_min=thrust_min,
+            thrust_max=thrust_max,
+            torque_max=torque_max,
+            motor_thrust_max=motor_max,
+        )
+    except ZeroDivisionError:
+        raise AirframeError(f"{source}: the rotors give a singular mixer (is the arm length or a position ~0?)") from None
 
 
 def _rotors(source: str, table, arm: float) -> tuple[Rotor, ...]:

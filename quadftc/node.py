@@ -92,6 +92,7 @@ class ControllerNode:
         self.samples = 0
         self.last_ms = -1
         self.bad_samples = 0  #: samples with a non-finite value, skipped
+        self.foreign_messages = 0  #: messages routed by the vehicle from other systems, ignored
         self.schedule = list(schedule or [])
         self.executed: list[dict] = []  #: schedule events done: {t, sim_time, event, result}
         self.first_period = 1e-3
@@ -136,7 +137,8 @@ class ControllerNode:
             if data is None:
                 continue
             frames = HotFrames.unpack(data, SAMPLE_FRAMES) if link.hot is not None else None  # signed: verify
-            if frames is not None and len(frames) >= 2 and frames[0][0] == LPN and frames[1][0] == ATT:
+            if (frames is not None and len(frames) >= 2 and frames[0][0] == LPN and frames[1][0] == ATT
+                    and data[5] == link.target_system and data[6] == 1):  # from the vehicle itself
                 self.on_sample(frames[0][1], frames[1][1])
             else:
                 for msg in link.parser.parse(data):
@@ -145,7 +147,13 @@ class ControllerNode:
         return self.metrics.result()
 
     def on_message(self, msg) -> None:
-        """Anything but a hot-path sample: PARAM_VALUE (fault status) or telemetry in another shape."""
+        """Anything but a hot-path sample: PARAM_VALUE (fault status) or telemetry in another shape.
+
+        Only the vehicle's own messages count: what it routes from other peers (a GCS, a hostile
+        sender) must not pass for its telemetry or its fault status."""
+        if msg.get_srcSystem() != self.link.target_system or msg.get_srcComponent() != 1:
+            self.foreign_messages += 1
+            return
         kind = msg.get_type()
         if kind == "PARAM_VALUE":
             self.params[msg.param_id] = msg.param_value

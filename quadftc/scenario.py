@@ -60,6 +60,8 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
     name = data.get("name")
     if not isinstance(name, str) or not name:
         raise ScenarioError(f"{source}: field 'name' must be a non-empty string")
+    if not isinstance(data.get("airframe", "paper"), str):
+        raise ScenarioError(f"{source}: field 'airframe' must be an airframe name or a path")
     try:
         airframe = load_airframe(data.get("airframe", "paper"))
     except AirframeError as exc:

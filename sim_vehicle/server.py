@@ -34,6 +34,8 @@ from sim_vehicle.vehicle import Vehicle
 
 FAILSAFE_ACTIONS = ("land", "cut", "hold")
 PEER_TIMEOUT = 5.0  #: s of silence after which a peer stops receiving telemetry
+FORWARD_RATE = 500.0  #: messages per second one peer may have routed to the others (a flood is not amplified)
+FORWARD_BURST = 1000.0
 MAX_PEERS = 32
 TELEMETRY_IDS = (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                  mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
@@ -80,6 +82,8 @@ class Peer:
     last_rx: float = 0.0
     pinned: bool = False  #: an --out target: never expires
     hot: HotFrames | None = None  #: hand framing of the sample messages, with ``enc``'s sequence
+    forward_tokens: float = FORWARD_BURST  #: token bucket of messages this peer may still have routed
+    forward_time: float = 0.0
     #: samples between two of each telemetry message for this peer (MAV_CMD_SET_MESSAGE_INTERVAL
     #: is per link, as in ArduPilot: a TUI can slow its own stream without slowing the controller's)
     decimation: dict = field(default_factory=lambda: {mid: 1 for mid in TELEMETRY_IDS})
@@ -101,12 +105,14 @@ class Counters:
     param_rejected: int = 0
     command_acks: int = 0
     forwarded: int = 0
+    forward_dropped: int = 0  #: messages not routed because their sender exceeded FORWARD_RATE
     failsafes: int = 0
     samples: int = 0
     deadline_misses: int = 0
     peers_refused: int = 0
     refused_sysid: int = 0  #: protected messages from a system id outside the allow-list
     bad_signatures: int = 0  #: signed frames with a wrong signature (dropped)
+    bad_values: int = 0  #: commands with NaN or out-of-range parameters (DENIED)
 
 
 class VehicleServer:
@@ -345,9 +351,17 @@ class VehicleServer:
 
     def dispatch(self, msg, address) -> None:
         target = getattr(msg, "target_system", 0)
-        if target != self.system:
-            self.counters.forwarded += 1
-            self.broadcast(msg.get_msgbuf(), exclude=address)
+        if target != self.system and len(self.peers) > 1:
+            peer = self.peers[address]
+            now = time.monotonic()
+            peer.forward_tokens = min(FORWARD_BURST, peer.forward_tokens + (now - peer.forward_time) * FORWARD_RATE)
+            peer.forward_time = now
+            if peer.forward_tokens >= 1.0:
+                peer.forward_tokens -= 1.0
+                self.counters.forwarded += 1
+                self.broadcast(msg.get_msgbuf(), exclude=address)
+            else:
+                self.counters.forward_dropped += 1
         if target not in (0, self.system):
             return
         handler = self.HANDLERS.get(msg.get_msgId())
@@ -463,7 +477,11 @@ class VehicleServer:
 
     def on_command(self, msg, address) -> None:
         handler = self.COMMANDS.get(msg.command)
-        result = handler(self, msg, address) if handler else mavlink.MAV_RESULT_UNSUPPORTED
+        try:
+            result = handler(self, msg, address) if handler else mavlink.MAV_RESULT_UNSUPPORTED
+        except (ValueError, OverflowError):  # NaN or huge parameters where a number must be an integer
+            self.counters.bad_values += 1
+            result = mavlink.MAV_RESULT_DENIED
         self.ack(msg, result, address)
 
     def cmd_arm(self, msg, address) -> int:
