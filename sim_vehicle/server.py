@@ -17,8 +17,10 @@
 
 from __future__ import annotations
 
+import heapq
 import json
 import math
+import random
 import select
 import socket
 import time
@@ -36,6 +38,7 @@ FAILSAFE_ACTIONS = ("land", "cut", "hold")
 PEER_TIMEOUT = 5.0  #: s of silence after which a peer stops receiving telemetry
 FORWARD_RATE = 500.0  #: messages per second one peer may have routed to the others (a flood is not amplified)
 FORWARD_BURST = 1000.0
+LATENCY_BINS = 20000  #: 10 us bins up to 200 ms (the last bin holds everything slower)
 MAX_PEERS = 32
 TELEMETRY_IDS = (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                  mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
@@ -69,6 +72,42 @@ MOTOR_FAILURES = {  # FAILURE_TYPE -> (SIM_MOTn_TYPE, SIM_MOTn_VAL)
     mavlink.FAILURE_TYPE_STUCK: (2.0, -1.0),
     mavlink.FAILURE_TYPE_WRONG: (1.0, 0.5),
 }
+
+
+class LinkFault:
+    """Lossy-link faults on the vehicle side, both directions (SIM_LINK_* parameters).
+
+    Loss follows a Gilbert-Elliott model: each datagram is lost with probability LOSS on average,
+    in bursts of mean length BURST. A lost sample is not sent (and, in lockstep, not waited for);
+    a lost command is dropped, so the last one holds. Commands take effect DELAY + U(0, JITTER) ms
+    of simulated time after the sample they answer (jitter reorders them); DUP sends a sample
+    twice. All draws come from one generator seeded by SEED, so a lockstep run repeats exactly.
+    """
+
+    def __init__(self):
+        self.configure(conv.default_values())
+
+    def configure(self, params) -> None:
+        self.loss, self.burst = params["SIM_LINK_LOSS"], params["SIM_LINK_BURST"]
+        self.delay, self.jitter = params["SIM_LINK_DELAY"] / 1000.0, params["SIM_LINK_JITTER"] / 1000.0
+        self.dup = params["SIM_LINK_DUP"]
+        self.rng = random.Random(int(params["SIM_LINK_SEED"]))
+        self.bad = {"down": False, "up": False}
+        self.active = bool(self.loss or self.delay or self.jitter or self.dup)
+
+    def lost(self, direction: str) -> bool:
+        """Draw whether the next datagram in ``direction`` ("down" or "up") is lost."""
+        if self.loss <= 0.0:
+            return False
+        # Gilbert-Elliott: leave the bad state with 1/burst; enter it so that the loss rate is `loss`
+        leave = 1.0 / self.burst
+        enter = min(1.0, self.loss * leave / max(1.0 - self.loss, 1e-9))
+        bad = self.bad[direction]
+        self.bad[direction] = (self.rng.random() >= leave) if bad else (self.rng.random() < enter)
+        return self.bad[direction]
+
+    def latency(self) -> float:
+        return self.delay + (self.rng.random() * self.jitter if self.jitter else 0.0)
 
 
 @dataclass
@@ -113,6 +152,9 @@ class Counters:
     refused_sysid: int = 0  #: protected messages from a system id outside the allow-list
     bad_signatures: int = 0  #: signed frames with a wrong signature (dropped)
     bad_values: int = 0  #: commands with NaN or out-of-range parameters (DENIED)
+    link_lost_down: int = 0  #: samples a link fault lost
+    link_lost_up: int = 0  #: commands a link fault lost
+    link_duplicated: int = 0
 
 
 class VehicleServer:
@@ -153,13 +195,15 @@ class VehicleServer:
                             "QF_TRQ_PITCH": af.torque_max[1], "QF_TRQ_YAW": af.torque_max[2], "QF_RATE_HZ": rate,
                             "QF_TLM_HZ": rate / self.steps_per_sample})
         self.group_faults: dict[str, tuple] = {}
+        self.link = LinkFault()
+        self.pending: list = []  #: delayed commands: heap of (simulated time due, order, U1..U4)
         self.measurement = [0.0] * 12
         self.ned = [0.0] * 12
         self.sample_ms = -1  #: time_boot_ms of the last published sample
         self.awaiting = False  #: lockstep: the last sample still waits for its command
         self.last_publish_wall = 0.0
         self.publish_wall: dict[int, float] = {}  #: sample ms -> wall time it left (latency, real time)
-        self.latencies: list[float] = []
+        self.latency_hist = [0] * LATENCY_BINS  #: command latency histogram, 10 us bins (fixed memory)
         self.last_command_wall = None
         self.in_failsafe = False
         self.running = True
@@ -219,10 +263,16 @@ class VehicleServer:
         if not v.measure(self.measurement):
             self.awaiting = False  # a lost sample: nothing to answer, the vehicle moves on
             return
+        if self.link.active and self.link.lost("down"):
+            self.counters.link_lost_down += 1
+            self.awaiting = False  # lost on the way: nothing will answer it
+            return
         n = self.ned
         paper_to_ned(self.measurement, n)
         k = self.counters.samples
         self.counters.samples += 1
+        copies = 2 if self.link.dup and self.link.rng.random() < self.link.dup else 1
+        self.counters.link_duplicated += copies - 1
         logged = [False, False, False]  # the tlog keeps one copy of each message of the sample
         quaternion = None
         for address, peer in self.peers.items():
@@ -241,7 +291,9 @@ class VehicleServer:
                 parts.append(pack(ATQ, ms, q0, q1, q2, q3, n[9], n[10], n[11], 0.0, 0.0, 0.0, 0.0))
                 self._log_once(logged, 2, parts[-1])
             if parts:
-                self._send(b"".join(parts), address)
+                data = b"".join(parts)
+                for _ in range(copies):
+                    self._send(data, address)
         self.awaiting = self.mode == "lockstep"
         if self.mode == "realtime":
             self.publish_wall[ms] = self.last_publish_wall
@@ -277,6 +329,11 @@ class VehicleServer:
         if not self.armed:
             v.set_command(0.0, 0.0, 0.0, 0.0)
         for _ in range(self.steps_per_sample):
+            pending = self.pending
+            while pending and pending[0][0] <= v.t + 1e-9:
+                _, _, u = heapq.heappop(pending)
+                if self.armed:
+                    v.set_command(*u)
             v.step()
         self.publish_sample()
 
@@ -395,15 +452,22 @@ class VehicleServer:
                 return
         else:
             sent = self.publish_wall.get(time_usec // 1000)
-            if sent is not None and len(self.latencies) < 1_000_000:
-                self.latencies.append(now - sent)
+            if sent is not None:
+                self.latency_hist[min(int((now - sent) * 1e5), LATENCY_BINS - 1)] += 1
         if self.in_failsafe:
             self.in_failsafe = False
             self.send_statustext("commands resumed: failsafe cleared")
         self.last_command_wall = now
-        self.counters.commands_applied += 1
-        if self.armed:
-            self.vehicle.set_command(*conv.denormalise_controls(controls, self.limits))
+        if self.link.active and self.link.lost("up"):
+            self.counters.link_lost_up += 1  # dropped: the last command holds
+        else:
+            self.counters.commands_applied += 1
+            u = conv.denormalise_controls(controls, self.limits)
+            delay = self.link.latency() if self.link.active else 0.0
+            if delay > 0.0:
+                heapq.heappush(self.pending, (self.vehicle.t + delay, self.counters.commands_applied, u))
+            elif self.armed:
+                self.vehicle.set_command(*u)
         if self.mode == "lockstep":
             self.advance()
 
@@ -463,6 +527,9 @@ class VehicleServer:
                 faults.add(fault)
             self.group_faults[group] = new
         self.params = trial
+        if "LINK" in groups:
+            self.link.configure(trial)
+            self.pending.clear()
         self.counters.param_sets += len(changes)
         for name in changes:
             self.broadcast_msg(self.param_value(name))
@@ -657,10 +724,15 @@ class VehicleServer:
                        refused_unsigned=self.signing.reject_count)
         out["sim_time"] = self.vehicle.t
         out["peers"] = len(self.peers)
-        if self.latencies:
-            lat = sorted(self.latencies)
-            out["latency_ms_p50"] = 1e3 * lat[len(lat) // 2]
-            out["latency_ms_p99"] = 1e3 * lat[min(len(lat) - 1, int(0.99 * len(lat)))]
+        total = sum(self.latency_hist)
+        if total:
+            for name, q in (("latency_ms_p50", 0.5), ("latency_ms_p99", 0.99), ("latency_ms_max", 1.0)):
+                seen, wanted = 0, q * total
+                for k, count in enumerate(self.latency_hist):
+                    seen += count
+                    if count and seen >= wanted:
+                        out[name] = (k + 0.5) * 0.01  # bin centre, ms
+                        break
         return out
 
     def stats_json(self) -> str:

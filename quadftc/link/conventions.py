@@ -33,6 +33,7 @@ SIM_S_SIG_DROP          probability of losing each sample, 0..1
 SIM_S_SIG_START/_STOP   active window of that signal's faults, s
 SIM_D_AX (group)        disturbance d, m/s^2 (X, Y, Z) or rad/s^2 (ROLL, PTCH, YAW)
 SIM_D_AX_START/_STOP    active window, s
+SIM_LINK_*              link faults (sim_vehicle.server.LinkFault): loss, burst, delay, jitter, dup
 ======================  ==================================================================
 """
 
@@ -143,6 +144,14 @@ def _build_specs() -> tuple[ParamSpec, ...]:
         g, p = f"D_{name}", f"SIM_D_{name}"
         specs += _wave(p, g, f"{name} disturbance (m/s^2 or rad/s^2)")
         specs += _window(p, g)
+    specs += [
+        ParamSpec("SIM_LINK_LOSS", 0.0, "LINK", "probability of losing a datagram, each direction", 0.0, 1.0),
+        ParamSpec("SIM_LINK_BURST", 1.0, "LINK", "mean length of a loss burst, datagrams (1: independent)", 1.0, 1e4),
+        ParamSpec("SIM_LINK_DELAY", 0.0, "LINK", "added command latency, ms of simulated time", 0.0, 1e4),
+        ParamSpec("SIM_LINK_JITTER", 0.0, "LINK", "random extra latency 0..JITTER, ms (reorders)", 0.0, 1e4),
+        ParamSpec("SIM_LINK_DUP", 0.0, "LINK", "probability of sending a sample twice", 0.0, 1.0),
+        ParamSpec("SIM_LINK_SEED", 1.0, "LINK", "seed of the link fault's random draws", 0, 2**31 - 1, integer=True),
+    ]
     assert all(len(s.name) <= 16 for s in specs), [s.name for s in specs if len(s.name) > 16]
     return tuple(specs)
 

@@ -1,0 +1,72 @@
+"""Lossy-link faults (SIM_LINK_*) on the vehicle side, in lockstep over real UDP."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from mavlink_helpers import VehicleProcess, connected_ground_link, drive_lockstep, run_fly, wait_sample
+from quadftc.link.codec import mavlink
+
+
+def _flight(params: dict, tmp_path, name: str, seconds: str = "3"):
+    v = VehicleProcess()
+    try:
+        link = connected_ground_link(v)
+        if params:
+            link.set_params(params)
+        link.close()
+        out = tmp_path / f"{name}.json"
+        result = run_fly(v, "--trajectory", "hover", "--duration", seconds, "--json", str(out), "--quiet")
+        assert result.returncode in (0, 1), result.stderr
+        metrics = json.loads(out.read_text())["controllers"]["nlesoppftc"]
+    finally:
+        stats = v.stats()
+    return metrics, stats
+
+
+def test_loss_is_counted_repeatable_and_tolerated(tmp_path):
+    clean, clean_stats = _flight({}, tmp_path, "clean")
+    lossy, stats = _flight({"SIM_LINK_LOSS": 0.2, "SIM_LINK_SEED": 4}, tmp_path, "lossy")
+    again, stats_again = _flight({"SIM_LINK_LOSS": 0.2, "SIM_LINK_SEED": 4}, tmp_path, "again")
+    assert clean_stats["link_lost_down"] == clean_stats["link_lost_up"] == 0
+    samples = 3000
+    lost = stats["link_lost_down"] + stats["link_lost_up"]
+    # about 20 % of the samples lost on the way down, and 20 % of the rest on the way up
+    assert 0.2 * samples * 0.8 < stats["link_lost_down"] < 0.2 * samples * 1.2
+    assert stats["commands_applied"] + lost == samples
+    assert stats == stats_again and lossy == again  # the same seed repeats exactly
+    assert not lossy["diverged"] and lossy["itae"] != clean["itae"]
+
+
+def test_bursty_loss_has_longer_runs(tmp_path):
+    _, independent = _flight({"SIM_LINK_LOSS": 0.1}, tmp_path, "independent")
+    _, bursty = _flight({"SIM_LINK_LOSS": 0.1, "SIM_LINK_BURST": 20}, tmp_path, "bursty")
+    # same mean rate, give or take the randomness of fewer, longer bursts
+    assert 0.5 < bursty["link_lost_down"] / max(independent["link_lost_down"], 1) < 2.0
+
+
+def test_delayed_commands_take_effect_later_in_simulated_time(tmp_path):
+    v = VehicleProcess("--armed")
+    try:
+        link = connected_ground_link(v)
+        link.set_params({"SIM_LINK_DELAY": 50.0})
+        wait_sample(link)
+        hover = 1.2 * 9.8 / 16.0
+        # 30 ms of full thrust: with 50 ms of latency it has not started to act yet
+        pos, _ = drive_lockstep(link, [0.0, 0.0, 0.0, 1.0], 30)
+        assert abs(pos.vz) < 1e-3
+        pos, _ = drive_lockstep(link, [0.0, 0.0, 0.0, hover], 60)
+        assert pos.vz < -0.05  # the full-thrust commands arrived, late: climbing (NED z down)
+        link.close()
+    finally:
+        stats = v.stats()
+    assert stats["commands_applied"] >= 90
+
+
+def test_duplicated_samples_are_ignored_by_the_controller(tmp_path):
+    clean, _ = _flight({}, tmp_path, "clean", "2")
+    dup, stats = _flight({"SIM_LINK_DUP": 0.3}, tmp_path, "dup", "2")
+    assert stats["link_duplicated"] > 300
+    assert dup["itae"] == pytest.approx(clean["itae"], rel=1e-12)  # each sample answered once, as before
