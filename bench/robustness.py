@@ -23,7 +23,7 @@ LOSSES = (0.0, 0.05, 0.2, 0.5)
 DELAYS_MS = (0.0, 5.0, 10.0, 20.0, 50.0)
 
 
-def fly(controller: str, loss: float, delay_ms: float, seconds: float) -> dict:
+def fly(controller: str, loss: float, delay_ms: float, seconds: float, gains: str | None = None) -> dict:
     vehicle, port = start_vehicle("paper", None, ())
     try:
         link = ground_link(f"udpout:127.0.0.1:{port}")
@@ -34,7 +34,8 @@ def fly(controller: str, loss: float, delay_ms: float, seconds: float) -> dict:
             out = Path(tmp) / "fly.json"
             result = subprocess.run([sys.executable, "-m", "quadftc", "fly", "--connect", f"udpout:127.0.0.1:{port}",
                                      "--controller", controller, "--trajectory", "circle", "--duration", str(seconds),
-                                     "--json", str(out), "--quiet"], capture_output=True, text=True, timeout=600)
+                                     "--json", str(out), "--quiet", *(["--gains", gains] if gains else [])],
+                                    capture_output=True, text=True, timeout=600)
             if result.returncode not in (0, 1):
                 raise RuntimeError(result.stderr)
             return json.loads(out.read_text())["controllers"][controller]
@@ -52,13 +53,17 @@ def cell(m: dict) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--controller", action="append", help="controller[:gain file], repeatable "
+                    "(default nlesoppftc, smcftc, nlesoppftc:rotorpy-px4)")
     args = ap.parse_args()
-    for controller in ("nlesoppftc", "smcftc"):
-        print(f"\n{controller}: worst position RMSE (m) / worst attitude RMSE (rad), circle, {args.seconds:g} s\n")
+    for entry in args.controller or ("nlesoppftc", "smcftc", "nlesoppftc:rotorpy-px4"):
+        controller, _, gains = entry.partition(":")
+        label = f"{controller} with --gains {gains}" if gains else controller
+        print(f"\n{label}: worst position RMSE (m) / worst attitude RMSE (rad), circle, {args.seconds:g} s\n")
         print("| loss \\ latency | " + " | ".join(f"{d:g} ms" for d in DELAYS_MS) + " |")
         print("|---" * (len(DELAYS_MS) + 1) + "|")
         for loss in LOSSES:
-            row = [cell(fly(controller, loss, d, args.seconds)) for d in DELAYS_MS]
+            row = [cell(fly(controller, loss, d, args.seconds, gains or None)) for d in DELAYS_MS]
             print(f"| {100 * loss:g} % | " + " | ".join(row) + " |", flush=True)
 
 

@@ -35,7 +35,7 @@ def main() -> None:
                                                   "--telemetry-rate", "500"))
     fly = subprocess.Popen([sys.executable, "-m", "quadftc", "fly", "--connect", f"udpout:127.0.0.1:{port}",
                             "--trajectory", "figure8", "--duration", str(seconds + 3600), "--quiet"],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     memory = []
     start = time.monotonic()
     try:
@@ -47,7 +47,11 @@ def main() -> None:
         fly_alive = fly.poll() is None
         fly.kill()
         fly.wait()
-        stats = json.loads([l for l in stop_process(vehicle).splitlines() if l.startswith("stats: ")][0][7:])
+        output = stop_process(vehicle, timeout=30.0)
+    lines = [line for line in output.splitlines() if line.startswith("stats: ")]
+    if not lines:
+        raise SystemExit(f"the vehicle printed no stats line (exit code {vehicle.returncode}): {output!r}")
+    stats = json.loads(lines[0][len("stats: "):])
     first, last = memory[0], memory[-1]
     ticks = stats["samples"]
     print(f"soak: {seconds / 60:.1f} min of real time at 500 Hz, controller alive to the end: {fly_alive}")

@@ -236,6 +236,10 @@ def build_parser() -> argparse.ArgumentParser:
     keygen = sub.add_parser("keygen", help="write a new MAVLink 2 signing key file (32 random bytes as 64 hex digits)")
     keygen.add_argument("path", help="the key file to create (it must not exist)")
     keygen.set_defaults(func=_keygen)
+
+    from quadftc.campaign.cli import add_parser as add_campaign_parser
+
+    add_campaign_parser(sub)
     return parser
 
 

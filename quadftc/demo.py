@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -32,11 +33,14 @@ def start_vehicle(airframe: str, tlog: Path | None, extra=()) -> tuple[subproces
     cmd = [sys.executable, "-m", "sim_vehicle", "--listen", "udpin:127.0.0.1:0", "--airframe", airframe, *extra]
     if tlog:
         cmd += ["--log", str(tlog)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    errors = tempfile.TemporaryFile(mode="w+")  # a file, not a pipe: nobody reads it while the vehicle runs
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=errors, text=True)
     line = proc.stdout.readline()
     if "listening on" not in line:
         proc.kill()
-        raise ProcessError(f"sim-vehicle did not start: {line.strip() or proc.stderr.read().strip()}")
+        proc.wait()
+        errors.seek(0)
+        raise ProcessError(f"sim-vehicle did not start: {line.strip() or errors.read().strip()}")
     port = int(line.split("listening on ", 1)[1].split()[0].rsplit(":", 1)[1])
     return proc, port
 

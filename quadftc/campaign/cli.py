@@ -28,15 +28,16 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                                      "if any failed, 2 for a bad file or option, 130 if interrupted.")
     run.add_argument("file", metavar="FILE", help="campaign file (TOML), or the name of a shipped one (paper, "
                                                    "thrust-loe-onset)")
-    run.add_argument("--out", metavar="DIR", help="results folder (created; reused to resume); required unless --dry-run")
-    run.add_argument("--workers", type=_positive_int, default=None, metavar="N",
+    run.add_argument("--out", metavar="DIR",
+                     help="results folder (created; reused to resume); required unless --dry-run")
+    run.add_argument("--workers", type=_positive(int), default=None, metavar="N",
                      help="runs in parallel (default: one per core)")
     run.add_argument("--executor", choices=("local", "dask"), default="local",
                      help="local: a process pool on this machine (default); dask: a Dask distributed cluster "
                           "(needs the 'dask' extra)")
     run.add_argument("--scheduler", metavar="ADDR", help="with --executor dask: the scheduler of an existing "
                      "cluster (tcp://HOST:PORT); default: a LocalCluster on 127.0.0.1")
-    run.add_argument("--timeout", type=float, default=None, metavar="S",
+    run.add_argument("--timeout", type=_positive(float), default=None, metavar="S",
                      help="wall-clock seconds a run may take (default: 60 + 5 per simulated second)")
     run.add_argument("--retry-failed", action="store_true", help="fly the runs recorded as failed again")
     run.add_argument("--dry-run", action="store_true", help="validate and list the runs, fly nothing")
@@ -52,11 +53,15 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     return campaign
 
 
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError("must be at least 1")
-    return value
+def _positive(kind):
+    """An argparse type: a number of ``kind`` greater than 0."""
+    def convert(text: str):
+        value = kind(text)
+        if not value > 0:
+            raise argparse.ArgumentTypeError(f"must be greater than 0, got {text}")
+        return value
+    convert.__name__ = kind.__name__  # argparse: "invalid int value: 'x'"
+    return convert
 
 
 def _run(args) -> int:

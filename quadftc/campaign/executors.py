@@ -1,7 +1,8 @@
 """Where runs execute: a process pool on this machine, or a Dask distributed cluster.
 
-An executor is a context manager with ``map(fn, items)``, which yields ``fn(item)`` in the
-order the items finish. Leaving the ``with`` block on an exception (Ctrl-C, SIGTERM) stops the
+An executor is a context manager with ``map(fn, items, patience)``, which yields ``fn(item)`` in
+the order the items finish, and gives up (CampaignError) when ``patience`` seconds pass without
+any: a worker process was lost. Leaving the ``with`` block on an exception (Ctrl-C, SIGTERM) stops the
 runs in flight; each run stops its own vehicle and controller processes in ``finally`` blocks
 (quadftc.campaign.runner.fly_run). Both executors fly the same lockstep processes, so they give
 the same results for the same runs.
@@ -9,6 +10,7 @@ the same results for the same runs.
 
 from __future__ import annotations
 
+import importlib.util
 import logging
 import multiprocessing
 import os
@@ -22,19 +24,23 @@ from quadftc.campaign.spec import CampaignError
 class LocalExecutor:
     """A pool of ``workers`` processes on this machine (default: one per core)."""
 
-    name = "local"
-
     def __init__(self, workers: int | None = None):
         self.workers = workers or os.cpu_count() or 1
         self.pool = None
 
-    def map(self, fn, items):
+    def map(self, fn, items, patience: float):
         items = list(items)
         if not items:
             return
         context = multiprocessing.get_context("spawn")  # no fork of a process with threads (tqdm, dask)
         self.pool = context.Pool(min(self.workers, len(items)), initializer=_worker_init, initargs=(os.getpid(),))
-        yield from self.pool.imap_unordered(fn, items, chunksize=1)
+        results = self.pool.imap_unordered(fn, items, chunksize=1)
+        for _ in items:
+            try:
+                yield results.next(timeout=patience)
+            except multiprocessing.TimeoutError:  # a pool forgets the task of a worker that died
+                raise CampaignError(f"no run finished in {patience:g} s: a worker process was lost; the finished "
+                                    "runs are kept, run the campaign again to fly the rest") from None
 
     def __enter__(self):
         return self
@@ -72,19 +78,16 @@ class DaskExecutor:
     LocalCluster of ``workers`` processes bound to 127.0.0.1. Every worker needs quadftc
     installed, and the files a campaign names by path at the same path."""
 
-    name = "dask"
-
     def __init__(self, workers: int | None = None, scheduler: str | None = None):
-        try:
-            import distributed  # noqa: F401
-        except ImportError:
-            raise CampaignError("the dask executor needs the optional extra: pip install 'quadftc[dask]'") from None
+        if importlib.util.find_spec("distributed") is None:
+            raise CampaignError("the dask executor needs the optional extra: pip install 'quadftc[dask]'")
         self.workers = workers or os.cpu_count() or 1
         self.scheduler = scheduler
         self.cluster = self.client = None
         self.futures = []
 
-    def map(self, fn, items):
+    def map(self, fn, items, patience: float):
+        """``patience`` is not needed here: Dask runs the tasks of a lost worker again elsewhere."""
         from distributed import Client, LocalCluster, as_completed
 
         items = list(items)

@@ -26,7 +26,6 @@ from pathlib import Path
 from quadftc.airframe import load_airframe
 from quadftc.campaign.runner import STATUSES, ResultStore
 from quadftc.campaign.spec import Campaign, RunSpec, Sweep
-from quadftc.flight import LOG_COLUMNS
 from quadftc.link import conventions as conv
 from quadftc.metrics import ERROR_CHANNELS, INPUT_CHANNELS
 from quadftc.reproduce import TABLE2, TABLE3
@@ -45,7 +44,11 @@ PAPER_TABLES = {
 }
 PAPER_NOTES = {
     "case3": "The paper's energies are not comparable with ours (docs/reproduction.md).",
-    "case2-noise": "The paper 'normalises' its RMSE in a way it does not define: not comparable (docs/reproduction.md).",
+    "case2-noise": "The paper 'normalises' its RMSE in a way it does not define: not comparable "
+                   "(docs/reproduction.md). "
+                   "Over MAVLink the controller's metrics are of the state it measures, so with noise on the attitude "
+                   "its attitude RMSE is mostly the noise (sd 0.022 rad); `quadftc reproduce --case 2 --noise` gives "
+                   "the metrics of the true state.",
 }
 FAMILIES = {"itae": "ITAE (m s, rad s)", "rmse": "RMSE (m, rad)", "energy": "Energy (N s, N m s)",
             "funnel_inside_fraction": "Funnel containment (fraction of the flight inside the prescribed funnel)"}
@@ -69,9 +72,8 @@ class RunResult:
 
     def metric(self, name: str) -> float:
         """A metric by "group.key" (NaN if the run produced none)."""
-        metrics = (self.record or {}).get("metrics")
         group, key = name.split(".")
-        value = metrics[group][key] if metrics else None
+        value = ((self.record or {}).get("metrics") or {}).get(group, {}).get(key)
         return math.nan if value is None else float(value)
 
     def series(self) -> dict[str, list[float]] | None:
@@ -247,13 +249,15 @@ def _event_times(runs) -> list[float]:
 
 
 def _panels(plt, runs, names: tuple[str, ...], title: str, draw, ylabel):
-    """A figure of one panel per name (3 rows, or 2 x 2 for four), ``draw(ax, name, k, run, series)``
-    for each run, fault markers, labels; ``ylabel(name)`` gives each panel's label."""
+    """A figure of one panel per name (3 rows, or 2 x 2 for four); ``draw(ax, name, k, run, series)``
+    for each run, fault markers, labels; ``ylabel(name)`` gives each panel's label. Returns the figure
+    and its axes by name."""
     rows, cols = (2, 2) if len(names) == 4 else (3, len(names) // 3)
     fig, axes = plt.subplots(rows, cols, figsize=(5.6 * cols, 2.3 * rows + 0.7), sharex=True, squeeze=False)
+    order = axes.flat if len(names) == 4 else axes.T.flat  # U1 U2 / U3 U4; x y z | phi theta psi
     marks = _event_times(runs)
-    for i, name in enumerate(names):
-        ax = axes[i % rows, i // rows]
+    by_name = dict(zip(names, order))
+    for name, ax in by_name.items():
         for k, (r, series) in enumerate(runs):
             draw(ax, name, k, r, series)
         for t in marks:
@@ -264,7 +268,16 @@ def _panels(plt, runs, names: tuple[str, ...], title: str, draw, ylabel):
         ax.set_xlabel("t (s)")
     axes[0, 0].legend(loc="best", fontsize=7)
     fig.suptitle(title)
-    return fig
+    return fig, by_name
+
+
+def _fit(axes: dict, values: dict[str, list[float]]) -> None:
+    """Set each panel's y range to its ``values`` (padded): the data that matter, not limits far away
+    or a start-up transient."""
+    for name, ax in axes.items():
+        low, high = min(values[name]), max(values[name])
+        pad = 0.1 * (high - low) or 0.1 * max(abs(high), 1e-3)
+        ax.set_ylim(low - pad, high + pad)
 
 
 def _color(k: int) -> str:
@@ -291,7 +304,7 @@ def _position(plt, group, runs):
         if k == 0:
             ax.plot(s["t"], s[f"{ch}_d"], color="k", ls="--", lw=1.0, label="reference")
         ax.plot(s["t"], s[ch], color=_color(k), lw=1.2, label=r.spec.name)
-    return _panels(plt, runs, ("x", "y", "z"), f"{group}: position tracking", draw, lambda ch: f"{ch} (m)")
+    return _panels(plt, runs, ("x", "y", "z"), f"{group}: position tracking", draw, lambda ch: f"{ch} (m)")[0]
 
 
 def _attitude(plt, group, runs):
@@ -299,47 +312,65 @@ def _attitude(plt, group, runs):
         ax.plot(s["t"], s[f"{ch}_d"], color=_color(k), ls="--", lw=0.9, label=f"{r.spec.name} desired")
         ax.plot(s["t"], s[ch], color=_color(k), lw=1.2, label=r.spec.name)
     return _panels(plt, runs, ("phi", "theta", "psi"), f"{group}: attitude tracking (dashed: desired)", draw,
-                   lambda ch: f"$\\{ch}$ (rad)")
+                   lambda ch: f"$\\{ch}$ (rad)")[0]
 
 
 def _errors(plt, group, runs):
+    """The errors in their funnels, with an inset on the last three quarters of a flight of 5 s or more."""
+    end = max(s["t"][-1] for _, s in runs)
+    insets: dict = {}
+
     def draw(ax, ch, k, r, s):
-        rho = s[f"rho_{ch}"]
-        ax.plot(s["t"], rho, color=_color(k), ls="--", lw=0.8, label=r"$\pm\rho$ " + r.spec.config)
-        ax.plot(s["t"], [-v for v in rho], color=_color(k), ls="--", lw=0.8)
-        ax.plot(s["t"], s[f"e_{ch}"], color=_color(k), lw=1.2, label=r.spec.name)
+        t, e, rho = s["t"], s[f"e_{ch}"], s[f"rho_{ch}"]
+        if end >= 5.0 and ax not in insets:
+            insets[ax] = ax.inset_axes([0.45, 0.1, 0.52, 0.42])
+            insets[ax].set_xlim(0.25 * end, end)
+            insets[ax].tick_params(labelsize=6)
+            insets[ax].grid(alpha=0.3)
+        for target in (ax, insets.get(ax)):
+            if target is not None:
+                target.plot(t, rho, color=_color(k), ls="--", lw=0.8, label=r"$\pm\rho$ prescribed" if k == 0 else None)
+                target.plot(t, [-v for v in rho], color=_color(k), ls="--", lw=0.8)
+                target.plot(t, e, color=_color(k), lw=1.2, label=r.spec.name)
         ax.set_ylim(-1.3 * max(rho), 1.3 * max(rho))
-    return _panels(plt, runs, ERROR_CHANNELS, f"{group}: tracking errors in the prescribed funnels", draw,
-                   lambda ch: f"$e_{{{_symbol(ch)}}}$ ({UNITS[ch]})")
+        if ax in insets:
+            insets[ax].set_ylim(-2.0 * rho[-1], 2.0 * rho[-1])
+    title = f"{group}: tracking errors in the prescribed funnels" + (" (insets: from 25 %)" if end >= 5.0 else "")
+    return _panels(plt, runs, ERROR_CHANNELS, title, draw, lambda ch: f"$e_{{{_symbol(ch)}}}$ ({UNITS[ch]})")[0]
 
 
 def _observer(plt, group, runs):
+    """D_hat - d of the runs with an observer; the y ranges leave out the first 20 % (at most 1 s)."""
     observed = [(r, s) for r, s in runs if any(v for ch in ERROR_CHANNELS for v in s[f"dhat_{ch}"])]
     if not observed:
         return None
-    injected = {r.spec.name: _injected_disturbance(r.spec, s["t"]) for r, s in observed}
+    errors = {}
+    for r, s in observed:
+        d = _injected_disturbance(r.spec, s["t"])
+        errors[r.spec.name] = {ch: [dh - row[i] for dh, row in zip(s[f"dhat_{ch}"], d)]
+                               for i, ch in enumerate(ERROR_CHANNELS)}
 
     def draw(ax, ch, k, r, s):
-        i = ERROR_CHANNELS.index(ch)
-        d = injected[r.spec.name]
-        ax.plot(s["t"], [dh - row[i] for dh, row in zip(s[f"dhat_{ch}"], d)], color=_color(k), lw=1.1,
-                label=r.spec.name)
-    return _panels(plt, observed, ERROR_CHANNELS, f"{group}: observer estimation error $\\hat D - d$ "
-                   "(d: injected disturbance; blind, D also holds the channel faults)", draw,
-                   lambda ch: f"$\\hat D_{{{_symbol(ch)}}} - d$ ({ACCEL_UNITS[ch]})")
+        ax.plot(s["t"], errors[r.spec.name][ch], color=_color(k), lw=1.1, label=r.spec.name)
+    fig, axes = _panels(plt, observed, ERROR_CHANNELS, f"{group}: observer estimation error $\\hat D - d$ (d: "
+                        "injected disturbance; blind, D also holds the channel faults; start-up clipped)", draw,
+                        lambda ch: f"$\\hat D_{{{_symbol(ch)}}} - d$ ({ACCEL_UNITS[ch]})")
+    _fit(axes, {ch: [v for r, s in observed for t, v in zip(s["t"], errors[r.spec.name][ch])
+                     if t >= min(1.0, 0.2 * s["t"][-1])] for ch in ERROR_CHANNELS})
+    return fig
 
 
 def _commands(plt, group, runs):
     limits = {r.spec.name: _limits(r.spec.airframe) for r, _ in runs}
 
     def draw(ax, u, k, r, s):
-        j = INPUT_CHANNELS.index(u)
-        low, high = limits[r.spec.name][j]
         ax.plot(s["t"], s[u], color=_color(k), lw=1.0, label=r.spec.name)
-        for bound in (low, high):
+        for bound in limits[r.spec.name][INPUT_CHANNELS.index(u)]:
             ax.axhline(bound, color=_color(k), ls="--", lw=0.7)
-    return _panels(plt, runs, INPUT_CHANNELS, f"{group}: commands (dashed: limits)", draw,
-                   lambda u: f"{u} ({COMMAND_UNITS[u]})")
+    fig, axes = _panels(plt, runs, INPUT_CHANNELS, f"{group}: commands (dashed: limits, where in range)", draw,
+                        lambda u: f"{u} ({COMMAND_UNITS[u]})")
+    _fit(axes, {u: [v for _, s in runs for v in s[u]] for u in INPUT_CHANNELS})
+    return fig
 
 
 GROUP_FIGURES = {"trajectory3d": _trajectory3d, "position": _position, "attitude": _attitude, "errors": _errors,
@@ -426,7 +457,9 @@ def _heat_maps(plt, sweep: Sweep, numeric: list[str], series: dict[str, list[Run
                     grid[row][col] = r.metric(metric)
                 elif r.status == "diverged":
                     ax.text(col, row, "x", ha="center", va="center", color="k")
-            image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis")
+            known = [v for row in grid for v in row if not math.isnan(v)]
+            wide = known and min(known) > 0 and max(known) > 100 * min(known)  # orders of magnitude: log colours
+            image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis", norm="log" if wide else None)
             fig.colorbar(image, ax=ax, label=metric)
             ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs])
             ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])

@@ -176,7 +176,8 @@ def check_resumable(campaign: Campaign, records: dict[str, dict], root: Path) ->
         record = records.get(run.name)
         if record is None:
             continue
-        before, now = RunSpec.from_dict(record["spec"]).flight(), run.flight()
+        now = run.flight()
+        before = {k: record.get("spec", {}).get(k) for k in now}
         changed = [k for k in now if before[k] != now[k]]
         if changed:
             raise CampaignError(f"{root}: run '{run.name}' was flown with another {changed[0]} "
@@ -205,7 +206,8 @@ def run_campaign(campaign: Campaign, out: str | Path, executor, timeout: float |
     counts["skipped"] = sum(counts[s] for s in STATUSES)
     bar = Progress(campaign.name, len(todo), enabled=progress)
     try:
-        for outcome in executor.map(functools.partial(fly_run, timeout=timeout), todo):
+        patience = max((timeout or default_timeout(r) for r in todo), default=0.0) + 60.0  # runs stop themselves
+        for outcome in executor.map(functools.partial(fly_run, timeout=timeout), todo, patience):
             store.commit(outcome)
             counts[outcome.record["status"]] += 1
             counts["flown"] += 1

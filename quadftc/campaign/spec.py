@@ -238,7 +238,8 @@ class _Builder:
                     raw["scenario"] = assignment["scenario"]
                 merged, scenario = self.resolve(raw)
                 for path, value in assignment.items():
-                    _set_path(merged, paths[path], value, f"axes.{path!r}")
+                    if path != "scenario":  # applied before the merge
+                        _set_path(merged, paths[path], value, f"axes.{path!r}")
                 merged["name"] = run_name
                 merged.setdefault("group", name)
                 runs.append(self.spec(merged, scenario, {"name": name, "index": i, "values": assignment}))
@@ -367,6 +368,7 @@ class _Schedule:
 
     def set_faults(self, t: float, specs, where: str) -> None:
         """Set (or change) faults, in the fault vocabulary of scenario files (docs/faults.md)."""
+        specs = [{"start": t, **spec} for spec in _list_of_tables(specs, where)]  # no start: it starts at t
         try:
             parse_faults(specs, where)
         except FaultError as exc:
@@ -374,10 +376,6 @@ class _Schedule:
         params: dict[str, float] = {}
         for i, spec in enumerate(specs):
             at = f"{where}[{i}]"
-            spec = {"start": t, **spec}  # a fault set at t without a start starts then (drifts and ramps too)
-            if spec.get("stop", math.inf) <= spec["start"]:
-                raise CampaignError(f"{at}.stop: {spec['stop']:g} s is not after its start ({spec['start']:g} s"
-                                    + (", the time of the event)" if spec["start"] == t else ")"))
             for name, value in _fault_params(spec, at).items():
                 if name in params and params[name] != value:
                     raise CampaignError(f"{at}: sets {name} to {value:g} after an earlier fault of this event set it "
@@ -440,13 +438,16 @@ class _Schedule:
         elif unit in SENSOR_UNITS:
             types, instances = SENSOR_FAILURES, range(0, 2)
         else:
-            supported = [n for n, k in FAILURE_UNITS.items() if k in SENSOR_UNITS or k == mavlink.FAILURE_UNIT_SYSTEM_MOTOR]
-            raise CampaignError(f"{where}.unit: sim-vehicle does not support this unit; supported: {', '.join(supported)}")
+            supported = [n for n, k in FAILURE_UNITS.items()
+                         if k in SENSOR_UNITS or k == mavlink.FAILURE_UNIT_SYSTEM_MOTOR]
+            raise CampaignError(f"{where}.unit: sim-vehicle does not support this unit; "
+                                f"supported: {', '.join(supported)}")
         if kind != mavlink.FAILURE_TYPE_OK and kind not in types:
             names = ["OK"] + [n for n, k in FAILURE_TYPES.items() if k in types]
             raise CampaignError(f"{where}.type: not supported for this unit; supported: {', '.join(names)}")
         if instance not in instances:
-            raise CampaignError(f"{where}.instance: must lie in {instances.start}..{instances.stop - 1}, got {instance}")
+            raise CampaignError(f"{where}.instance: must lie in {instances.start}..{instances.stop - 1}, "
+                                f"got {instance}")
         self.events.append({"t": t, "inject": {"unit": unit, "type": kind, "instance": instance}})
 
     def _set(self, t: float, params: dict[str, float], where: str) -> None:
@@ -513,10 +514,12 @@ def _set_path(table: dict, tokens: list, value, where: str) -> None:
 
 
 def _axis_values(spec, where: str) -> list:
-    """The values of one axis: a list, {values}, {range, num} (both ends), {range, step} or
-    {uniform, num, seed} (seeded uniform random samples)."""
+    """The values of one axis: a list, {values}, {range, num} (both ends), {range, step} (integers
+    if all three are) or {uniform, num, seed} (seeded uniform random samples)."""
     if isinstance(spec, dict) and set(spec) == {"values"}:
         spec = spec["values"]
+    if isinstance(spec, dict) and "uniform" in spec and "seed" not in spec:
+        raise CampaignError(f"{where}.seed: random samples need a seed (the expansion must be reproducible)")
     if isinstance(spec, list):
         values = spec
     elif isinstance(spec, dict) and set(spec) in ({"range", "num"}, {"range", "step"}, {"uniform", "num", "seed"}):
@@ -525,8 +528,9 @@ def _axis_values(spec, where: str) -> list:
             step = _number(spec["step"], f"{where}.step")
             if step <= 0 or hi < lo:
                 raise CampaignError(f"{where}: a step range needs range = [low, high] with low <= high and step > 0")
-            count = math.floor((hi - lo) / step + 1e-9) + 1
-            values = [_tidy(lo + k * step) for k in range(min(count, MAX_RUNS + 1))]
+            count = min(math.floor((hi - lo) / step + 1e-9) + 1, MAX_RUNS + 1)
+            integers = all(isinstance(v, int) and not isinstance(v, bool) for v in (*spec["range"], spec["step"]))
+            values = [int(lo) + k * int(step) if integers else _tidy(lo + k * step) for k in range(count)]
         else:
             num = spec["num"]
             if isinstance(num, bool) or not isinstance(num, int) or not 1 <= num <= MAX_RUNS:

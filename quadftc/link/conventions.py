@@ -323,8 +323,8 @@ def params_for_faults(specs: list[dict]) -> dict[str, float]:
 
     def put(items: dict):
         for k, v in items.items():
-            if k in out and out[k] != v and not k.endswith(("_START", "_STOP")):
-                raise NotRepresentable(f"{k} is set twice")
+            if k in out and out[k] != v:
+                raise NotRepresentable(f"{k} is set twice with different values (one window per signal or group)")
             out[k] = v
 
     for i, spec in enumerate(specs):

@@ -72,11 +72,11 @@ class VehicleLink:
                 data, address = self.sock.recvfrom(MAX_DATAGRAM, flags)
             except (BlockingIOError, InterruptedError, socket.timeout):
                 if flags or time.monotonic() >= deadline:
-                    return []
+                    return None
                 continue
             except OSError:
                 if time.monotonic() >= deadline:
-                    return []
+                    return None
                 continue
             self.datagrams += 1
             if address != self.target:

@@ -1,0 +1,310 @@
+"""Campaigns end to end: real sim-vehicle and quadftc fly processes over UDP on 127.0.0.1.
+
+One small campaign (two workers) is flown once for the module; the other tests read it, resume
+parts of it, fly parts of it again on Dask, or report on it.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from quadftc.campaign.executors import LocalExecutor
+from quadftc.campaign.report import write_report
+from quadftc.campaign.runner import ResultStore, RunOutcome
+from quadftc.campaign.spec import CampaignError, campaign_from_dict
+from quadftc.flight import LOG_COLUMNS
+from quadftc.flight import fly as fly_inprocess
+from quadftc.metrics import ERROR_CHANNELS, INPUT_CHANNELS
+from quadftc.scenario import scenario_from_dict
+
+SMALL = """
+    name = "small"
+    description = "a few short runs"
+    [defaults]
+    duration = 2.0
+    trajectory = "hover"
+
+    # a thrust fault at 1 s, cleared at 1.5 s when motor 1 loses half its thrust (MAV_CMD_INJECT_FAILURE),
+    # and an updraft from 1 s
+    [[runs]]
+    name = "faults"
+    events = [{t = 1.0, set = [{kind = "channel", channel = "thrust", tau = 0.3},
+                               {kind = "disturbance", axis = "z", value = 2.0}]},
+              {t = 1.5, clear = ["channel:thrust"]},
+              {t = 1.5, inject = {unit = "SYSTEM_MOTOR", type = "WRONG", instance = 1}}]
+
+    [[runs]]
+    name = "case3-smcftc"
+    scenario = "case3"
+    controller = "smcftc"
+    duration = 2.0
+
+    [[runs]]
+    name = "flips"          # a roll disturbance beyond any torque: diverges (tilt)
+    events = [{t = 0.5, set = [{kind = "disturbance", axis = "phi", value = 3000.0}]}]
+
+    [[runs]]
+    name = "blackout"       # every sample lost from 0.5 s: the controller gives up, the run fails
+    faults = [{kind = "sensor", signal = "x", type = "dropout", value = 1.0, start = 0.5}]
+
+    [[sweeps]]
+    name = "loe"
+    metrics = ["itae.z", "energy.U1"]
+    template = {duration = 1.5, faults = [{kind = "channel", channel = "thrust", tau = 0.0, start = 0.5}]}
+    axes = {"faults[0].tau" = [0.0, 0.4], "faults[0].start" = [0.3, 0.8]}
+"""
+# the "faults" run as an in-process scenario: the same faults as windows of one fault set
+FAULTS_SCENARIO = {
+    "name": "faults", "trajectory": "hover", "duration": 2.0,
+    "faults": [{"kind": "channel", "channel": "thrust", "tau": 0.3, "start": 1.0, "stop": 1.5},
+               {"kind": "disturbance", "axis": "z", "value": 2.0, "start": 1.0},
+               {"kind": "motor", "motor": 1, "type": "loe", "value": 0.5, "start": 1.5}]}
+RUNS = ("faults", "case3-smcftc", "flips", "blackout", "loe-000", "loe-001", "loe-002", "loe-003")
+
+
+def campaign_cli(*args, timeout=300, **kw):
+    return subprocess.run([sys.executable, "-m", "quadftc.campaign", *args], capture_output=True, text=True,
+                          timeout=timeout, **kw)
+
+
+def records(out) -> dict[str, dict]:
+    return ResultStore(out).records()
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    """The small campaign flown once with two local workers: (file, results folder, CLI result)."""
+    folder = tmp_path_factory.mktemp("small")
+    path = folder / "small.toml"
+    path.write_text(textwrap.dedent(SMALL))
+    result = campaign_cli("run", str(path), "--out", str(folder / "out"), "--workers", "2")
+    return path, folder / "out", result
+
+
+def test_a_small_campaign_runs_end_to_end_over_udp(small):
+    _, out, result = small
+    assert result.returncode == 1, result.stderr  # one run failed, and the campaign went on
+    assert "8 runs, 6 ok, 1 diverged, 1 failed (0 finished before, 8 flown now)" in result.stdout
+    got = records(out)
+    assert sorted(got) == sorted(RUNS)
+    assert {n: r["status"] for n, r in got.items()} == {**{n: "ok" for n in RUNS}, "flips": "diverged",
+                                                          "blackout": "failed"}
+    assert "no telemetry from the vehicle" in got["blackout"]["error"]
+    assert got["flips"]["metrics"]["divergence_reason"].startswith("tilt beyond")
+    # each event reached the vehicle, and at its exact simulated time
+    assert [(e["t"], e["sim_time"], e["result"]) for e in got["faults"]["events"]] == [
+        (1.0, 1.0, "accepted"), (1.5, 1.5, "accepted"), (1.5, 1.5, "MAV_RESULT_ACCEPTED")]
+    # and did what the same faults do in process (the telemetry is float32)
+    local = fly_inprocess(scenario_from_dict(FAULTS_SCENARIO), "nlesoppftc", "tuned", True).metrics
+    over_udp = got["faults"]["metrics"]
+    for group in ("itae", "rmse", "energy"):
+        for key, value in local[group].items():
+            assert over_udp[group][key] == pytest.approx(value, rel=2e-3, abs=1e-6), (group, key)
+    clean = fly_inprocess(scenario_from_dict({**FAULTS_SCENARIO, "faults": []}), "nlesoppftc").metrics
+    # the faults mattered: more thrust against the loss and the updraft, pitch torque against motor 1
+    assert over_udp["energy"]["U1"] > clean["energy"]["U1"] + 0.3
+    assert over_udp["energy"]["U3"] > clean["energy"]["U3"] + 0.1
+
+
+def test_each_run_keeps_its_tlog_and_time_series(small):
+    from pymavlink import mavutil
+
+    _, out, _ = small
+    folder = out / "runs" / "faults"
+    assert sorted(p.name for p in folder.iterdir()) == ["flight.json", "series.csv", "vehicle.tlog"]
+    with open(folder / "series.csv", newline="") as fh:
+        rows = list(csv.reader(fh))
+    assert tuple(rows[0]) == LOG_COLUMNS and len(rows) == 201  # 2 s at 100 Hz
+    log = mavutil.mavlink_connection(str(folder / "vehicle.tlog"))
+    seen = set()
+    while (msg := log.recv_match(type=["ATTITUDE", "SET_ACTUATOR_CONTROL_TARGET", "PARAM_SET"])) is not None:
+        seen.add(msg.get_type())
+    assert seen == {"ATTITUDE", "SET_ACTUATOR_CONTROL_TARGET", "PARAM_SET"}
+
+
+def test_killing_a_campaign_and_rerunning_it_finishes_the_rest(tmp_path):
+    path = tmp_path / "six.toml"
+    path.write_text(textwrap.dedent("""
+        name = "six"
+        [[sweeps]]
+        name = "six"
+        template = {duration = 1.5, trajectory = "hover"}
+        axes = {controller = ["nlesoppftc", "smcftc"], "faults" = [
+            [], [{kind = "channel", channel = "thrust", tau = 0.1}], [{kind = "disturbance", axis = "z", value = 1.0}]]}
+    """))
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "quadftc.campaign", "run", str(path), "--out", str(out), "--workers", "2"]
+    first = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "runs").is_dir() or len(records(out)) < 2:
+            assert first.poll() is None and time.monotonic() < deadline, "the campaign ended before it was killed"
+            time.sleep(0.05)
+        time.sleep(0.3)  # more runs in flight
+        processes = _descendants(first.pid)
+        first.kill()  # SIGKILL: no chance to clean up; its workers must notice and stop their processes
+    finally:
+        first.kill()
+        first.communicate()
+    assert any("sim_vehicle" in cmdline for _, cmdline in processes)
+    deadline = time.monotonic() + 15
+    while (alive := [c for p, c in processes if _running(p)]) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not alive
+    before = records(out)
+    assert 2 <= len(before) < 6
+    stamps = {n: (out / "runs" / f"{n}.json").stat().st_mtime_ns for n in before}
+
+    second = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert second.returncode == 0, second.stderr
+    assert f"({len(before)} finished before, {6 - len(before)} flown now)" in second.stdout
+    after = records(out)
+    assert sorted(after) == [f"six-{i:03d}" for i in range(6)] and all(r["status"] == "ok" for r in after.values())
+    assert {n: (out / "runs" / f"{n}.json").stat().st_mtime_ns for n in before} == stamps  # untouched
+    assert sorted(p.name for p in (out / "runs").iterdir()) == sorted([*after, *(f"{n}.json" for n in after)])
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert "(6 finished before, 0 flown now)" in again.stdout
+
+
+def _descendants(pid: int) -> list[tuple[int, str]]:
+    """The processes below ``pid`` (from /proc), with their command lines."""
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as fh:
+                    children.setdefault(int(fh.read().rsplit(")", 1)[1].split()[1]), []).append(int(entry))
+            except OSError:
+                continue
+    out, todo = [], list(children.get(pid, []))
+    while todo:
+        p = todo.pop()
+        try:
+            with open(f"/proc/{p}/cmdline") as fh:
+                out.append((p, fh.read().replace("\0", " ")))
+        except OSError:
+            continue
+        todo += children.get(p, [])
+    return out
+
+
+def _running(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"  # a zombie has stopped
+    except OSError:
+        return False
+
+
+def _exit_on_one(x: int) -> int:
+    if x == 1:
+        os._exit(3)  # a worker that dies (killed, out of memory) in the middle of a task
+    return x
+
+
+def test_a_lost_worker_stops_the_campaign_instead_of_hanging_it():
+    with pytest.raises(CampaignError, match="a worker process was lost"), LocalExecutor(2) as executor:
+        done = []
+        for value in executor.map(_exit_on_one, [0, 1, 2], patience=3.0):
+            done.append(value)
+    assert sorted(done) == [0, 2]
+
+
+def test_a_changed_run_is_not_mixed_with_its_old_results(small, tmp_path):
+    path, out, _ = small
+    edited = tmp_path / "small.toml"
+    edited.write_text(path.read_text().replace('name = "flips"', 'name = "flips"\n    seed = 2'))
+    result = campaign_cli("run", str(edited), "--out", str(out))
+    assert result.returncode == 2
+    assert "run 'flips' was flown with another seed (1, now 2)" in result.stderr
+
+
+def _without(out, tmp_path, names):
+    """A copy of the results folder ``out`` without the runs ``names``."""
+    copy = tmp_path / "out"
+    shutil.copytree(out, copy)
+    for name in names:
+        (copy / "runs" / f"{name}.json").unlink()
+        shutil.rmtree(copy / "runs" / name)
+    return copy
+
+
+def test_dask_gives_the_same_metrics_as_the_local_pool(small, tmp_path):
+    pytest.importorskip("distributed")
+    path, out, _ = small
+    copy = _without(out, tmp_path, ("faults", "loe-003"))  # flown again on a LocalCluster of two processes
+    result = campaign_cli("run", str(path), "--out", str(copy), "--executor", "dask", "--workers", "2")
+    assert "(6 finished before, 2 flown now)" in result.stdout, result.stderr
+    local, dask = records(out), records(copy)
+    for name in ("faults", "loe-003"):
+        assert dask[name]["metrics"] == local[name]["metrics"]
+        assert dask[name]["events"] == local[name]["events"]
+
+
+def test_dask_runs_on_an_existing_cluster(small, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    path, out, _ = small
+    copy = _without(out, tmp_path, ("flips",))
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp",
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
+        result = campaign_cli("run", str(path), "--out", str(copy), "--executor", "dask",
+                              "--scheduler", cluster.scheduler_address)
+    assert "(7 finished before, 1 flown now)" in result.stdout, result.stderr
+    assert records(copy)["flips"]["metrics"] == records(out)["flips"]["metrics"]  # diverged the same way
+
+
+def test_the_report_has_tables_and_figures(small, tmp_path):
+    pytest.importorskip("matplotlib")
+    _, out, _ = small
+    result = campaign_cli("report", str(out), "--out", str(tmp_path / "report"))
+    assert result.returncode == 0, result.stderr
+    report = tmp_path / "report"
+    with open(report / "runs.csv", newline="") as fh:
+        runs = list(csv.DictReader(fh))
+    assert [r["name"] for r in runs] == list(RUNS)
+    assert {r["name"]: r["status"] for r in runs}["flips"] == "diverged"
+    assert float(runs[0]["itae.z"]) == records(out)["faults"]["metrics"]["itae"]["z"]
+    with open(report / "groups.csv", newline="") as fh:
+        groups = {(g["group"], g["controller"]): g for g in csv.DictReader(fh)}
+    assert groups[("loe", "nlesoppftc")]["runs"] == "4" and groups[("blackout", "nlesoppftc")]["failed"] == "1"
+    with open(report / "paper_table3.csv", newline="") as fh:
+        table3 = list(csv.DictReader(fh))
+    assert [r["metric"] for r in table3][:2] == ["itae.x", "itae.y"] and float(table3[0]["paper smcftc"]) == 2.255
+    text = (report / "report.md").read_text()
+    assert "no telemetry from the vehicle" in text and "Table 3" in text
+    figures = {p.name for p in (report / "figures").iterdir()}
+    for kind in ("trajectory3d", "position", "attitude", "errors", "observer", "commands"):
+        assert f"faults_{kind}.png" in figures and f"![faults_{kind}.png](figures/faults_{kind}.png)" in text
+    assert "case3_observer.png" not in figures  # SMCFTC has no observer
+    assert "sweep_loe.png" in figures and "blackout_position.png" not in figures  # a failed run has no series
+    assert all((report / "figures" / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for f in figures)
+
+
+def test_sweep_figures_draw_curves_for_one_numeric_axis(tmp_path):
+    """The report on records written directly (no flights): curves for a controller x tau sweep."""
+    pytest.importorskip("matplotlib")
+    campaign = campaign_from_dict({"name": "c", "sweeps": [{"name": "s", "metrics": ["itae.z"], "axes": {
+        "controller": ["nlesoppftc", "smcftc"], "faults[0].tau": [0.0, 0.5]},
+        "template": {"faults": [{"kind": "channel", "channel": "thrust", "tau": 0.0}]}}]})
+    store = ResultStore(tmp_path).open()
+    store.save_campaign(campaign)
+    for i, run in enumerate(campaign.runs):
+        metrics = {group: {k: float(i) for k in keys} for group, keys in
+                   (("itae", ERROR_CHANNELS), ("rmse", ERROR_CHANNELS), ("funnel_inside_fraction", ERROR_CHANNELS),
+                    ("energy", INPUT_CHANNELS), ("saturation_time", INPUT_CHANNELS))}
+        metrics.update(diverged=i == 3, divergence_time=1.0 if i == 3 else None)
+        store.commit(RunOutcome({"name": run.name, "status": "diverged" if i == 3 else "ok", "error": "",
+                                 "metrics": metrics, "spec": run.to_dict()}, {}))
+    report = write_report(tmp_path)
+    assert (report / "figures" / "sweep_s.png").read_bytes()[:4] == b"\x89PNG"
+    with open(report / "groups.csv", newline="") as fh:
+        groups = {g["controller"]: g for g in csv.DictReader(fh)}
+    assert groups["smcftc"]["diverged"] == "1" and float(groups["smcftc"]["itae.z"]) == 2.0  # mean of the ok runs
