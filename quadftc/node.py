@@ -117,22 +117,29 @@ class ControllerNode:
         values.update({k: v for k, v in self.params.items() if k in values})
         return values
 
-    def run(self) -> dict:
-        """Fly; returns the metrics (the same form as ``quadftc reproduce``)."""
-        link = self.link
+    def _start_run(self) -> None:
+        """Fresh buffers (allocated once, reused every sample) and clocks for a flight."""
         self._y, self._ref, self._tau, self._bias = [0.0] * 12, [0.0] * 12, [0.0] * 4, [0.0] * 4
         self._ned, self._controls = [0.0] * 12, [0.0] * 8
         self._t0 = self._t_prev = None
         self._done = False
-        next_beat = self.wall_start = time.monotonic()
-        self._last_sample_wall = next_beat
+        self._next_beat = self.wall_start = self._last_sample_wall = time.monotonic()
+
+    def _keep_alive(self, silence: str) -> None:
+        """Our heartbeat at 1 Hz; LinkError when no sample came for ``sample_timeout`` s."""
+        now = time.monotonic()
+        if now >= self._next_beat:
+            self.link.heartbeat()
+            self._next_beat = now + 1.0
+        if now - self._last_sample_wall > self.sample_timeout:
+            raise LinkError(f"no {silence} for {self.sample_timeout:g} s")
+
+    def run(self) -> dict:
+        """Fly; returns the metrics (the same form as ``quadftc reproduce``)."""
+        link = self.link
+        self._start_run()
         while not self._done:
-            now = time.monotonic()
-            if now >= next_beat:
-                link.heartbeat()
-                next_beat = now + 1.0
-            if now - self._last_sample_wall > self.sample_timeout:
-                raise LinkError(f"no telemetry from the vehicle for {self.sample_timeout:g} s")
+            self._keep_alive("telemetry from the vehicle")
             data = link.receive_datagram(0.1)
             if data is None:
                 continue
@@ -292,20 +299,11 @@ class Px4SimNode(ControllerNode):
 
     def run(self) -> dict:
         link = self.link
-        self._y, self._ref, self._tau, self._bias = [0.0] * 12, [0.0] * 12, [0.0] * 4, [0.0] * 4
-        self._ned = [0.0] * 12
-        self._t0 = self._t_prev = None
-        self._done = False
+        self._start_run()
         self.params = {"QF_TLM_HZ": 250.0}
-        next_beat = self.wall_start = self._last_sample_wall = time.monotonic()
         try:
             while not self._done:
-                now = time.monotonic()
-                if now >= next_beat:
-                    link.heartbeat()
-                    next_beat = now + 1.0
-                if now - self._last_sample_wall > self.sample_timeout:
-                    raise LinkError(f"no HIL_SENSOR from the simulator for {self.sample_timeout:g} s")
+                self._keep_alive("HIL_SENSOR from the simulator")
                 for msg in link.receive():
                     kind = msg.get_type()
                     if kind == "HIL_STATE_QUATERNION":
