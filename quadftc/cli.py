@@ -53,11 +53,13 @@ def _fly(args) -> int:
             if schedule:
                 raise ValueError("--schedule needs the quadftc MAVLink link (the PX4 simulator API has no fault protocol)")
             link = Px4SimLink(args.connect, airframe, connect_timeout=args.timeout)
-            node = Px4SimNode(link, controller, trajectory, args.duration, args.config)
+            node = Px4SimNode(link, controller, trajectory, args.duration, args.config,
+                              log_rate=100.0 if args.csv else 0.0)
         else:
             link = VehicleLink(args.connect, key=load_key(args.signing_key) if args.signing_key else None)
             node = ControllerNode(link, controller, trajectory, args.duration, args.config,
-                                  diag_rate=args.diag_rate, schedule=schedule)
+                                  diag_rate=args.diag_rate, schedule=schedule,
+                                  log_rate=100.0 if args.csv else 0.0)  # keep rows only for the CSV
     except SimulatorLost as exc:
         print(f"quadftc fly: {exc}", file=sys.stderr)
         return 2

@@ -202,7 +202,7 @@ class ControllerNode:
             self.wall_start = time.monotonic()
             period = 1.0 / self.params.get("QF_TLM_HZ", 1000.0)
             self.first_period = period
-            self._log_every = max(1, int(round(1.0 / (self.log_rate * period))))
+            self._log_every = max(1, int(round(1.0 / (self.log_rate * period)))) if self.log_rate > 0 else 0
             self._diag_every = max(1, int(round(1.0 / (self.diag_rate * period)))) if self.diag_rate > 0 else 0
             ctl.reset(t, y, ref)
             self.metrics.start(t, ctl.error)
@@ -228,7 +228,7 @@ class ControllerNode:
         if not self.metrics.record(t, dt, ctl.error, cmd, (y[6], y[7])):
             self._done = True
             return
-        if k % self._log_every == 0:
+        if self._log_every and k % self._log_every == 0:
             self.log.rows.append(log_row(t, y, ctl.error, ref, ctl, self.funnels))
         if self._diag_every and k % self._diag_every == 0:
             self.send_diagnostics(ms, t)
