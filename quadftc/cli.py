@@ -96,7 +96,7 @@ def _fly(args) -> int:
 
 
 def _tui(args) -> int:
-    from quadftc.link.codec import parse_address
+    from quadftc.link.codec import load_key, parse_address
     from quadftc.tui.app import QuadftcTui
 
     parse_address(args.connect, "udpout")  # a bad address is a user error, not a traceback

@@ -7,7 +7,6 @@ import json
 import pytest
 
 from mavlink_helpers import VehicleProcess, connected_ground_link, drive_lockstep, run_fly, wait_sample
-from quadftc.link.codec import mavlink
 
 
 def _flight(params: dict, tmp_path, name: str, seconds: str = "3"):

@@ -22,7 +22,6 @@ import math
 from dataclasses import dataclass
 
 from quadftc.airframe import Airframe, channels_to_motors, rotor_speed_residual
-from quadftc.control.observer import NLESO
 
 PI = math.pi
 TWO_PI = 2.0 * math.pi
