@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import signal
 import sys
 
@@ -100,7 +101,14 @@ def main(argv=None) -> int:
         server = VehicleServer(vehicle, (host, port), outs, args.mode,
                                args.telemetry_rate or min(args.rate, 1000.0), args.armed, args.failsafe,
                                args.failsafe_timeout, args.log, key=key, allow_sysids=allow)
-    except (ValueError, AirframeError, OSError) as exc:
+    except OSError as exc:
+        if exc.errno == errno.EADDRINUSE:
+            print(f"sim-vehicle: {args.listen} is already in use: choose another port (port 0 picks a free one)",
+                  file=sys.stderr)
+        else:
+            print(f"sim-vehicle: {exc}", file=sys.stderr)
+        return 2
+    except (ValueError, AirframeError) as exc:
         print(f"sim-vehicle: {exc}", file=sys.stderr)
         return 2
     px4 = None

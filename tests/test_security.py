@@ -110,3 +110,15 @@ def test_bad_key_file_is_one_clear_line(tmp_path):
     result = subprocess.run([sys.executable, "-m", "sim_vehicle", "--signing-key", str(bad), "--duration", "0.1"],
                             capture_output=True, text=True, timeout=30)
     assert result.returncode == 2 and "64 hexadecimal digits" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_a_port_in_use_is_one_clear_line():
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", 0))
+    try:
+        result = subprocess.run([sys.executable, "-m", "sim_vehicle", "--listen",
+                                 f"udpin:127.0.0.1:{taken.getsockname()[1]}", "--duration", "0.1"],
+                                capture_output=True, text=True, timeout=30)
+    finally:
+        taken.close()
+    assert result.returncode == 2 and "already in use" in result.stderr and "Traceback" not in result.stderr
