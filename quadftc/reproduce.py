@@ -45,17 +45,13 @@ def write_json_atomic(path: str | Path, document: dict) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent or ".", prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w") as fh:
-            json.dump(document, fh, indent=2, allow_nan=False, default=_json_default)
+            json.dump(document, fh, indent=2, allow_nan=False)
             fh.write("\n")
         os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-
-
-def _json_default(value):
-    raise TypeError(f"not JSON serialisable: {value!r}")
 
 
 def _fmt(v) -> str:

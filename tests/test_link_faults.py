@@ -69,3 +69,24 @@ def test_duplicated_samples_are_ignored_by_the_controller(tmp_path):
     dup, stats = _flight({"SIM_LINK_DUP": 0.3}, tmp_path, "dup", "2")
     assert stats["link_duplicated"] > 300
     assert dup["itae"] == pytest.approx(clean["itae"], rel=1e-12)  # each sample answered once, as before
+
+
+@pytest.mark.parametrize("burst", [1.0, 20.0])
+def test_gilbert_elliott_loss_has_the_asked_rate_and_burst_length(burst):
+    from quadftc.link.conventions import default_values
+    from sim_vehicle.server import LinkFault
+
+    params = default_values()
+    params.update(SIM_LINK_LOSS=0.1, SIM_LINK_BURST=burst, SIM_LINK_SEED=3)
+    link = LinkFault()
+    link.configure(params)
+    draws = [link.lost("down") for _ in range(200_000)]
+    runs, length = [], 0
+    for lost in draws:
+        if lost:
+            length += 1
+        elif length:
+            runs.append(length)
+            length = 0
+    assert sum(draws) / len(draws) == pytest.approx(0.1, rel=0.1)
+    assert sum(runs) / len(runs) == pytest.approx(burst, rel=0.15)

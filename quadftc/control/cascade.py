@@ -102,6 +102,8 @@ class CascadeController:
         self.bias = [0.0] * 4
         self.attitude_target = [0.0] * 3  #: filtered phi_d, theta_d and psi_d, rad
         self.virtual = [0.0] * 3  #: virtual controls U1x, U1y, U1z of eq. (5), m/s^2
+        self._known = [0.0] * 6  #: model acceleration per observer channel (reused every step)
+        self._rates = [0.0] * 6  #: measured rate per observer channel
         self.t_prev = None
 
     # -- life cycle -------------------------------------------------------------------------------
@@ -162,11 +164,12 @@ class CascadeController:
         obs, d_hat = self.observers, self.d_hat
         if dt > 0.0:
             a = eff[0] / af.mass
-            known = (a * (cph * sth * cps + sph * sps) - kx * y[3],
-                     a * (cph * sth * sps - sph * cps) - ky * y[4],
-                     a * cph * cth - af.gravity - kz * y[5],
-                     eff[1] / ix + f_phi, eff[2] / iy + f_theta, eff[3] / iz + f_psi)
-            rates = (y[3], y[4], y[5], p, q, r)
+            known, rates = self._known, self._rates
+            known[0] = a * (cph * sth * cps + sph * sps) - kx * y[3]
+            known[1] = a * (cph * sth * sps - sph * cps) - ky * y[4]
+            known[2] = a * cph * cth - af.gravity - kz * y[5]
+            known[3], known[4], known[5] = eff[1] / ix + f_phi, eff[2] / iy + f_theta, eff[3] / iz + f_psi
+            rates[0], rates[1], rates[2], rates[3], rates[4], rates[5] = y[3], y[4], y[5], p, q, r
             for i in range(6):
                 if obs[i] is not None:
                     d_hat[i] = obs[i].update(dt, rates[i], known[i])
