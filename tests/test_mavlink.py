@@ -59,6 +59,7 @@ def test_sign_conventions(vehicle, controls, field, direction):
 
 # --- lockstep over UDP == in process -----------------------------------------------------------------
 
+@pytest.mark.slow
 def test_lockstep_flight_matches_in_process_flight(vehicle, tmp_path):
     scenario = load_scenario("case3")
     v = vehicle()
@@ -292,6 +293,7 @@ def test_fly_reports_a_missing_vehicle_clearly():
     assert "no heartbeat" in result.stderr and "Traceback" not in result.stderr
 
 
+@pytest.mark.slow
 def test_demo_writes_tlogs_that_mavlogdump_reads(tmp_path):
     out = tmp_path / "demo"
     result = subprocess.run([sys.executable, "-m", "quadftc", "demo", "--duration", "2", "--out", str(out)],
@@ -319,16 +321,21 @@ def test_message_interval_is_per_peer(vehicle):
         mavlink.MAV_RESULT_ACCEPTED
     assert slow.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, 50000) == \
         mavlink.MAV_RESULT_ACCEPTED  # 20 Hz
-    counts = {"slow": {}, "other": {}}
-    deadline = time.monotonic() + 1.0
-    while time.monotonic() < deadline:
+    # judged on the vehicle's clock (time_boot_ms of what each peer got), not on how much wall time passed
+    stamps = {"slow": {"ATTITUDE": [], "ATTITUDE_QUATERNION": []}, "other": {"ATTITUDE": [], "ATTITUDE_QUATERNION": []}}
+    deadline = time.monotonic() + 60
+    while len(stamps["slow"]["ATTITUDE"]) < 10 or len(stamps["other"]["ATTITUDE_QUATERNION"]) < 100:
+        assert time.monotonic() < deadline, {k: {m: len(v) for m, v in d.items()} for k, d in stamps.items()}
         for name, link in (("slow", slow), ("other", other)):
-            for msg in link.receive(0.0):
-                counts[name][msg.get_type()] = counts[name].get(msg.get_type(), 0) + 1
-        time.sleep(0.001)
-    assert counts["slow"].get("ATTITUDE_QUATERNION", 0) == 0
-    assert 10 <= counts["slow"].get("ATTITUDE", 0) <= 30
-    assert counts["other"].get("ATTITUDE_QUATERNION", 0) > 100 and counts["other"].get("ATTITUDE", 0) > 100
+            for msg in link.receive(0.01):
+                if msg.get_type() in stamps[name]:
+                    stamps[name][msg.get_type()].append(msg.time_boot_ms)
+    # the first ATTITUDE the slow peer got may predate its SET_MESSAGE_INTERVAL's effect
+    slow_steps = {b - a for a, b in zip(stamps["slow"]["ATTITUDE"][1:], stamps["slow"]["ATTITUDE"][2:])}
+    other_steps = {b - a for a, b in zip(stamps["other"]["ATTITUDE"], stamps["other"]["ATTITUDE"][1:])}
+    assert stamps["slow"]["ATTITUDE_QUATERNION"] == []
+    assert min(slow_steps) == 50 and all(step % 50 == 0 for step in slow_steps), slow_steps  # 20 Hz
+    assert min(other_steps) == 5, other_steps  # 200 Hz, untouched by the other peer's request
     slow.close()
     other.close()
 

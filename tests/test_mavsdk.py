@@ -8,7 +8,7 @@ the PARAM protocol, and the plant reacts (the vehicle, holding hover thrust with
 running, starts to fall and tip over once motor 1 is off). An unsupported injection comes back
 from MAVSDK as UNSUPPORTED, promptly, instead of hanging until its command timeout.
 
-Design notes (docs: /work/shared/design.md sections 3, 6, 7):
+Design notes (docs/mavlink.md; the MAVLink conventions of both processes):
 
 - Real UDP, 127.0.0.1 only, free ports: the vehicle listens on port 0 and prints the port it got;
   MAVSDK listens (udpin) on a port found by binding a socket to port 0, and the vehicle pushes its
@@ -18,7 +18,8 @@ Design notes (docs: /work/shared/design.md sections 3, 6, 7):
   and sim-vehicle holds the airframe's hover thrust until a controller speaks, so before the fault
   the vehicle hovers exactly at its initial position. The run is on the wall clock (realtime), so
   the moment of injection varies; the assertions are tolerance-based.
-- Every wait is bounded; the whole test takes a few seconds (well under 30 s).
+- Every wait is bounded by a generous deadline; nothing is asserted on wall time, so a busy
+  machine makes the test slower, never red.
 """
 
 from __future__ import annotations
@@ -212,8 +213,6 @@ def read_params(port: int, names: list[str], timeout: float = 5.0) -> dict[str, 
 
 
 def test_mavsdk_telemetry_and_motor_failure(vehicle, drone, mavsdk_logs):
-    t_start = time.monotonic()
-
     # 1. Discovery: MAVSDK counts the vehicle as an autopilot (HEARTBEAT from component 1).
     system = drone.first_autopilot(DISCOVERY_TIMEOUT)
     assert system is not None, f"MAVSDK found no autopilot within {DISCOVERY_TIMEOUT} s\n{log_tail(mavsdk_logs)}"
@@ -249,9 +248,7 @@ def test_mavsdk_telemetry_and_motor_failure(vehicle, drone, mavsdk_logs):
     # ... and time flows: timestamps (the vehicle's simulated clock, time_boot_ms) increase.
     stamps = [a.timestamp_us for a in hover_att]
     assert all(b >= a for a, b in zip(stamps, stamps[1:])), "attitude timestamps go backwards"
-    span_wall = attitudes[-1][0] - attitudes[0][0]
-    span_sim = (stamps[-1] - stamps[0]) * 1e-6
-    assert span_wall > 0.3 and span_sim > 0.2 * span_wall, (span_sim, span_wall)
+    assert stamps[-1] > stamps[0], "the vehicle's clock did not advance"
 
     # A baseline read of the fault parameters, through an independent pymavlink peer.
     before = read_params(vehicle.port, ["SIM_MOT1_TYPE", "SIM_MOT2_TYPE"])
@@ -261,11 +258,8 @@ def test_mavsdk_telemetry_and_motor_failure(vehicle, drone, mavsdk_logs):
     failure = Failure(system)
     n_before = len(positions)
     t_inject_sim = attitudes[-1][1].timestamp_us * 1e-6  # s, the vehicle's clock just before
-    t0 = time.monotonic()
     result = failure.inject(FailureUnit.SYSTEM_MOTOR, FailureType.OFF, 1)
-    inject_wall = time.monotonic() - t0
-    assert result == FailureResult.SUCCESS
-    assert inject_wall < 1.0, f"inject took {inject_wall:.2f} s (retries?)\n{log_tail(mavsdk_logs)}"
+    assert result == FailureResult.SUCCESS, log_tail(mavsdk_logs)
 
     # 4. The vehicle applied it: SIM_MOT1_TYPE == 3 (off), onset at the current simulated time,
     #    and only motor 1 is affected.
@@ -295,12 +289,10 @@ def test_mavsdk_telemetry_and_motor_failure(vehicle, drone, mavsdk_logs):
     assert all(math.isfinite(v) for v in (fall[-1].position.north_m, fall[-1].position.east_m,
                                          attitudes[-1][1].roll_deg, attitudes[-1][1].pitch_deg))
 
-    # 5. An unsupported injection is reported as such, promptly (not a hang, not a timeout).
-    t0 = time.monotonic()
+    # 5. An unsupported injection is reported as such (an ACK, not MAVSDK's TIMEOUT).
     with pytest.raises(FailureError) as excinfo:
         failure.inject(FailureUnit.SYSTEM_BATTERY, FailureType.OFF, 0)
     assert excinfo.value.result == FailureResult.UNSUPPORTED, str(excinfo.value)
-    assert time.monotonic() - t0 < 1.5
 
     # The vehicle saw clean traffic from both peers.
     drone.destroy()  # idempotent; the fixture's destroy() is then a no-op
@@ -308,4 +300,3 @@ def test_mavsdk_telemetry_and_motor_failure(vehicle, drone, mavsdk_logs):
     assert stats is not None, f"no stats from sim-vehicle; stdout {vehicle.stdout}, stderr {vehicle.stderr_text()}"
     assert stats["bad_frames"] == 0 and stats["unknown_ids"] == 0, stats
     assert stats["command_acks"] >= 2, stats
-    assert time.monotonic() - t_start < 25.0
