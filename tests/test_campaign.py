@@ -89,6 +89,7 @@ def small(tmp_path_factory):
     return path, folder / "out", result
 
 
+@pytest.mark.slow
 def test_a_small_campaign_runs_end_to_end_over_udp(small):
     _, out, result = small
     assert result.returncode == 1, result.stderr  # one run failed, and the campaign went on
@@ -130,6 +131,7 @@ def test_each_run_keeps_its_tlog_and_time_series(small):
     assert seen == {"ATTITUDE", "SET_ACTUATOR_CONTROL_TARGET", "PARAM_SET"}
 
 
+@pytest.mark.slow
 def test_killing_a_campaign_and_rerunning_it_finishes_the_rest(tmp_path):
     path = tmp_path / "six.toml"
     path.write_text(textwrap.dedent("""
@@ -261,6 +263,7 @@ def test_dask_runs_on_an_existing_cluster(small, tmp_path):
     assert records(copy)["flips"]["metrics"] == records(out)["flips"]["metrics"]  # diverged the same way
 
 
+@pytest.mark.slow
 def test_the_report_has_tables_and_figures(small, tmp_path):
     pytest.importorskip("matplotlib")
     _, out, _ = small

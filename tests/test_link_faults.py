@@ -25,6 +25,7 @@ def _flight(params: dict, tmp_path, name: str, seconds: str = "3"):
     return metrics, stats
 
 
+@pytest.mark.slow
 def test_loss_is_counted_repeatable_and_tolerated(tmp_path):
     clean, clean_stats = _flight({}, tmp_path, "clean")
     lossy, stats = _flight({"SIM_LINK_LOSS": 0.2, "SIM_LINK_SEED": 4}, tmp_path, "lossy")
@@ -39,6 +40,7 @@ def test_loss_is_counted_repeatable_and_tolerated(tmp_path):
     assert not lossy["diverged"] and lossy["itae"] != clean["itae"]
 
 
+@pytest.mark.slow
 def test_bursty_loss_has_longer_runs(tmp_path):
     _, independent = _flight({"SIM_LINK_LOSS": 0.1}, tmp_path, "independent")
     _, bursty = _flight({"SIM_LINK_LOSS": 0.1, "SIM_LINK_BURST": 20}, tmp_path, "bursty")
@@ -64,6 +66,7 @@ def test_delayed_commands_take_effect_later_in_simulated_time(tmp_path):
     assert stats["commands_applied"] >= 80  # a resent sample may be answered twice (the second is stale)
 
 
+@pytest.mark.slow
 def test_duplicated_samples_are_ignored_by_the_controller(tmp_path):
     clean, _ = _flight({}, tmp_path, "clean", "2")
     dup, stats = _flight({"SIM_LINK_DUP": 0.3}, tmp_path, "dup", "2")

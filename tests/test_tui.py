@@ -106,6 +106,7 @@ def flying_vehicle():
     vehicle.stop()
 
 
+@pytest.mark.slow
 def test_tui_shows_live_telemetry_and_toggles_faults(flying_vehicle, tmp_path):
     vehicle = flying_vehicle
 
@@ -170,6 +171,7 @@ def test_main_screen_screenshot_at_a_fixed_size(tmp_path):
     assert SIZE[1] - 2 <= len(rows) <= SIZE[1]  # about one clip path per terminal row: the size held
 
 
+@pytest.mark.slow
 def test_tui_survives_the_vehicle_going_away_and_coming_back():
     probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     probe.bind(("127.0.0.1", 0))
