@@ -72,6 +72,27 @@ MOTOR_FAILURES = {  # FAILURE_TYPE -> (SIM_MOTn_TYPE, SIM_MOTn_VAL)
     mavlink.FAILURE_TYPE_STUCK: (2.0, -1.0),
     mavlink.FAILURE_TYPE_WRONG: (1.0, 0.5),
 }
+MAX_MESSAGE_ID = (1 << 24) - 1  #: MAVLink 2 message ids have 24 bits
+
+
+def integer_param(value: float, low: int, high: int) -> int:
+    """A COMMAND_LONG/INT parameter (a float on the wire) that stands for an integer in [low, high].
+
+    A fraction, NaN or infinity is refused instead of truncated: int(101.5) would inject a real
+    motor failure, int(-0.5) would pick instance 0, every motor. ValueError otherwise: the command
+    is answered DENIED and counted (``bad_values``)."""
+    if not low <= value <= high or value != int(value):  # NaN fails the first comparison
+        raise ValueError(f"{value!r} is not an integer in [{low}, {high}]")
+    return int(value)
+
+
+def enum_param(value: float, enum: str) -> int:
+    """A command parameter that must be a member of the MAVLink enum ``enum`` (not its ENUM_END)."""
+    members = mavlink.enums[enum]
+    code = integer_param(value, 0, max(members) - 1)
+    if code not in members:
+        raise ValueError(f"{code} is not a {enum}")
+    return code
 
 
 class LinkFault:
@@ -438,6 +459,11 @@ class VehicleServer:
         handler(self, msg, address)
 
     def on_actuator_target(self, msg, address) -> None:
+        """A command must name this vehicle: MAVLink 2 truncates trailing zero bytes, so an all-zero
+        payload (target 0, time 0: a cut-short or empty frame) would otherwise read as motors off."""
+        if msg.target_system != self.system:
+            self.counters.bad_commands += 1
+            return
         self.apply_command(msg.time_usec, msg.group_mlx, msg.controls)
 
     def apply_command(self, time_usec: int, group: int, controls) -> None:
@@ -451,6 +477,9 @@ class VehicleServer:
                 self.counters.stale_commands += 1
                 return
         else:
+            if time_usec > self.sample_ms * 1000:  # it cannot answer a sample not yet sent
+                self.counters.bad_commands += 1
+                return
             sent = self.publish_wall.get(time_usec // 1000)
             if sent is not None:
                 self.latency_hist[min(int((now - sent) * 1e5), LATENCY_BINS - 1)] += 1
@@ -546,7 +575,7 @@ class VehicleServer:
         handler = self.COMMANDS.get(msg.command)
         try:
             result = handler(self, msg, address) if handler else mavlink.MAV_RESULT_UNSUPPORTED
-        except (ValueError, OverflowError):  # NaN or huge parameters where a number must be an integer
+        except (ValueError, OverflowError):  # NaN, a fraction or out of range where an integer is due
             self.counters.bad_values += 1
             result = mavlink.MAV_RESULT_DENIED
         self.ack(msg, result, address)
@@ -561,7 +590,7 @@ class VehicleServer:
         return mavlink.MAV_RESULT_ACCEPTED
 
     def cmd_message_interval(self, msg, address) -> int:
-        mid, interval = int(msg.param1), msg.param2
+        mid, interval = integer_param(msg.param1, 0, MAX_MESSAGE_ID), msg.param2
         if mid not in TELEMETRY_IDS:
             return mavlink.MAV_RESULT_UNSUPPORTED
         if not math.isfinite(interval):
@@ -585,7 +614,8 @@ class VehicleServer:
             b"quadftc\0", b"\0" * 8, b"\0" * 8, 0, 0, 0, [0] * 18)
 
     def cmd_request_message(self, msg, address) -> int:
-        mid = int(msg.param1) if msg.command == mavlink.MAV_CMD_REQUEST_MESSAGE else mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+        mid = (integer_param(msg.param1, 0, MAX_MESSAGE_ID) if msg.command == mavlink.MAV_CMD_REQUEST_MESSAGE
+               else mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
         if mid == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             reply = self.autopilot_version()
         elif mid == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
@@ -602,7 +632,8 @@ class VehicleServer:
         return mavlink.MAV_RESULT_ACCEPTED
 
     def cmd_inject_failure(self, msg, address) -> int:
-        unit, kind, instance = int(msg.param1), int(msg.param2), int(msg.param3)
+        unit, kind = enum_param(msg.param1, "FAILURE_UNIT"), enum_param(msg.param2, "FAILURE_TYPE")
+        instance = integer_param(msg.param3, 0, 255)
         now = self.vehicle.t
         if unit == mavlink.FAILURE_UNIT_SYSTEM_MOTOR:
             if not 0 <= instance <= 4:
