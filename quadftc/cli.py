@@ -8,6 +8,7 @@ import sys
 
 from quadftc.airframe import AirframeError
 from quadftc.flight import CONTROLLERS
+from quadftc.reference import TRAJECTORIES
 from quadftc.scenario import ScenarioError
 
 
@@ -193,7 +194,8 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--controller", choices=tuple(CONTROLLERS), default="nlesoppftc")
     fly.add_argument("--config", choices=("tuned", "paper"), default="tuned", help="gain set (default tuned)")
     _add_mode(fly)
-    fly.add_argument("--trajectory", default="paper", help="paper, hover, step, circle or figure8 (default paper)")
+    fly.add_argument("--trajectory", default="paper", choices=tuple(TRAJECTORIES),
+                     help="the reference to fly (quadftc/reference.py; default paper)")
     fly.add_argument("--trajectory-params", metavar="JSON",
                      help="keyword parameters of the trajectory, e.g. '{\"radius\": 0.5, \"z\": 1.0}'")
     fly.add_argument("--airframe", default="paper", help="the controller's model of the vehicle (default paper)")
