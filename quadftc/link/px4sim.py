@@ -37,11 +37,31 @@ def parse_tcp(text: str) -> tuple[str, int]:
 
 
 def quaternion_to_euler(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
-    """Unit quaternion -> ZYX Euler angles (roll, pitch, yaw), rad."""
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return roll, pitch, yaw
+    """Quaternion (w, x, y, z; any non-zero norm, as float32 on the wire) -> ZYX Euler angles
+    (roll, pitch, yaw), rad, accurate to the quaternion's own precision at any attitude.
+
+    The half-angle method of Bernardes and Viollet (PLoS ONE 17(11), 2022), as scipy uses: roll
+    and yaw from half_sum -/+ half_diff, so that near gimbal lock the ill-conditioned half moves
+    them only along the direction the rotation does not depend on. At the lock (|pitch| = pi/2,
+    where only yaw -/+ roll is defined) roll is 0; it is taken within 2e-9 rad of the lock, which
+    moves the rotation by at most 2e-9 |roll| (float32 quaternions carry about 1e-7).
+    """
+    a, b, c, d = w - y, x + z, y + w, z - x
+    big, small = math.hypot(a, b), math.hypot(c, d)
+    pitch = 2.0 * math.atan2(small, big) - 0.5 * math.pi
+    half_sum, half_diff = math.atan2(b, a), math.atan2(d, c)
+    if small <= 1e-9 * big:  # pitch = -pi/2: half_diff is undefined
+        roll, yaw = 0.0, 2.0 * half_sum
+    elif big <= 1e-9 * small:  # pitch = +pi/2: half_sum is undefined
+        roll, yaw = 0.0, 2.0 * half_diff
+    else:
+        roll, yaw = half_sum - half_diff, half_sum + half_diff
+    return _wrap(roll), pitch, _wrap(yaw)
+
+
+def _wrap(angle: float) -> float:
+    """Angle wrapped to [-pi, pi], rad."""
+    return angle - 2.0 * math.pi * round(angle / (2.0 * math.pi))
 
 
 class Px4SimLink:
