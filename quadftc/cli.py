@@ -79,13 +79,14 @@ def _fly(args) -> int:
         print(f"{args.controller} ({args.config}, {mode}) flew {metrics['duration']:.3f} s of simulated time")
         print(format_table("", {args.controller: metrics}))
     wall = max(node.wall_end - node.wall_start, 1e-9)
-    stats = {"samples": node.samples, "bad_samples": node.bad_samples, "foreign_messages": node.foreign_messages,
+    stats = {"samples": node.samples, "bad_samples": node.bad_samples, "implausible_samples": node.implausible_samples,
+             "foreign_messages": node.foreign_messages,
              "wall_s": round(wall, 4),
              "cycles_per_s": round(node.samples / wall, 1)}
     if args.link == "px4-sim":
         stats.update(bad_frames=link.bad, motor_saturations=link.saturated)
     else:
-        stats.update(bad_frames=link.parser.bad, unknown_ids=link.parser.unknown, foreign_datagrams=link.foreign)
+        stats.update(bad_frames=link.bad_frames, unknown_ids=link.parser.unknown, foreign_datagrams=link.foreign)
     print(f"stats: {json.dumps(stats, sort_keys=True)}", flush=True)
     document = {"case": args.trajectory, "config": args.config, "informed": not args.blind,
                 "controllers": {args.controller: metrics}, "events": node.executed}

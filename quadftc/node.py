@@ -36,6 +36,10 @@ LPN, ATT = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATT
 SAMPLE_FRAMES = {LPN: mavlink.MAVLink_local_position_ned_message, ATT: mavlink.MAVLink_attitude_message,
                  mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: None}
 COMMAND = mavlink.MAVLink_set_actuator_control_target_message
+#: ms of simulated time a sample may lie ahead of the last one answered, beyond the wall time since
+#: then: a lockstep vehicle only gets ahead by the samples a link fault lost, a real-time one by the
+#: wall clock. A later sample is no vehicle's step (a forgery, or a broken clock): counted, ignored.
+MAX_SAMPLE_GAP_MS = 1000
 
 
 def parse_schedule(document) -> list[dict]:
@@ -92,6 +96,7 @@ class ControllerNode:
         self.samples = 0
         self.last_ms = -1
         self.bad_samples = 0  #: samples with a non-finite value, skipped
+        self.implausible_samples = 0  #: samples too far ahead of the last one (MAX_SAMPLE_GAP_MS), ignored
         self.foreign_messages = 0  #: messages routed by the vehicle from other systems, ignored
         self.schedule = list(schedule or [])
         self.executed: list[dict] = []  #: schedule events done: {t, sim_time, event, result}
@@ -132,7 +137,9 @@ class ControllerNode:
             self.link.heartbeat()
             self._next_beat = now + 1.0
         if now - self._last_sample_wall > self.sample_timeout:
-            raise LinkError(f"no {silence} for {self.sample_timeout:g} s")
+            ignored = (f" ({self.implausible_samples} samples ignored: their time jumped more than "
+                       f"{MAX_SAMPLE_GAP_MS / 1000:g} s ahead)" if self.implausible_samples else "")
+            raise LinkError(f"no {silence} for {self.sample_timeout:g} s{ignored}")
 
     def run(self) -> dict:
         """Fly; returns the metrics (the same form as ``quadftc reproduce``)."""
@@ -179,6 +186,10 @@ class ControllerNode:
         """One telemetry sample (wire-order LOCAL_POSITION_NED and ATTITUDE values): answer it."""
         ms = att[0]
         if pos[0] != ms or ms <= self.last_ms:
+            return
+        if (self.last_ms >= 0 and ms - self.last_ms > MAX_SAMPLE_GAP_MS
+                and ms - self.last_ms > MAX_SAMPLE_GAP_MS + 1000.0 * (time.monotonic() - self._last_sample_wall)):
+            self.implausible_samples += 1
             return
         self.last_ms = ms
         ned = self._ned

@@ -9,7 +9,8 @@
 - Parameters: the PARAM protocol over every fault and the airframe limits; a change is
   broadcast to all peers as PARAM_VALUE.
 - Routing: a message not addressed to this vehicle (no target, target 0 or another system) is
-  forwarded to every other peer, as an autopilot does.
+  forwarded to every other peer, as an autopilot does; never one that claims the vehicle's own
+  (system, component), or ids another live peer uses (a spoof: counted, not routed).
 - Lockstep: publish a sample, wait for the command whose time_usec echoes it, step, repeat (the
   sample is re-sent every ``resend_interval`` s of wall time until answered). Real time: step on
   the wall clock, hold the last command; a watchdog applies the failsafe when commands stop.
@@ -38,6 +39,7 @@ FAILSAFE_ACTIONS = ("land", "cut", "hold")
 PEER_TIMEOUT = 5.0  #: s of silence after which a peer stops receiving telemetry
 FORWARD_RATE = 500.0  #: messages per second one peer may have routed to the others (a flood is not amplified)
 FORWARD_BURST = 1000.0
+ID_HOLD = 2.0  #: s: the (system, component) a peer uses stays its own until it has been silent this long
 LATENCY_BINS = 20000  #: 10 us bins up to 200 ms (the last bin holds everything slower)
 MAX_PEERS = 32
 TELEMETRY_IDS = (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
@@ -144,6 +146,7 @@ class Peer:
     hot: HotFrames | None = None  #: hand framing of the sample messages, with ``enc``'s sequence
     forward_tokens: float = FORWARD_BURST  #: token bucket of messages this peer may still have routed
     forward_time: float = 0.0
+    signed: bool = False  #: it has sent a correctly signed message (a holder of the key)
     #: samples between two of each telemetry message for this peer (MAV_CMD_SET_MESSAGE_INTERVAL
     #: is per link, as in ArduPilot: a TUI can slow its own stream without slowing the controller's)
     decimation: dict = field(default_factory=lambda: {mid: 1 for mid in TELEMETRY_IDS})
@@ -166,6 +169,7 @@ class Counters:
     command_acks: int = 0
     forwarded: int = 0
     forward_dropped: int = 0  #: messages not routed because their sender exceeded FORWARD_RATE
+    spoofed_ids: int = 0  #: messages not routed: they claim the vehicle's ids or another live peer's
     failsafes: int = 0
     samples: int = 0
     deadline_misses: int = 0
@@ -199,12 +203,14 @@ class VehicleServer:
         self.system, self.component = system, component
         self.key = key
         #: with a key: PARAM_SET, COMMAND_* and actuator commands only when signed (replays refused);
-        #: heartbeats and other read-only traffic may stay unsigned. One state for all peers.
+        #: heartbeats and other read-only traffic may stay unsigned. One state for all peers, both
+        #: ways: one stream table, and one clock that signs what every peer receives
         self.signing = signing_state(key, accept_unsigned=lambda msg_id: msg_id not in PROTECTED) if key else None
         self.allow_sysids = frozenset(allow_sysids) if allow_sysids else None
         self.sock = udp_socket(*listen)
         self.address = self.sock.getsockname()
         self.peers: dict[tuple, Peer] = {}
+        self.id_owners: dict[tuple, tuple] = {}  #: (system, component) -> address of the peer that uses it
         for host_port in outs:
             self.peers[host_port] = self._new_peer(host_port, pinned=True)
         self.counters = Counters()
@@ -232,7 +238,7 @@ class VehicleServer:
     # -- sending ----------------------------------------------------------------------------------
 
     def _new_peer(self, address, parser: DatagramParser | None = None, pinned: bool = False) -> Peer:
-        enc = Encoder(self.system, self.component, self.key)
+        enc = Encoder(self.system, self.component, signing=self.signing)  # own sequence numbers, one clock
         return Peer(address, enc, parser or DatagramParser(signing=self.signing), pinned=pinned,
                     hot=None if self.key else HotFrames(enc))
 
@@ -405,6 +411,8 @@ class VehicleServer:
             peer.last_rx = time.monotonic()
             for msg in messages:
                 self.counters.messages += 1
+                if msg.get_signed():
+                    peer.signed = True
                 if self.tlog:
                     self.tlog.write(msg.get_msgbuf())
                 self.dispatch(msg, address)
@@ -430,16 +438,7 @@ class VehicleServer:
     def dispatch(self, msg, address) -> None:
         target = getattr(msg, "target_system", 0)
         if target != self.system and len(self.peers) > 1:
-            peer = self.peers[address]
-            now = time.monotonic()
-            peer.forward_tokens = min(FORWARD_BURST, peer.forward_tokens + (now - peer.forward_time) * FORWARD_RATE)
-            peer.forward_time = now
-            if peer.forward_tokens >= 1.0:
-                peer.forward_tokens -= 1.0
-                self.counters.forwarded += 1
-                self.broadcast(msg.get_msgbuf(), exclude=address)
-            else:
-                self.counters.forward_dropped += 1
+            self.route(msg, address)
         if target not in (0, self.system):
             return
         handler = self.HANDLERS.get(msg.get_msgId())
@@ -457,6 +456,39 @@ class VehicleServer:
                     self.send_msg(self.param_value(msg.param_id), address)  # the unchanged value: refused
             return
         handler(self, msg, address)
+
+    def route(self, msg, address) -> None:
+        """Forward ``msg`` to every other peer, at most FORWARD_RATE messages per second per sender,
+        and only if its sender may claim its (system, component)."""
+        peer = self.peers[address]
+        now = time.monotonic()
+        peer.forward_tokens = min(FORWARD_BURST, peer.forward_tokens + (now - peer.forward_time) * FORWARD_RATE)
+        peer.forward_time = now
+        if peer.forward_tokens < 1.0:
+            self.counters.forward_dropped += 1
+            return
+        peer.forward_tokens -= 1.0
+        if not self._claim_ids(msg, address, now):
+            self.counters.spoofed_ids += 1
+            return
+        self.counters.forwarded += 1
+        self.broadcast(msg.get_msgbuf(), exclude=address)
+
+    def _claim_ids(self, msg, address, now: float) -> bool:
+        """Whether the peer at ``address`` may send as ``msg``'s (system, component), which it then
+        holds: never the vehicle's own; not ids another peer used less than ID_HOLD s ago (unless
+        this message is signed and that peer never signed). Without a key ids prove nothing, but
+        the first live user keeps them, so nobody else can pass for the vehicle or the controller."""
+        ids = (msg.get_srcSystem(), msg.get_srcComponent())
+        if ids == (self.system, self.component):
+            return False
+        owner = self.id_owners.get(ids)
+        if owner is not None and owner != address:
+            holder = self.peers.get(owner)
+            if holder is not None and now - holder.last_rx < ID_HOLD and (holder.signed or not msg.get_signed()):
+                return False
+        self.id_owners[ids] = address
+        return True
 
     def on_actuator_target(self, msg, address) -> None:
         """A command must name this vehicle: MAVLink 2 truncates trailing zero bytes, so an all-zero
@@ -694,6 +726,9 @@ class VehicleServer:
         stale = [a for a, p in self.peers.items() if not p.pinned and now - p.last_rx > PEER_TIMEOUT]
         for address in stale:
             del self.peers[address]
+        released = [ids for ids, a in self.id_owners.items() if a not in self.peers or now - self.peers[a].last_rx > ID_HOLD]
+        for ids in released:
+            del self.id_owners[ids]
 
     def run(self, until_sim_time: float = math.inf) -> None:
         """Serve until :meth:`stop`, or until the simulated time reaches ``until_sim_time`` s."""

@@ -8,12 +8,17 @@ import socket
 import stat
 import subprocess
 import sys
+import threading
+import time
 
 import pytest
 
 from mavlink_helpers import VehicleProcess, connected_ground_link, run_fly
-from quadftc.link.codec import Encoder, load_key, mavlink
-from quadftc.link.mavlink import ground_link
+from quadftc.link.codec import MAX_DATAGRAM, DatagramParser, Encoder, load_key, mavlink
+from quadftc.flight import build_controller
+from quadftc.link.mavlink import VehicleLink, ground_link
+from quadftc.node import ControllerNode
+from quadftc.reference import make_trajectory
 
 
 @pytest.fixture
@@ -122,3 +127,176 @@ def test_a_port_in_use_is_one_clear_line():
     finally:
         taken.close()
     assert result.returncode == 2 and "already in use" in result.stderr and "Traceback" not in result.stderr
+
+
+# --- hostile peers of a signed and of an unsigned vehicle (issue 10, items 9 and 12) -----------------------
+
+def _heartbeat(sock: socket.socket, vehicle: VehicleProcess) -> None:
+    sock.sendto(Encoder(200, 1).pack(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)), ("127.0.0.1", vehicle.port))
+
+
+def _join(vehicle: VehicleProcess) -> socket.socket:
+    """A keyless peer: an unsigned heartbeat makes the vehicle send it telemetry."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(0.2)
+    _heartbeat(sock, vehicle)
+    return sock
+
+
+def _datagram_with_sample_after(sock: socket.socket, vehicle: VehicleProcess, ms: int, timeout: float = 60.0) -> bytes:
+    """The first datagram whose ATTITUDE is later than ``ms`` (signatures are not checked: no key);
+    a heartbeat every second keeps the peer known to the vehicle while it waits."""
+    parser = DatagramParser()
+    deadline = time.monotonic() + timeout
+    next_beat = time.monotonic() + 1.0
+    while time.monotonic() < deadline:
+        if time.monotonic() > next_beat:
+            _heartbeat(sock, vehicle)
+            next_beat += 1.0
+        try:
+            data = sock.recv(MAX_DATAGRAM)
+        except socket.timeout:
+            continue
+        if any(m.get_type() == "ATTITUDE" and m.time_boot_ms > ms for m in parser.parse(data)):
+            return data
+    raise AssertionError(f"no telemetry after {ms} ms")
+
+
+def _start_fly(vehicle: VehicleProcess, json_path, *extra: str):
+    cmd = [sys.executable, "-m", "quadftc", "fly", "--connect", vehicle.address, "--trajectory", "hover",
+           "--json", str(json_path), *extra]
+    flight = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    controller_port = int(flight.stdout.readline().split(" -> ")[0].rsplit(":", 1)[1])
+    return flight, controller_port
+
+
+def _finish_fly(flight) -> dict:
+    try:
+        stdout, stderr = flight.communicate(timeout=120)
+    finally:
+        if flight.poll() is None:
+            flight.kill()
+            flight.wait()
+    assert flight.returncode == 0, stderr
+    return json.loads(stdout.strip().splitlines()[-1][len("stats: "):])
+
+
+def _frame_signatures(data: bytes):
+    """(system, component, link id, signing timestamp) of each signed frame of a datagram."""
+    out, i = [], 0
+    while i + 12 <= len(data) and data[i] == 0xFD:
+        end = i + 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+        if data[i + 2] & 1:
+            out.append((data[i + 5], data[i + 6], data[end - 13], int.from_bytes(data[end - 12:end - 6], "little")))
+        i = end
+    return out
+
+
+def test_every_peer_of_a_signed_vehicle_sees_one_signing_clock(keys):
+    """One monotonic timestamp per signing stream (link id, system, component), whichever peer a frame
+    goes to: a frame sent to one peer is never newer than what another peer receives next."""
+    v = VehicleProcess("--signing-key", str(keys[0]))
+    try:
+        first = _join(v)
+        _datagram_with_sample_after(first, v, -1)
+        time.sleep(0.5)  # the second peer joins later (each peer's clock used to start when it joined)
+        second = _join(v)
+        stamps = {first: [], second: []}
+        while min(len(s) for s in stamps.values()) < 12:
+            for sock, seen in stamps.items():
+                try:
+                    data = sock.recv(MAX_DATAGRAM)
+                except socket.timeout:
+                    continue
+                seen += [ts for sysid, comp, _, ts in _frame_signatures(data) if (sysid, comp) == (1, 1)]
+        first.close()
+        second.close()
+    finally:
+        v.stop()
+    a, b = stamps.values()
+    assert a == sorted(a) and b == sorted(b) and len(set(a + b)) == len(a + b)
+    assert min(b) < max(a) and min(a) < max(b)  # the two peers' frames interleave on one clock
+
+
+@pytest.mark.parametrize("replay_to", ["controller", "vehicle"])
+def test_a_keyless_peer_cannot_cut_off_a_signed_controller(keys, tmp_path, replay_to):
+    """A peer without the key captures one signed frame the vehicle sent it and replays it to the
+    controller, directly or through the vehicle's routing: the flight must not notice."""
+    v = VehicleProcess("--signing-key", str(keys[0]))
+    try:
+        flight, controller_port = _start_fly(v, tmp_path / "fly.json", "--signing-key", str(keys[0]), "--duration", "6")
+        time.sleep(1.0)  # join well after the controller
+        attacker = _join(v)
+        frame = _datagram_with_sample_after(attacker, v, 300)
+        attacker.sendto(frame, ("127.0.0.1", controller_port if replay_to == "controller" else v.port))
+        attacker.close()
+        fly_stats = _finish_fly(flight)
+    finally:
+        stats = v.stats()
+    assert stats["commands_applied"] == 6000 and fly_stats["samples"] == 6000
+    if replay_to == "controller":
+        assert fly_stats["foreign_datagrams"] >= 1
+    else:
+        assert stats["spoofed_ids"] >= 1  # the vehicle does not route frames that claim its own ids
+
+
+def test_a_forged_sample_through_the_vehicle_does_not_end_a_flight(tmp_path):
+    """Without a key anyone can claim the vehicle's ids; the vehicle must not route such frames to the
+    controller (one far-future sample used to end the flight early with exit code 0)."""
+    v = VehicleProcess()
+    try:
+        flight, _ = _start_fly(v, tmp_path / "fly.json", "--duration", "10")
+        attacker = _join(v)
+        _datagram_with_sample_after(attacker, v, 300)
+        forged = Encoder(1, 1)  # the vehicle's system and component
+        hour = 3_600_000
+        attacker.sendto(forged.pack(mavlink.MAVLink_local_position_ned_message(hour, 0, 0, 0, 0, 0, 0))
+                        + forged.pack(mavlink.MAVLink_attitude_message(hour, 0, 0, 0, 0, 0, 0)), ("127.0.0.1", v.port))
+        later = [m.time_boot_ms for m in DatagramParser().parse(_datagram_with_sample_after(attacker, v, 300))
+                 if m.get_type() == "ATTITUDE"]
+        attacker.close()
+        _finish_fly(flight)
+    finally:
+        stats = v.stats()
+    assert later[0] < 10_000  # the forgery arrived during the flight
+    assert json.loads((tmp_path / "fly.json").read_text())["controllers"]["nlesoppftc"]["duration"] == pytest.approx(10.0, abs=2e-3)
+    assert stats["commands_applied"] == 10_000 and stats["spoofed_ids"] >= 1
+
+
+def test_the_controller_ignores_a_sample_no_vehicle_step_can_make(paper_airframe):
+    """Even from the vehicle's address, a sample an hour ahead of the last one is counted and ignored
+    (the flight goes on to its duration) instead of ending the flight."""
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    vehicle.bind(("127.0.0.1", 0))
+    vehicle.settimeout(5.0)
+    link = VehicleLink(f"udpout:127.0.0.1:{vehicle.getsockname()[1]}")
+    node = ControllerNode(link, build_controller("nlesoppftc", paper_airframe, "tuned", informed=True),
+                          make_trajectory("hover"), duration=0.3, diag_rate=0.0, log_rate=0.0)
+    node.params = {"QF_TLM_HZ": 1000.0}
+    flight = threading.Thread(target=node.run)
+    flight.start()
+    enc = Encoder(1, 1)
+
+    def sample(ms):
+        vehicle.sendto(enc.pack(mavlink.MAVLink_local_position_ned_message(ms, 0, 0, 0, 0, 0, 0))
+                       + enc.pack(mavlink.MAVLink_attitude_message(ms, 0, 0, 0, 0, 0, 0)), link.local_address)
+
+    parser, answered = DatagramParser(), []
+    try:
+        for ms in range(300):  # lockstep: each sample waits for its command
+            if ms == 100:
+                sample(3_600_000)  # the forgery
+            sample(ms)
+            while ms * 1000 not in answered:
+                answered += [m.time_usec for m in parser.parse(vehicle.recv(MAX_DATAGRAM))
+                             if m.get_type() == "SET_ACTUATOR_CONTROL_TARGET"]
+        sample(300)  # the end of the flight
+        flight.join(timeout=30)
+    finally:
+        node._done = True
+        flight.join(timeout=5)
+        link.close()
+        vehicle.close()
+    assert answered == [ms * 1000 for ms in range(300)]
+    assert node.implausible_samples == 1 and node.samples == 300

@@ -66,12 +66,18 @@ def load_key(path) -> bytes:
 
 
 def signing_state(key: bytes, link_id: int = 0, accept_unsigned=None):
-    """A pymavlink signing state for ``key``, its clock set to now (replays older than what was
-    already seen on a stream are refused). ``accept_unsigned(msg_id) -> bool`` decides which
-    unsigned messages pass (None: none)."""
+    """The signing state of one link for ``key``: one clock for what it sends and what it checks.
+
+    Its clock starts now (in 10 us units since 2015) and, as the MAVLink signing rules ask, goes up
+    by one for every frame signed and jumps to the timestamp of any newer correctly signed frame
+    received, so a peer whose clock lags is resynchronised by the first signed frame it gets. A
+    frame not newer than the last one of its stream (link id, system, component) is a replay.
+    Give the same state to the :class:`Encoder` s and :class:`DatagramParser` s of one link.
+    ``accept_unsigned(msg_id) -> bool`` decides which unsigned messages pass (None: none)."""
     state = mavlink.MAVLinkSigning()
     state.secret_key = key
     state.link_id = link_id
+    state.sign_outgoing = True
     state.timestamp = int((time.time() - _EPOCH_2015) * 1e5)
     if accept_unsigned is not None:
         state.allow_unsigned_callback = lambda _mav, msg_id: accept_unsigned(msg_id)
@@ -79,15 +85,17 @@ def signing_state(key: bytes, link_id: int = 0, accept_unsigned=None):
 
 
 class Encoder:
-    """Packs messages from one (system, component) with its own sequence numbers; signs them when
-    given a key (then :class:`HotFrames` must not be used, as it cannot sign)."""
+    """Packs messages from one (system, component) with its own sequence numbers; signs them with
+    ``signing`` (a :func:`signing_state`, which may be shared: several encoders then sign on one
+    clock) or with a state of its own for ``key``. A signing encoder cannot use :class:`HotFrames`."""
 
-    def __init__(self, system: int, component: int, key: bytes | None = None, link_id: int = 0):
+    def __init__(self, system: int, component: int, key: bytes | None = None, link_id: int = 0, signing=None):
         self.mav = mavlink.MAVLink(None, system, component)
-        self.signed = key is not None
-        if key is not None:
-            self.mav.signing = signing_state(key, link_id)
-            self.mav.signing.sign_outgoing = True
+        if signing is None and key is not None:
+            signing = signing_state(key, link_id)
+        self.signed = signing is not None
+        if signing is not None:
+            self.mav.signing = signing
 
     def pack(self, msg) -> bytes:
         """The frame of ``msg``; advances the sequence number (msg.pack alone does not)."""

@@ -35,11 +35,15 @@ class VehicleLink:
         self.mav_type = mav_type
         self.sock = udp_socket(bind_host, 0)
         self.local_address = self.sock.getsockname()
-        #: with a key every frame we send is signed, and of the vehicle's only heartbeats may be unsigned
-        self.enc = Encoder(system, component, key)
+        #: with a key every frame we send is signed, and of the vehicle's only heartbeats may be unsigned;
+        #: one signing clock for both ways, so the vehicle's signed frames resynchronise a lagging one
+        signing = signing_state(key, accept_unsigned=UNSIGNED_OK.__contains__) if key else None
+        self.enc = Encoder(system, component, signing=signing)
         self.hot = None if key else HotFrames(self.enc)
-        self.parser = DatagramParser(signing=signing_state(key, accept_unsigned=UNSIGNED_OK.__contains__) if key else None)
-        self.foreign = 0  #: datagrams from addresses other than the vehicle's (parsed, then dropped)
+        self.parser = DatagramParser(signing=signing)
+        #: what other addresses send is only counted: it never reaches the signing state or the caller
+        self.strangers = DatagramParser(wanted=())
+        self.foreign = 0  #: datagrams from addresses other than the vehicle's (counted, then dropped)
         self.datagrams = 0
 
     # -- raw I/O ----------------------------------------------------------------------------------
@@ -63,7 +67,8 @@ class VehicleLink:
 
         One datagram per call: each of the vehicle's samples is one datagram, and a single
         blocking receive per sample is the cheapest loop Python can run. Datagrams from any
-        other address are counted (parsed, for the counters) and dropped.
+        other address are counted and dropped unread (a replayed signed frame from a stranger
+        must not move the signing state, nor a forged sample reach the controller).
         """
         deadline = time.monotonic() + timeout
         flags = socket.MSG_DONTWAIT if timeout <= 0 else 0
@@ -81,14 +86,19 @@ class VehicleLink:
             self.datagrams += 1
             if address != self.target:
                 self.foreign += 1  # only the vehicle speaks to us; anything else is ignored
-                self.parser.parse(data)
+                self.strangers.parse(data)
                 continue
             return data
+
+    @property
+    def bad_frames(self) -> int:
+        """Corrupted or truncated frames received, from the vehicle or from anyone else."""
+        return self.parser.bad + self.strangers.bad
 
     def only(self, message_ids) -> None:
         """From now on decode only these message ids (others are skipped unparsed)."""
         old = self.parser
-        self.parser = DatagramParser(message_ids, signing=old.mav.signing if old.mav.signing.secret_key else None)
+        self.parser = DatagramParser(message_ids, signing=self.enc.mav.signing if self.enc.signed else None)
         self.parser.bad, self.parser.unknown, self.parser.messages = old.bad, old.unknown, old.messages
 
     def heartbeat(self) -> None:
@@ -98,7 +108,8 @@ class VehicleLink:
     # -- exchanges --------------------------------------------------------------------------------
 
     def wait_heartbeat(self, timeout: float = 10.0):
-        """Announce ourselves and wait for the vehicle's HEARTBEAT (component 1)."""
+        """Announce ourselves and wait for the vehicle's HEARTBEAT (system ``target_system``,
+        component 1; the heartbeats of other systems it routes do not count)."""
         deadline = time.monotonic() + timeout
         next_beat = 0.0
         while time.monotonic() < deadline:
@@ -106,8 +117,7 @@ class VehicleLink:
                 self.heartbeat()
                 next_beat = time.monotonic() + 0.5
             for msg in self.receive(0.1):
-                if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1:
-                    self.target_system = msg.get_srcSystem()
+                if msg.get_type() == "HEARTBEAT" and (msg.get_srcSystem(), msg.get_srcComponent()) == (self.target_system, 1):
                     return msg
         raise LinkError(f"no heartbeat from {self.target[0]}:{self.target[1]} within {timeout:g} s "
                         "(is sim-vehicle running there?)")

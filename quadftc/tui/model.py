@@ -27,6 +27,8 @@ RESEND_AFTER = 1.0  #: s before an unconfirmed change is sent again
 RETRIES = 3
 TELEMETRY_INTERVAL_US = 20_000  #: ask the vehicle for 50 samples per simulated second, for us only
 HISTORY = 1500  #: points kept per series
+#: messages believed only from the vehicle itself (its system, component 1)
+VEHICLE_MESSAGES = frozenset({"HEARTBEAT", "PARAM_VALUE", "COMMAND_ACK", "STATUSTEXT", "LOCAL_POSITION_NED", "ATTITUDE"})
 CHANNELS = ("x", "y", "z", "phi", "theta", "psi")
 SERIES = ("t", "north", "east", "down", "roll", "pitch", "yaw")
 DIAG_SERIES = ("td", *conv.DIAG_FIELDS, "d_x", "d_y", "d_z", "d_phi", "d_theta", "d_psi")
@@ -277,20 +279,23 @@ class VehicleMonitor:
                                                                 mid, interval, 0, 0, 0, 0, 0))
 
     def _handle(self, msg) -> None:
+        """Dispatch one message; what the vehicle routes from other systems (a GCS, a hostile
+        peer) never passes for the vehicle's heartbeat, parameters or telemetry."""
         kind = msg.get_type()
         self._rate_count += 1
-        if msg.get_srcComponent() == 1:
+        from_vehicle = (msg.get_srcSystem(), msg.get_srcComponent()) == (self.link.target_system, 1)
+        if from_vehicle:
             seq = msg.get_seq()
             if self._last_seq is not None:
                 self.lost += (seq - self._last_seq - 1) % 256
             self._last_seq = seq
+        elif kind in VEHICLE_MESSAGES:
+            return
         handler = getattr(self, f"_on_{kind.lower()}", None)
         if handler is not None:
             handler(msg)
 
     def _on_heartbeat(self, msg) -> None:
-        if msg.get_srcComponent() != 1:
-            return
         self.last_heartbeat = time.monotonic()
         self.mode = "lockstep" if msg.custom_mode == 0 else "real time"
         armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
