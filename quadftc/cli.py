@@ -7,6 +7,7 @@ import json
 import sys
 
 from quadftc.airframe import AirframeError
+from quadftc.cliargs import NON_NEGATIVE, POSITIVE, output_file, output_folder
 from quadftc.flight import CONTROLLERS
 from quadftc.reference import TRAJECTORIES
 from quadftc.scenario import ScenarioError
@@ -179,8 +180,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--config", choices=("tuned", "paper"), default="tuned",
                      help="gain set: 'paper' as printed, 'tuned' for the paper's input limits (default)")
     _add_mode(rep)
-    rep.add_argument("--duration", type=float, default=None, help="seconds to fly (default: the case's 20 s)")
-    rep.add_argument("--json", metavar="PATH", help="write the metrics as JSON")
+    rep.add_argument("--duration", type=POSITIVE, default=None, help="seconds to fly (default: the case's 20 s)")
+    rep.add_argument("--json", metavar="PATH", type=output_file, help="write the metrics as JSON")
     rep.add_argument("--strict", action="store_true", help="exit 1 if any flight diverged")
     rep.set_defaults(func=_reproduce)
 
@@ -200,9 +201,9 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--trajectory-params", metavar="JSON",
                      help="keyword parameters of the trajectory, e.g. '{\"radius\": 0.5, \"z\": 1.0}'")
     fly.add_argument("--airframe", default="paper", help="the controller's model of the vehicle (default paper)")
-    fly.add_argument("--duration", type=float, default=20.0, help="simulated seconds to fly (default 20)")
-    fly.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the vehicle's heartbeat")
-    fly.add_argument("--diag-rate", type=float, default=20.0,
+    fly.add_argument("--duration", type=POSITIVE, default=20.0, help="simulated seconds to fly (default 20)")
+    fly.add_argument("--timeout", type=POSITIVE, default=10.0, help="seconds to wait for the vehicle's heartbeat")
+    fly.add_argument("--diag-rate", type=NON_NEGATIVE, default=20.0,
                      help="DEBUG_FLOAT_ARRAY diagnostics per simulated second, 0 for none (default 20)")
     fly.add_argument("--gains", metavar="JSON", help="override fields of the configuration: inline JSON, @FILE.json, "
                      "a .toml file or a shipped gain file by name (rotorpy-px4), "
@@ -212,8 +213,8 @@ def build_parser() -> argparse.ArgumentParser:
                      "{\"t\": 9, \"inject\": {\"unit\": 101, \"type\": 1, \"instance\": 1}}]}")
     fly.add_argument("--signing-key", metavar="FILE", help="sign every frame with this MAVLink 2 key (and accept "
                      "only signed frames from the vehicle but its heartbeats)")
-    fly.add_argument("--json", metavar="PATH", help="write the metrics as JSON (the form of reproduce)")
-    fly.add_argument("--csv", metavar="PATH", help="write the flight's time series as CSV")
+    fly.add_argument("--json", metavar="PATH", type=output_file, help="write the metrics as JSON (the form of reproduce)")
+    fly.add_argument("--csv", metavar="PATH", type=output_file, help="write the flight's time series as CSV")
     fly.add_argument("--quiet", action="store_true", help="print only the final stats line")
     fly.set_defaults(func=_fly)
 
@@ -221,10 +222,10 @@ def build_parser() -> argparse.ArgumentParser:
                           description="Start sim-vehicle and the controller as two processes on free loopback ports, "
                                       "fly the paper's case 3 in lockstep with the faults injected over MAVLink at "
                                       "t = 8 s, for both controllers; print the metrics; write tlogs, CSV and JSON.")
-    demo.add_argument("--out", default="demo-out", help="output folder (default %(default)s)")
+    demo.add_argument("--out", default="demo-out", type=output_folder, help="output folder (default %(default)s)")
     demo.add_argument("--config", choices=("tuned", "paper"), default="tuned", help="gain set (default tuned)")
     _add_mode(demo)
-    demo.add_argument("--duration", type=float, default=None, help="simulated seconds (default 20)")
+    demo.add_argument("--duration", type=POSITIVE, default=None, help="simulated seconds (default 20)")
     demo.add_argument("--tui", action="store_true",
                       help="fly NLESOPPFTC in real time with the TUI attached (q quits and stops everything)")
     demo.set_defaults(func=_demo)
@@ -234,7 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
                                      "the fault panel (from the vehicle's parameters), failure injection. Press ? for keys.")
     tui.add_argument("--connect", default="udpout:127.0.0.1:14560", metavar="udpout:HOST:PORT",
                      help="the vehicle's address (default %(default)s)")
-    tui.add_argument("--rate", type=float, default=10.0, help="redraws per second (default 10)")
+    tui.add_argument("--rate", type=POSITIVE, default=10.0, help="redraws per second (default 10)")
     tui.add_argument("--signing-key", metavar="FILE", help="sign every frame with this MAVLink 2 key")
     tui.set_defaults(func=_tui)
 

@@ -8,6 +8,7 @@ import signal
 import sys
 
 from quadftc.airframe import AirframeError, builtin_airframes, load_airframe
+from quadftc.cliargs import FINITE, POSITIVE, output_file
 from quadftc.link.codec import load_key, parse_address
 from sim_vehicle.server import FAILSAFE_ACTIONS, VehicleServer
 from sim_vehicle.vehicle import Vehicle
@@ -27,18 +28,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                    help="lockstep: advance only when the command answering each sample arrives (as fast as the "
                         "loop allows); realtime: run on the wall clock and hold the last command (default %(default)s)")
-    p.add_argument("--rate", type=float, default=1000.0, help="physics rate, Hz (default %(default)s)")
-    p.add_argument("--telemetry-rate", type=float, default=None,
+    p.add_argument("--rate", type=POSITIVE, default=1000.0, help="physics rate, Hz (default %(default)s)")
+    p.add_argument("--telemetry-rate", type=POSITIVE, default=None,
                    help="samples per second of simulated time, at most 1000 (default: the physics rate, capped at 1000)")
-    p.add_argument("--log", metavar="FILE.tlog", help="write every frame sent and received to a .tlog")
+    p.add_argument("--log", metavar="FILE.tlog", type=output_file, help="write every frame sent and received to a .tlog")
     p.add_argument("--armed", action="store_true", help="start armed (otherwise arm with MAV_CMD_COMPONENT_ARM_DISARM)")
     p.add_argument("--failsafe", choices=FAILSAFE_ACTIONS, default="land",
                    help="real time: what to do when commands stop: land (0.9 x hover thrust, level torques), cut "
                         "(motors off), hold (keep the last command) (default %(default)s)")
-    p.add_argument("--failsafe-timeout", type=float, default=0.5, help="seconds without a command before the failsafe")
-    p.add_argument("--initial", nargs=3, type=float, default=(0.0, 0.0, 0.0), metavar=("N", "E", "D"),
+    p.add_argument("--failsafe-timeout", type=POSITIVE, default=0.5, help="seconds without a command before the failsafe")
+    p.add_argument("--initial", nargs=3, type=FINITE, default=(0.0, 0.0, 0.0), metavar=("N", "E", "D"),
                    help="initial position in NED, m (default 0 0 0)")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+    p.add_argument("--duration", type=POSITIVE, default=None, help="stop after this many simulated seconds")
     p.add_argument("--px4-sim", metavar="tcpin:HOST:PORT",
                    help="also be the simulator side of the PX4 simulator MAVLink API: wait for a PX4-API autopilot "
                         "(PX4 SITL, quadftc fly --link px4-sim) on this TCP address and run in lockstep with it "
@@ -81,8 +82,6 @@ def main(argv=None) -> int:
             outs.append((out_host, out_port))
         if mode != "udpin":
             raise ValueError("--listen takes a udpin: address")
-        if not (args.rate > 0):
-            raise ValueError("--rate must be positive")
         if not args.allow_remote:
             for where, addr_host in (("--listen", host), ("--px4-sim", (args.px4_sim or "tcpin:127.0.0.1:0").split(":")[1])):
                 if addr_host not in ("127.0.0.1", "localhost"):
@@ -94,7 +93,9 @@ def main(argv=None) -> int:
             try:
                 allow = {int(v) for v in args.allow_sysid.split(",")}
             except ValueError:
-                raise ValueError(f"--allow-sysid takes system ids separated by commas, got '{args.allow_sysid}'") from None
+                allow = set()
+            if not allow or not all(1 <= v <= 255 for v in allow):
+                raise ValueError(f"--allow-sysid takes system ids (1 to 255) separated by commas, got '{args.allow_sysid}'")
         airframe = load_airframe(args.airframe)
         n, e, d = args.initial
         vehicle = Vehicle(airframe, dt=1.0 / args.rate, initial_state=[n, -e, -d] + [0.0] * 9)

@@ -4,11 +4,16 @@ over UDP on 127.0.0.1."""
 
 from __future__ import annotations
 
+import secrets
+import subprocess
+import sys
 import time
 
 import pytest
 
-from mavlink_helpers import VehicleProcess, connected_ground_link, wait_sample
+from mavlink_helpers import VehicleProcess, connected_ground_link, run_fly, wait_sample
+from quadftc.campaign.runner import ResultStore
+from quadftc.campaign.spec import load_campaign
 from quadftc.link.codec import Encoder, mavlink
 
 MOTOR, GYRO = mavlink.FAILURE_UNIT_SYSTEM_MOTOR, mavlink.FAILURE_UNIT_SENSOR_GYRO
@@ -116,3 +121,130 @@ def test_a_command_for_a_sample_not_yet_sent_is_refused_in_real_time(vehicle):
     link.close()
     stats = v.stats()
     assert stats["bad_commands"] == 3 and stats["commands_applied"] == 1
+
+
+# --- numbers and paths on the command lines (item 7) ----------------------------------------------------
+
+NO_VEHICLE = "udpout:127.0.0.1:9"  # nothing answers there: a run that got past its options fails otherwise
+
+BAD_OPTIONS = [
+    (["fly", "--connect", NO_VEHICLE, "--timeout", "0.2", "--duration", "-5"], "--duration"),
+    (["fly", "--connect", NO_VEHICLE, "--timeout", "0.2", "--duration", "0"], "--duration"),
+    (["fly", "--connect", NO_VEHICLE, "--timeout", "0.2", "--duration", "nan"], "--duration"),
+    (["fly", "--connect", NO_VEHICLE, "--timeout", "0.2", "--duration", "inf"], "--duration"),
+    (["fly", "--connect", NO_VEHICLE, "--timeout", "nan"], "--timeout"),
+    (["fly", "--connect", NO_VEHICLE, "--timeout", "0.2", "--diag-rate", "-1"], "--diag-rate"),
+    (["fly", "--connect", NO_VEHICLE, "--timeout", "0.2", "--json", "/nonexistent-folder/f.json"], "--json"),
+    (["fly", "--connect", NO_VEHICLE, "--timeout", "0.2", "--csv", "/nonexistent-folder/f.csv"], "--csv"),
+    (["fly", "--connect", NO_VEHICLE, "--timeout", "0.2", "--csv", "/"], "--csv"),
+    (["reproduce", "--duration", "0"], "--duration"),
+    (["reproduce", "--duration", "-5"], "--duration"),
+    (["reproduce", "--json", "/nonexistent-folder/r.json"], "--json"),
+    (["demo", "--duration", "nan"], "--duration"),
+    (["tui", "--rate", "0"], "--rate"),
+    (["tui", "--rate", "-inf"], "--rate"),
+    (["campaign", "run", "paper", "--out", "x", "--timeout", "nan"], "--timeout"),
+    (["campaign", "run", "paper", "--out", "x", "--workers", "0"], "--workers"),
+]
+
+
+@pytest.mark.parametrize("argv,option", BAD_OPTIONS)
+def test_quadftc_refuses_bad_numbers_and_paths_before_it_starts(argv, option, capsys):
+    from quadftc.cli import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert f"argument {option}" in err and "Traceback" not in err, err
+
+
+@pytest.mark.parametrize("argv,option", [
+    (["--duration", "-5"], "--duration"), (["--duration", "nan"], "--duration"), (["--rate", "0"], "--rate"),
+    (["--rate", "inf"], "--rate"), (["--telemetry-rate", "-1"], "--telemetry-rate"),
+    (["--failsafe-timeout", "nan"], "--failsafe-timeout"), (["--initial", "0", "nan", "0"], "--initial"),
+    (["--log", "/nonexistent-folder/v.tlog"], "--log"),
+])
+def test_sim_vehicle_refuses_bad_numbers_and_paths(argv, option, capsys):
+    from sim_vehicle.cli import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--listen", "udpin:127.0.0.1:0", *argv])
+    assert exit_info.value.code == 2
+    assert f"argument {option}" in capsys.readouterr().err
+
+
+def test_an_unwritable_output_is_refused_before_the_vehicle_sees_a_command(vehicle, tmp_path):
+    v = vehicle()
+    result = run_fly(v, "--duration", "1", "--json", str(tmp_path / "missing" / "f.json"))
+    assert result.returncode == 2 and "argument --json: cannot write" in result.stderr
+    assert v.stats()["commands_applied"] == 0 and "Traceback" not in result.stderr
+
+
+def _key(path) -> str:
+    path.write_text(secrets.token_bytes(32).hex() + "\n")
+    return str(path)
+
+
+@pytest.mark.parametrize("vehicle_signs", [True, False])
+def test_a_signing_mismatch_is_named_as_such(vehicle, tmp_path, vehicle_signs):
+    v = vehicle(*(["--signing-key", _key(tmp_path / "vehicle.key")] if vehicle_signs else []))
+    result = run_fly(v, "--signing-key", _key(tmp_path / "fly.key"), "--timeout", "3", "--duration", "1")
+    assert result.returncode == 2
+    assert "no signed heartbeat" in result.stderr and "key mismatch, or the vehicle is not signing" in result.stderr
+    assert "is sim-vehicle running" not in result.stderr
+    assert v.stats()["commands_applied"] == 0
+
+
+def test_a_keyless_controller_of_a_signing_vehicle_is_told_it_needs_the_key(vehicle, tmp_path):
+    v = vehicle("--signing-key", _key(tmp_path / "vehicle.key"))
+    result = run_fly(v, "--timeout", "3", "--duration", "1")
+    assert result.returncode == 2 and "--signing-key" in result.stderr, result.stderr
+
+
+def test_a_missing_vehicle_is_still_a_missing_vehicle_with_a_key(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "quadftc", "fly", "--connect", NO_VEHICLE, "--signing-key",
+                             _key(tmp_path / "fly.key"), "--timeout", "1"], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and "is sim-vehicle running" in result.stderr, result.stderr
+
+
+# --- campaign files and results folders ----------------------------------------------------------------
+
+@pytest.mark.parametrize("axis,message", [
+    ("{range = [1.0, 1e308], step = 1e-300}", "more than 10000 values"),
+    ("{range = [-1e308, 1e308], step = 1.0}", "more than 10000 values"),
+    ("{range = [0, 100000], step = 1}", "more than 10000 values"),
+])
+def test_a_sweep_axis_that_overflows_is_one_clear_line(tmp_path, axis, message):
+    path = tmp_path / "sweep.toml"
+    path.write_text(f'name = "x"\n[[sweeps]]\nname = "s"\naxes = {{duration = {axis}}}\n')
+    result = subprocess.run([sys.executable, "-m", "quadftc.campaign", "run", str(path), "--dry-run"],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert f"sweeps[0].axes.'duration': " in result.stderr and message in result.stderr
+
+
+def test_a_huge_num_range_keeps_its_ends(tmp_path):
+    from quadftc.campaign.spec import _axis_values
+
+    assert _axis_values({"range": [-1e308, 1e308], "num": 2}, "axis") == [-1e308, 1e308]
+
+
+@pytest.mark.parametrize("record", ['[1, 2]', '{"status": "fine"}', '{"status": "ok", "spec": [], "error": ""}',
+                                    '{"status": "ok", "spec": {}, "error": "", "metrics": {"itae": 3}}', '"ok"',
+                                    '{"status": "ok", "spec": {}, "error": "", "metrics": {"rmse": {"x": "big"}}}'])
+def test_a_run_record_of_the_wrong_shape_is_one_clear_line(tmp_path, record):
+    campaign = tmp_path / "one.toml"
+    campaign.write_text('name = "one"\n[[runs]]\nname = "r"\nduration = 0.5\ntrajectory = "hover"\n')
+    out = tmp_path / "out"
+    (out / "runs").mkdir(parents=True)
+    (out / "runs" / "r.json").write_text(record)
+    for argv in (["run", str(campaign), "--out", str(out)], ["report", str(out), "--no-figures"]):
+        if argv[0] == "report":
+            ResultStore(out).save_campaign(load_campaign(campaign))
+        result = subprocess.run([sys.executable, "-m", "quadftc.campaign", *argv], capture_output=True, text=True,
+                                timeout=120)
+        assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
+        assert result.stderr.strip().splitlines() == [result.stderr.strip()]
+        assert "r.json: not a run record" in result.stderr and "delete it to fly the run again" in result.stderr

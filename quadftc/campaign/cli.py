@@ -11,6 +11,8 @@ import argparse
 import signal
 import sys
 
+from quadftc.cliargs import POSITIVE, POSITIVE_INT, output_folder
+
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add ``campaign`` with its ``run`` and ``report`` sub-commands to ``subparsers``."""
@@ -28,16 +30,16 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                                      "if any failed, 2 for a bad file or option, 130 if interrupted.")
     run.add_argument("file", metavar="FILE", help="campaign file (TOML), or the name of a shipped one (paper, "
                                                    "thrust-loe-onset)")
-    run.add_argument("--out", metavar="DIR",
+    run.add_argument("--out", metavar="DIR", type=output_folder,
                      help="results folder (created; reused to resume); required unless --dry-run")
-    run.add_argument("--workers", type=_positive(int), default=None, metavar="N",
+    run.add_argument("--workers", type=POSITIVE_INT, default=None, metavar="N",
                      help="runs in parallel (default: one per core)")
     run.add_argument("--executor", choices=("local", "dask"), default="local",
                      help="local: a process pool on this machine (default); dask: a Dask distributed cluster "
                           "(needs the 'dask' extra)")
     run.add_argument("--scheduler", metavar="ADDR", help="with --executor dask: the scheduler of an existing "
                      "cluster (tcp://HOST:PORT); default: a LocalCluster on 127.0.0.1")
-    run.add_argument("--timeout", type=_positive(float), default=None, metavar="S",
+    run.add_argument("--timeout", type=POSITIVE, default=None, metavar="S",
                      help="wall-clock seconds a run may take (default: 60 + 5 per simulated second)")
     run.add_argument("--retry-failed", action="store_true", help="fly the runs recorded as failed again")
     run.add_argument("--dry-run", action="store_true", help="validate and list the runs, fly nothing")
@@ -47,21 +49,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                             description="Write the report of a campaign's results folder: runs and groups as CSV "
                                         "and Markdown, the paper's Tables 2 and 3 beside our values, and figures.")
     report.add_argument("dir", metavar="DIR", help="results folder of `quadftc campaign run`")
-    report.add_argument("--out", metavar="DIR", default=None, help="report folder (default DIR/report)")
+    report.add_argument("--out", metavar="DIR", type=output_folder, default=None, help="report folder (default DIR/report)")
     report.add_argument("--no-figures", action="store_true", help="tables only")
     report.set_defaults(func=_report)
     return campaign
-
-
-def _positive(kind):
-    """An argparse type: a number of ``kind`` greater than 0."""
-    def convert(text: str):
-        value = kind(text)
-        if not value > 0:
-            raise argparse.ArgumentTypeError(f"must be greater than 0, got {text}")
-        return value
-    convert.__name__ = kind.__name__  # argparse: "invalid int value: 'x'"
-    return convert
 
 
 def _run(args) -> int:

@@ -28,7 +28,7 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
-from quadftc.campaign.spec import Campaign, CampaignError, RunSpec
+from quadftc.campaign.spec import METRIC_NAMES, Campaign, CampaignError, RunSpec
 from quadftc.demo import ProcessError, start_vehicle, stop_process
 from quadftc.reproduce import write_json_atomic
 
@@ -140,9 +140,13 @@ class ResultStore:
         out = {}
         for path in sorted(self.runs.glob("[!.]*.json")):
             try:
-                out[path.stem] = json.loads(path.read_text())
+                record = json.loads(path.read_text())
             except (OSError, json.JSONDecodeError) as exc:
                 raise CampaignError(f"{path}: unreadable run record ({exc}); delete it to fly the run again") from None
+            problem = record_problem(record)
+            if problem:
+                raise CampaignError(f"{path}: not a run record ({problem}); delete it to fly the run again")
+            out[path.stem] = record
         return out
 
     def commit(self, outcome: RunOutcome) -> None:
@@ -168,6 +172,28 @@ class ResultStore:
             raise CampaignError(f"{self.root}: not a campaign results folder (no campaign.json)") from None
         except (OSError, json.JSONDecodeError, KeyError, TypeError) as exc:
             raise CampaignError(f"{path}: unreadable ({exc})") from None
+
+
+def record_problem(record) -> str:
+    """What makes ``record`` (parsed JSON) not a run record of the shape fly_run writes; '' if nothing."""
+    if not isinstance(record, dict):
+        return f"expected a JSON object, got {type(record).__name__}"
+    if record.get("status") not in STATUSES:
+        return f"status {record.get('status')!r} is not one of {', '.join(STATUSES)}"
+    for key, kind in (("spec", dict), ("error", str)):
+        if not isinstance(record.get(key), kind):
+            return f"{key}: expected a JSON {'object' if kind is dict else 'string'}"
+    metrics = record.get("metrics")
+    if metrics is None:
+        return ""
+    if not isinstance(metrics, dict):
+        return "metrics: expected null or an object"
+    for group in dict.fromkeys(m.split(".")[0] for m in METRIC_NAMES):
+        values = metrics.get(group, {})
+        if not isinstance(values, dict) or not all(
+                v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)) for v in values.values()):
+            return f"metrics.{group}: expected an object of numbers"
+    return ""
 
 
 def check_resumable(campaign: Campaign, records: dict[str, dict], root: Path) -> None:

@@ -528,7 +528,10 @@ def _axis_values(spec, where: str) -> list:
             step = _number(spec["step"], f"{where}.step")
             if step <= 0 or hi < lo:
                 raise CampaignError(f"{where}: a step range needs range = [low, high] with low <= high and step > 0")
-            count = min(math.floor((hi - lo) / step + 1e-9) + 1, MAX_RUNS + 1)
+            span = (hi - lo) / step  # inf when hi - lo overflows
+            if not span < MAX_RUNS:
+                raise CampaignError(f"{where}: range / step gives more than {MAX_RUNS} values")
+            count = math.floor(span + 1e-9) + 1
             integers = all(isinstance(v, int) and not isinstance(v, bool) for v in (*spec["range"], spec["step"]))
             values = [int(lo) + k * int(step) if integers else _tidy(lo + k * step) for k in range(count)]
         else:
@@ -536,7 +539,9 @@ def _axis_values(spec, where: str) -> list:
             if isinstance(num, bool) or not isinstance(num, int) or not 1 <= num <= MAX_RUNS:
                 raise CampaignError(f"{where}.num: expected an integer from 1 to {MAX_RUNS}, got {num!r}")
             if "range" in spec:
-                values = [_tidy(lo + (hi - lo) * k / (num - 1)) if num > 1 else lo for k in range(num)]
+                # both ends exact, and no overflow of hi - lo
+                values = [_tidy(lo * (1.0 - k / (num - 1)) + hi * (k / (num - 1))) if num > 1 else lo
+                          for k in range(num)]
             else:
                 seed = spec["seed"]
                 if isinstance(seed, bool) or not isinstance(seed, int):

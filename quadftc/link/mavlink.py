@@ -45,6 +45,7 @@ class VehicleLink:
         self.strangers = DatagramParser(wanted=())
         self.foreign = 0  #: datagrams from addresses other than the vehicle's (counted, then dropped)
         self.datagrams = 0
+        self.vehicle_signs = False  #: the vehicle's heartbeat was signed (known after wait_heartbeat)
 
     # -- raw I/O ----------------------------------------------------------------------------------
 
@@ -109,18 +110,48 @@ class VehicleLink:
 
     def wait_heartbeat(self, timeout: float = 10.0):
         """Announce ourselves and wait for the vehicle's HEARTBEAT (system ``target_system``,
-        component 1; the heartbeats of other systems it routes do not count)."""
+        component 1; the heartbeats of other systems it routes do not count); with a key, a signed one.
+
+        A vehicle ignores a peer whose frames carry a signature it cannot verify, so with a key and
+        no answer for a second we also announce ourselves unsigned (a vehicle accepts unsigned
+        heartbeats): a vehicle signing with another key then shows as frames with a wrong
+        signature, one that does not sign as unsigned heartbeats, and the error says which."""
         deadline = time.monotonic() + timeout
-        next_beat = 0.0
+        started, next_beat, unsigned_beats = time.monotonic(), 0.0, 0
         while time.monotonic() < deadline:
             if time.monotonic() >= next_beat:
                 self.heartbeat()
+                if self.enc.signed and self.datagrams == 0 and time.monotonic() - started >= 1.0:
+                    self._unsigned_heartbeat()
                 next_beat = time.monotonic() + 0.5
             for msg in self.receive(0.1):
                 if msg.get_type() == "HEARTBEAT" and (msg.get_srcSystem(), msg.get_srcComponent()) == (self.target_system, 1):
+                    if self.enc.signed and not msg.get_signed():
+                        unsigned_beats += 1
+                        continue
+                    self.vehicle_signs = bool(msg.get_msgbuf()[2] & mavlink.MAVLINK_IFLAG_SIGNED)
                     return msg
-        raise LinkError(f"no heartbeat from {self.target[0]}:{self.target[1]} within {timeout:g} s "
-                        "(is sim-vehicle running there?)")
+        where = f"{self.target[0]}:{self.target[1]} within {timeout:g} s"
+        signing = self.parser.mav.signing
+        if self.enc.signed and (self.parser.bad_signatures or unsigned_beats or signing.reject_count):
+            raise LinkError(f"no signed heartbeat from {where}: key mismatch, or the vehicle is not signing "
+                            f"({self.parser.bad_signatures} frames with a wrong signature, {unsigned_beats} unsigned "
+                            f"heartbeats, {signing.reject_count} other unsigned frames refused)")
+        raise LinkError(f"no heartbeat from {where} (is sim-vehicle running there?)")
+
+    def _unsigned_heartbeat(self) -> None:
+        signing = self.enc.mav.signing
+        signing.sign_outgoing = False
+        try:
+            self.heartbeat()
+        finally:
+            signing.sign_outgoing = True
+
+    def _unanswered(self, what: str) -> LinkError:
+        """The error for a request the vehicle did not answer; it names a missing key if that is why."""
+        if self.vehicle_signs and not self.enc.signed:
+            what += ": the vehicle signs its frames and accepts changes only signed with its key (--signing-key)"
+        return LinkError(what)
 
     def fetch_params(self, timeout: float = 5.0) -> dict[str, float]:
         """The vehicle's whole parameter list (PARAM_REQUEST_LIST, missing ones re-read by index)."""
@@ -153,7 +184,7 @@ class VehicleLink:
                 for msg in self.receive(0.05):
                     if msg.get_type() == "PARAM_VALUE" and msg.param_id == name:
                         return msg.param_value
-        raise LinkError(f"no PARAM_VALUE for {name} after {retries} tries")
+        raise self._unanswered(f"no PARAM_VALUE for {name} after {retries} tries")
 
     def set_params(self, values: dict[str, float]) -> dict[str, float]:
         """Set several parameters; raises LinkError if the vehicle refused any."""
@@ -176,7 +207,7 @@ class VehicleLink:
                 for msg in self.receive(0.05):
                     if msg.get_type() == "COMMAND_ACK" and msg.command == command:
                         return msg.result
-        raise LinkError(f"no COMMAND_ACK for command {command} after {retries} tries")
+        raise self._unanswered(f"no COMMAND_ACK for command {command} after {retries} tries")
 
     def arm(self, arm: bool = True) -> None:
         result = self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
