@@ -85,7 +85,8 @@ def _fly(args) -> int:
              "wall_s": round(wall, 4),
              "cycles_per_s": round(node.samples / wall, 1)}
     if args.link == "px4-sim":
-        stats.update(bad_frames=link.bad, motor_saturations=link.saturated)
+        stats.update(bad_frames=link.bad, motor_saturations=link.saturated, stale_steps=link.stale_steps,
+                     state_interval_us=link.state_interval_us)
     else:
         stats.update(bad_frames=link.bad_frames, unknown_ids=link.parser.unknown, foreign_datagrams=link.foreign)
     print(f"stats: {json.dumps(stats, sort_keys=True)}", flush=True)

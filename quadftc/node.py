@@ -294,16 +294,23 @@ class ControllerNode:
 class Px4SimNode(ControllerNode):
     """The same controller as the autopilot of a PX4-API simulator (quadftc.link.px4sim).
 
-    Every HIL_SENSOR is answered with one HIL_ACTUATOR_CONTROLS built from the latest
-    HIL_STATE_QUATERNION. There are no fault parameters to read: informed mode is told no fault.
+    Every step (a HIL_SENSOR and the HIL_STATE_QUATERNION of the same time_usec, paired by the
+    link) is answered with one HIL_ACTUATOR_CONTROLS built from that step's state. Time, for the
+    trajectory and the metrics, runs from the first step answered: a simulator's clock may start
+    anywhere (jMAVSim's lockstep clock starts at the Unix time). There are no fault parameters to
+    read: informed mode is told no fault.
     """
+
+    SENSOR_SILENCE = "HIL_SENSOR from the simulator"
+    STATE_SILENCE = ("HIL_STATE_QUATERNION for the step the simulator waits on (it must send one each step "
+                     "at the interval asked for)")
 
     def __init__(self, link, controller: CascadeController, trajectory: Trajectory, duration: float,
                  config: str = "tuned", log_rate: float = 100.0, sample_timeout: float = 5.0):
         super().__init__(link, controller, trajectory, duration, config, diag_rate=0.0, log_rate=log_rate,
                          sample_timeout=sample_timeout)
-        self.state_msg = None
-        self.sensor_samples = 0
+        self.first_usec = None  #: simulator time_usec of the first step answered (t = 0 of the flight)
+        self.answered_usec = -1  #: simulator time_usec of the last step answered
 
     def setup(self, heartbeat_timeout: float = 10.0, arm: bool = True) -> None:
         """Nothing to ask: the simulator started streaming when it saw our heartbeat."""
@@ -311,25 +318,27 @@ class Px4SimNode(ControllerNode):
     def run(self) -> dict:
         link = self.link
         self._start_run()
-        self.params = {"QF_TLM_HZ": 250.0}
+        self.params = {"QF_TLM_HZ": 1e6 / link.state_interval_us}
         try:
             while not self._done:
-                self._keep_alive("HIL_SENSOR from the simulator")
+                self._keep_alive(self.SENSOR_SILENCE if link.waiting_usec is None else self.STATE_SILENCE)
                 for msg in link.receive():
-                    kind = msg.get_type()
-                    if kind == "HIL_STATE_QUATERNION":
-                        self.state_msg = msg
-                    elif kind == "HIL_SENSOR" and self.state_msg is not None and not self._done:
-                        self.sensor_samples += 1
-                        link.state_ned(self.state_msg, self._ned)
-                        self.on_state(msg.time_usec, self._ned)
+                    usec = link.step_ready(msg)
+                    if usec is None or usec <= self.answered_usec or self._done:
+                        continue
+                    if self.first_usec is None:
+                        self.first_usec = usec
+                    self.answered_usec = usec
+                    link.state_ned(link.state, self._ned)
+                    self.on_state(usec - self.first_usec, self._ned)
         except SimulatorLost as exc:
             raise LinkError(str(exc)) from None
         self.wall_end = time.monotonic()
         return self.metrics.result()
 
     def send_command(self, time_usec: int, cmd: list) -> None:
-        self.link.send_command(time_usec, cmd[0], cmd[1], cmd[2], cmd[3])
+        """HIL_ACTUATOR_CONTROLS stamped with the simulator's own time of the step."""
+        self.link.send_command(time_usec + self.first_usec, cmd[0], cmd[1], cmd[2], cmd[3])
 
     def finish(self) -> None:
         self.link.close()

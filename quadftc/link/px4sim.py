@@ -7,6 +7,11 @@ connects, announces an armed PX4-type quadrotor autopilot, asks for HIL_STATE_QU
 MAV_CMD_SET_MESSAGE_INTERVAL, turns HIL_STATE_QUATERNION into the NED state quadftc uses (local
 frame with its origin at the first sample) and per-motor outputs back into HIL_ACTUATOR_CONTROLS,
 through the airframe's rotor layout and ``[simulator]`` options (command type, quirks).
+
+A step is the HIL_SENSOR and the HIL_STATE_QUATERNION with the same time_usec, in either order
+(RotorPy and sim-vehicle send the state first, jMAVSim the sensor): :meth:`Px4SimLink.step_ready`
+pairs them, so every step is answered with the state of that step. The state interval asked for
+follows the simulator's step, learnt from the HIL_SENSOR spacing (or fixed by the caller).
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from quadftc.link.codec import Encoder, mavlink
 EARTH_RADIUS = 6378137.0  #: m, WGS-84 semi-major axis (the local frame is equirectangular)
 ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 LOCKSTEP_FLAG = 1  #: HIL_ACTUATOR_CONTROLS.flags bit 0: the simulation runs in lockstep
+FIRST_STATE_INTERVAL_US = 4000  #: HIL_STATE_QUATERNION interval asked for before the step is known (PX4's 250 Hz)
 
 
 class SimulatorLost(RuntimeError):
@@ -67,7 +73,12 @@ def _wrap(angle: float) -> float:
 class Px4SimLink:
     """A TCP connection to a PX4-API simulator, from the autopilot's side."""
 
-    def __init__(self, address: str, airframe: Airframe, connect_timeout: float = 10.0):
+    def __init__(self, address: str, airframe: Airframe, connect_timeout: float = 10.0,
+                 state_interval_us: int | None = None):
+        """``state_interval_us``: the HIL_STATE_QUATERNION interval to ask for, us; None (default)
+        asks for FIRST_STATE_INTERVAL_US and then for the simulator's step once it is seen."""
+        if state_interval_us is not None and state_interval_us <= 0:
+            raise ValueError(f"state interval must be > 0 us, got {state_interval_us}")
         self.host, self.port = parse_tcp(address)
         self.airframe = airframe
         self.enc = Encoder(1, 1)
@@ -77,6 +88,14 @@ class Px4SimLink:
         self.origin = None  #: (lat, lon, alt) of the first HIL_STATE_QUATERNION
         self.saturated = 0  #: motor commands clipped to [0, max]
         self.controls = [0.0] * 16
+        self.learn_interval = state_interval_us is None
+        self.state_interval_us = state_interval_us or FIRST_STATE_INTERVAL_US  #: interval last asked for
+        self.step_usec = None  #: the simulator's step: the shortest HIL_SENSOR spacing seen, us
+        self.state = None  #: the latest HIL_STATE_QUATERNION
+        self.next_state_usec = 0  #: time_usec from which the simulator's next state is due
+        self.waiting_usec = None  #: time_usec of a HIL_SENSOR waiting for its state
+        self.last_sensor_usec = None
+        self.stale_steps = 0  #: steps answered with an older state (the simulator sent none for them)
         deadline = time.monotonic() + connect_timeout
         while True:  # the simulator may still be starting
             try:
@@ -89,9 +108,16 @@ class Px4SimLink:
                 time.sleep(0.2)
         self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self.sock.settimeout(0.1)
+        # the interval first: a simulator starts stepping on our heartbeat, and its first step
+        # then already carries a state
+        self.request_state_interval(self.state_interval_us)
         self.heartbeat()
+
+    def request_state_interval(self, usec: int) -> None:
+        """Ask for HIL_STATE_QUATERNION every ``usec`` us (MAV_CMD_SET_MESSAGE_INTERVAL)."""
+        self.state_interval_us = usec
         self.send(mavlink.MAVLink_command_long_message(0, 0, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                                                       mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, 4000, 0, 0, 0, 0, 0))
+                                                       mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, usec, 0, 0, 0, 0, 0))
 
     def send(self, msg) -> None:
         try:
@@ -120,6 +146,45 @@ class Px4SimLink:
             else:
                 out.append(msg)
         return out
+
+    def step_ready(self, msg) -> int | None:
+        """Take one received message; returns the time_usec of the step it completes, else None.
+
+        A step is complete when its HIL_SENSOR and its HIL_STATE_QUATERNION (same time_usec) are
+        both in, whichever came first; :attr:`state` is then that step's state. A HIL_SENSOR for
+        which the simulator sends no state (it is not due yet at the interval asked for) completes
+        its step at once with the latest state, counted in :attr:`stale_steps`.
+        """
+        kind = msg.get_type()
+        if kind == "HIL_STATE_QUATERNION":
+            self.state = msg
+            self.next_state_usec = msg.time_usec + self.state_interval_us
+            if msg.time_usec == self.waiting_usec:
+                self.waiting_usec = None
+                return msg.time_usec
+            return None
+        if kind != "HIL_SENSOR":
+            return None
+        usec = msg.time_usec
+        if self.last_sensor_usec is not None and usec > self.last_sensor_usec:
+            self._saw_step(usec - self.last_sensor_usec)
+        self.last_sensor_usec = usec
+        self.waiting_usec = None  # a step still waiting is one the simulator did not wait for
+        state = self.state
+        if state is not None and state.time_usec == usec:
+            return usec
+        if state is None or usec >= self.next_state_usec:
+            self.waiting_usec = usec  # its state is due: it follows
+            return None
+        self.stale_steps += 1
+        return usec
+
+    def _saw_step(self, spacing: int) -> None:
+        """A HIL_SENSOR spacing of ``spacing`` us: the step is the shortest seen; ask for a state each step."""
+        if self.step_usec is None or spacing < self.step_usec:
+            self.step_usec = spacing
+            if self.learn_interval and spacing != self.state_interval_us:
+                self.request_state_interval(spacing)
 
     def state_ned(self, msg, out: list) -> None:
         """HIL_STATE_QUATERNION -> the 12 NED/FRD values of quadftc.frames (position, velocity,
