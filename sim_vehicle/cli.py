@@ -9,7 +9,7 @@ import sys
 
 from quadftc.airframe import AirframeError, builtin_airframes, load_airframe
 from quadftc.cliargs import FINITE, POSITIVE, output_file
-from quadftc.link.codec import load_key, parse_address
+from quadftc.link.codec import SigningStore, load_key, parse_address
 from sim_vehicle.server import FAILSAFE_ACTIONS, VehicleServer
 from sim_vehicle.vehicle import Vehicle
 
@@ -48,7 +48,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing key (64 hex digits, 'quadftc keygen FILE'): then PARAM_SET, COMMAND_LONG/INT "
                         "and actuator commands are accepted only signed with it, replays are refused, and every frame "
-                        "sent is signed; heartbeats may stay unsigned")
+                        "sent is signed; heartbeats may stay unsigned. The signing timestamps are kept in "
+                        "FILE.timestamp, so replays are refused across restarts too")
     p.add_argument("--allow-sysid", metavar="ID,ID", help="only these system ids may set parameters, send commands or "
                    "command the actuators (e.g. 1,255)")
     p.add_argument("--allow-remote", action="store_true",
@@ -101,7 +102,8 @@ def main(argv=None) -> int:
         vehicle = Vehicle(airframe, dt=1.0 / args.rate, initial_state=[n, -e, -d] + [0.0] * 9)
         server = VehicleServer(vehicle, (host, port), outs, args.mode,
                                args.telemetry_rate or min(args.rate, 1000.0), args.armed, args.failsafe,
-                               args.failsafe_timeout, args.log, key=key, allow_sysids=allow)
+                               args.failsafe_timeout, args.log, key=key, allow_sysids=allow,
+                               signing_store=SigningStore(args.signing_key) if key else None)
     except OSError as exc:
         if exc.errno == errno.EADDRINUSE:
             print(f"sim-vehicle: {args.listen} is already in use: choose another port (port 0 picks a free one)",

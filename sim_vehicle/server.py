@@ -24,13 +24,14 @@ import math
 import random
 import select
 import socket
+import sys
 import time
 from dataclasses import dataclass, field
 
 from quadftc.frames import euler_to_quaternion, paper_to_ned
 from quadftc.link import conventions as conv
-from quadftc.link.codec import (MAX_DATAGRAM, PROTECTED, DatagramParser, Encoder, HotFrames, mavlink, signing_state,
-                                 udp_socket)
+from quadftc.link.codec import (MAX_DATAGRAM, PROTECTED, DatagramParser, Encoder, HotFrames, SigningStore, mavlink,
+                                 signing_state, udp_socket)
 from quadftc.link.tlog import TlogWriter
 from sim_vehicle.faults import FaultError, parse_faults
 from sim_vehicle.vehicle import Vehicle
@@ -143,6 +144,7 @@ class Peer:
     parser: DatagramParser = field(default_factory=DatagramParser)
     last_rx: float = 0.0
     pinned: bool = False  #: an --out target: never expires
+    told_lag: float = -math.inf  #: wall time it was last told why its signed frames are refused
     hot: HotFrames | None = None  #: hand framing of the sample messages, with ``enc``'s sequence
     forward_tokens: float = FORWARD_BURST  #: token bucket of messages this peer may still have routed
     forward_time: float = 0.0
@@ -188,7 +190,8 @@ class VehicleServer:
     def __init__(self, vehicle: Vehicle, listen=("127.0.0.1", 14560), outs=(), mode: str = "lockstep",
                  telemetry_rate: float = 1000.0, armed: bool = False, failsafe: str = "land",
                  failsafe_timeout: float = 0.5, tlog_path=None, resend_interval: float = 0.2,
-                 system: int = 1, component: int = 1, key: bytes | None = None, allow_sysids=None):
+                 system: int = 1, component: int = 1, key: bytes | None = None, allow_sysids=None,
+                 signing_store: SigningStore | None = None):
         if mode not in ("lockstep", "realtime"):
             raise ValueError(f"mode must be lockstep or realtime, got {mode!r}")
         if failsafe not in FAILSAFE_ACTIONS:
@@ -206,6 +209,10 @@ class VehicleServer:
         #: heartbeats and other read-only traffic may stay unsigned. One state for all peers, both
         #: ways: one stream table, and one clock that signs what every peer receives
         self.signing = signing_state(key, accept_unsigned=lambda msg_id: msg_id not in PROTECTED) if key else None
+        #: the clock and the streams' last timestamps survive a restart (saved each second and at exit)
+        self.signing_store = signing_store if key else None
+        if self.signing_store is not None:
+            self.signing_store.load(self.signing)
         self.allow_sysids = frozenset(allow_sysids) if allow_sysids else None
         self.sock = udp_socket(*listen)
         self.address = self.sock.getsockname()
@@ -234,6 +241,7 @@ class VehicleServer:
         self.last_command_wall = None
         self.in_failsafe = False
         self.running = True
+        self.signing_save_warned = False
 
     # -- sending ----------------------------------------------------------------------------------
 
@@ -396,7 +404,8 @@ class VehicleServer:
             self.counters.unknown_ids += parser.unknown
             self.counters.bad_signatures += parser.bad_signatures
             parser.bad = parser.unknown = parser.bad_signatures = 0
-            if not messages:
+            lag, parser.refused_lag = parser.refused_lag, None
+            if not messages and lag is None:
                 if block:
                     return
                 continue
@@ -409,6 +418,8 @@ class VehicleServer:
                 peer = self.peers[address] = self._new_peer(address, parser)
                 self.send_statustext(f"new peer {address[0]}:{address[1]}")
             peer.last_rx = time.monotonic()
+            if lag is not None:
+                self._tell_lag(peer, lag)
             for msg in messages:
                 self.counters.messages += 1
                 if msg.get_signed():
@@ -418,6 +429,15 @@ class VehicleServer:
                 self.dispatch(msg, address)
             if block:
                 return
+
+    def _tell_lag(self, peer: Peer, lag: float) -> None:
+        """Tell a key holder (at most once a second) that its correctly signed frames are refused for
+        their timestamp: a replay, or a clock more than a minute behind ours (MAVLink's limit for a
+        new stream). Our signed STATUSTEXT carries our clock, which a MAVLink signer adopts."""
+        if peer.last_rx - peer.told_lag >= 1.0:
+            peer.told_lag = peer.last_rx
+            self.send_statustext(f"signing: timestamp {lag:.0f} s behind, refused", mavlink.MAV_SEVERITY_WARNING,
+                                 peer.address)
 
     def _hot_command(self, data: bytes, address, peer: Peer) -> bool:
         """The control loop's fast path: a datagram that is exactly one SET_ACTUATOR_CONTROL_TARGET
@@ -723,6 +743,7 @@ class VehicleServer:
 
     def _housekeeping(self, now: float) -> None:
         self.heartbeat()
+        self._save_signing()
         stale = [a for a, p in self.peers.items() if not p.pinned and now - p.last_rx > PEER_TIMEOUT]
         for address in stale:
             del self.peers[address]
@@ -778,7 +799,15 @@ class VehicleServer:
     def stop(self) -> None:
         self.running = False
 
+    def _save_signing(self) -> None:
+        store = self.signing_store
+        if store is not None and not store.save(self.signing) and not self.signing_save_warned:
+            self.signing_save_warned = True
+            print(f"sim-vehicle: {store.failed}: a restart would accept replays of the last minute", file=sys.stderr,
+                  flush=True)
+
     def close(self) -> None:
+        self._save_signing()
         if self.tlog:
             self.tlog.close()
         self.sock.close()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import socket
 import stat
 import subprocess
@@ -300,3 +301,74 @@ def test_the_controller_ignores_a_sample_no_vehicle_step_can_make(paper_airframe
         vehicle.close()
     assert answered == [ms * 1000 for ms in range(300)]
     assert node.implausible_samples == 1 and node.samples == 300
+
+
+# --- replay protection across restarts, lagging signers (issue 10, item 10) --------------------------------
+
+def test_a_restarted_vehicle_refuses_frames_captured_before(keys):
+    key = load_key(keys[0])
+    first = VehicleProcess("--signing-key", str(keys[0]))
+    try:
+        gcs = ground_link(first.address, key)
+        gcs.wait_heartbeat(10)
+        captured = gcs.enc.pack(mavlink.MAVLink_param_set_message(1, 1, b"SIM_D_Z", -2.0, 9))
+        gcs.send_frame(captured)
+        assert gcs.fetch_params()["SIM_D_Z"] == -2.0
+        gcs.close()
+    finally:
+        first.stop()
+    assert json.loads((keys[0].parent / "key.timestamp").read_text())["streams"]  # kept next to the key
+    second = VehicleProcess("--signing-key", str(keys[0]))  # the same key, a few seconds later
+    try:
+        raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        raw.bind(("127.0.0.1", 0))
+        raw.sendto(captured, ("127.0.0.1", second.port))  # the replay
+        raw.close()
+        gcs = ground_link(second.address, key)
+        gcs.wait_heartbeat(10)
+        assert gcs.fetch_params()["SIM_D_Z"] == 0.0
+        assert gcs.set_param("SIM_D_Z", -3.0) == -3.0  # while a genuine signer goes on
+        gcs.close()
+    finally:
+        stats = second.stats()
+    assert stats["replays"] == 1 and stats["param_sets"] == 1
+
+
+def test_a_lagging_signer_is_resynchronised_or_told_why(keys):
+    """A signer whose clock is 70 s behind the vehicle's (a TUI started 70 s before it) is more than
+    the one minute behind that MAVLink allows a new stream: our links catch up from the vehicle's
+    signed frames; a signer that does not is told why it is refused."""
+    key = load_key(keys[0])
+    v = VehicleProcess("--signing-key", str(keys[0]))
+    try:
+        tui = ground_link(v.address, key)
+        tui.enc.mav.signing.timestamp -= 70 * 100_000  # 10 us units
+        tui.wait_heartbeat(10)
+        assert tui.set_param("SIM_D_Z", -1.5) == -1.5
+        lagging = Encoder(255, 191, key, link_id=3)  # a signer that never reads what it receives
+        lagging.mav.signing.timestamp -= 70 * 100_000
+        raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        raw.bind(("127.0.0.1", 0))
+        raw.settimeout(0.2)
+        raw.sendto(lagging.pack(mavlink.MAVLink_param_set_message(1, 1, b"SIM_D_Z", -9.0, 9)), ("127.0.0.1", v.port))
+        parser, texts = DatagramParser(), []
+        deadline = time.monotonic() + 10
+        while not any("signing" in text for text in texts) and time.monotonic() < deadline:
+            try:
+                texts += [m.text for m in parser.parse(raw.recv(MAX_DATAGRAM)) if m.get_type() == "STATUSTEXT"]
+            except socket.timeout:
+                pass
+        raw.close()
+        lags = [int(m.group(1)) for m in map(re.compile(r"signing: timestamp (\d+) s behind, refused").fullmatch, texts) if m]
+        assert lags and 60 < lags[0] <= 70  # 70 s, less the few seconds the vehicle's clock has run since its start
+        assert tui.fetch_params()["SIM_D_Z"] == -1.5
+        tui.close()
+    finally:
+        v.stop()
+
+
+def test_a_corrupt_timestamp_file_is_one_clear_line(keys):
+    (keys[0].parent / "key.timestamp").write_text("{not json")
+    result = subprocess.run([sys.executable, "-m", "sim_vehicle", "--signing-key", str(keys[0]), "--duration", "0.1"],
+                            capture_output=True, text=True, timeout=30)
+    assert result.returncode == 2 and "key.timestamp" in result.stderr and "Traceback" not in result.stderr

@@ -8,6 +8,7 @@ datagram can never poison the next one.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import socket
 import struct
@@ -44,6 +45,7 @@ PROTECTED = frozenset({mavlink.MAVLINK_MSG_ID_PARAM_SET, mavlink.MAVLINK_MSG_ID_
                        mavlink.MAVLINK_MSG_ID_COMMAND_INT, mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET,
                        mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS})
 _EPOCH_2015 = 1420070400  #: MAVLink signing timestamps count 10 us units from 2015-01-01 UTC
+NEW_STREAM_WINDOW = 6_000_000  #: a new stream's first timestamp may lie this far (one minute) behind our clock
 
 
 class SigningKeyError(ValueError):
@@ -82,6 +84,70 @@ def signing_state(key: bytes, link_id: int = 0, accept_unsigned=None):
     if accept_unsigned is not None:
         state.allow_unsigned_callback = lambda _mav, msg_id: accept_unsigned(msg_id)
     return state
+
+
+class SigningStore:
+    """The signing clock and the last timestamp of every stream seen, kept in ``KEYFILE.timestamp``
+    so that a restarted process neither signs with an older clock nor accepts frames captured
+    before it stopped (the MAVLink signing rules: store the timestamp regularly, start from the
+    larger of it and the system clock).
+
+    The file is JSON, ``{"timestamp": T, "streams": [[link id, system, component, T], ...]}``
+    (T in 10 us units since 2015), replaced atomically; a save merges what the file already holds
+    (the larger of each value), so processes sharing a key file do not undo each other.
+    """
+
+    def __init__(self, key_path):
+        self.path = f"{key_path}.timestamp"
+        self.saved = None  #: (clock, number of streams) at the last save: nothing new, no write
+        self.failed = ""  #: why the last save failed ('' if it did not)
+
+    def _read(self) -> tuple[int, dict]:
+        try:
+            with open(self.path) as f:
+                document = json.load(f)
+            streams = {(int(link), int(system), int(comp)): int(ts) for link, system, comp, ts in document["streams"]}
+            return int(document["timestamp"]), streams
+        except FileNotFoundError:
+            return 0, {}
+        except (OSError, ValueError, TypeError, KeyError) as exc:
+            raise SigningKeyError(f"{self.path}: unreadable signing timestamps ({exc}); restore it, or delete it "
+                                  "to accept again anything signed in the last minute") from None
+
+    def load(self, state) -> None:
+        """Advance ``state`` to what was stored (raises SigningKeyError for a corrupt file)."""
+        clock, streams = self._read()
+        state.timestamp = max(state.timestamp, clock)
+        for stream, ts in streams.items():
+            state.stream_timestamps[stream] = max(ts, state.stream_timestamps.get(stream, 0))
+
+    def save(self, state) -> bool:
+        """Store ``state`` (merged with the file); False, with the reason in ``failed``, if it cannot."""
+        if self.saved == (state.timestamp, len(state.stream_timestamps)) and not self.failed:
+            return True
+        try:
+            clock, streams = self._read()
+        except SigningKeyError:
+            clock, streams = 0, {}  # replaced by what we hold
+        for stream, ts in state.stream_timestamps.items():
+            streams[stream] = max(ts, streams.get(stream, 0))
+        document = {"timestamp": max(clock, state.timestamp), "streams": [[*k, v] for k, v in sorted(streams.items())]}
+        temporary = f"{self.path}.{os.getpid()}.tmp"
+        try:
+            with open(temporary, "w") as f:
+                json.dump(document, f)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(temporary, self.path)
+        except OSError as exc:
+            self.failed = f"cannot store signing timestamps in {self.path}: {exc.strerror}"
+            try:
+                os.unlink(temporary)
+            except OSError:
+                pass
+            return False
+        self.saved, self.failed = (state.timestamp, len(state.stream_timestamps)), ""
+        return True
 
 
 class Encoder:
@@ -180,6 +246,9 @@ class DatagramParser:
             self.mav.signing = signing
             self.key = signing.secret_key
         self.bad_signatures = 0  #: signed frames whose signature is wrong, dropped before pymavlink sees them
+        #: how far (s) the timestamp of the last correctly signed frame refused as too old lay behind
+        #: our clock (a replay, or a signer whose clock lags), None if none; the caller resets it
+        self.refused_lag = None
         self.wanted = frozenset(wanted) if wanted is not None else None
         self.messages = 0  #: valid messages decoded
         self.bad = 0  #: corrupted, truncated or unparseable frames and stray bytes
@@ -220,9 +289,11 @@ class DatagramParser:
 
         pymavlink records a stream's timestamp *before* it checks the signature, so one forged
         frame with a large timestamp would make the genuine sender's next frames look like replays.
-        Checking the signature first keeps forged frames from touching that state.
+        Checking the signature first keeps forged frames from touching that state. A correctly signed
+        frame that the timestamp rules will refuse is noted in ``refused_lag`` (pymavlink counts it).
         """
         keep, i, n = [], 0, len(data)
+        clock, latest = self.mav.signing.timestamp, {}  # as pymavlink will have them at each frame
         while i < n:
             if n - i < 12 or data[i] != 0xFD:
                 self.bad += 1
@@ -235,9 +306,24 @@ class DatagramParser:
             if signed and hashlib.sha256(self.key + data[i:end - 6]).digest()[:6] != data[end - 6:end]:
                 self.bad_signatures += 1
             else:
+                if signed:
+                    clock = self._note_timestamp(data, i, end, clock, latest)
                 keep.append(data[i:end])
             i = end
         return b"".join(keep)
+
+    def _note_timestamp(self, data: bytes, i: int, end: int, clock: int, latest: dict) -> int:
+        """Apply the MAVLink timestamp rules to the correctly signed frame data[i:end], given our
+        ``clock`` and the streams' ``latest`` timestamps of this datagram's earlier frames; note a
+        refusal's lag. Returns the clock after the frame."""
+        stream = (data[end - 13], data[i + 5], data[i + 6])
+        ts = int.from_bytes(data[end - 12:end - 6], "little")
+        last = latest.get(stream, self.mav.signing.stream_timestamps.get(stream))
+        if (ts <= last) if last is not None else (ts + NEW_STREAM_WINDOW < clock):
+            self.refused_lag = (clock - ts) / 1e5
+            return clock
+        latest[stream] = ts
+        return max(clock, ts)
 
     def _select_frames(self, data: bytes) -> bytes:
         """The wanted frames of ``data`` (and, verbatim, anything that is not a clean v2 frame)."""
