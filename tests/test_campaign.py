@@ -13,6 +13,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import pytest
 
@@ -289,6 +290,9 @@ def test_the_report_has_tables_and_figures(small, tmp_path):
     assert "case3_observer.png" not in figures  # SMCFTC has no observer
     assert "sweep_loe.png" in figures and "blackout_position.png" not in figures  # a failed run has no series
     assert all((report / "figures" / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for f in figures)
+    progress = result.stderr.splitlines()  # one line per file, as it is written
+    assert f"wrote {report / 'groups.csv'}" in progress
+    assert {line.rpartition("/")[2] for line in progress if "/figures/" in line} == figures
 
 
 def test_sweep_figures_draw_curves_for_one_numeric_axis(tmp_path):
@@ -306,8 +310,12 @@ def test_sweep_figures_draw_curves_for_one_numeric_axis(tmp_path):
         metrics.update(diverged=i == 3, divergence_time=1.0 if i == 3 else None)
         store.commit(RunOutcome({"name": run.name, "status": "diverged" if i == 3 else "ok", "error": "",
                                  "metrics": metrics, "spec": run.to_dict()}, {}))
-    report = write_report(tmp_path)
+    written = []
+    report = write_report(tmp_path, wrote=lambda path: written.append((path.relative_to(tmp_path), path.exists())))
     assert (report / "figures" / "sweep_s.png").read_bytes()[:4] == b"\x89PNG"
+    assert [p for p, _ in written] == [Path("report", name) for name in ("groups.csv", "groups.md", "runs.csv", "runs.md",
+                                                                         "figures/sweep_s.png")]
+    assert all(exists for _, exists in written)  # told once it is there
     with open(report / "groups.csv", newline="") as fh:
         groups = {g["controller"]: g for g in csv.DictReader(fh)}
     assert groups["smcftc"]["diverged"] == "1" and float(groups["smcftc"]["itae.z"]) == 2.0  # mean of the ok runs

@@ -95,7 +95,8 @@ def _interrupt(signum, frame):
 def _report(args) -> int:
     from quadftc.campaign.report import write_report
 
-    out = write_report(args.dir, args.out, figures=not args.no_figures)
+    out = write_report(args.dir, args.out, figures=not args.no_figures,
+                       wrote=lambda path: print(f"wrote {path}", file=sys.stderr, flush=True))
     print(f"wrote {out / 'report.md'}")
     return 0
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -94,8 +95,10 @@ def load_results(root: str | Path) -> tuple[Campaign, list[RunResult]]:
     return campaign, [RunResult(r, records.get(r.name), store.runs / r.name) for r in campaign.runs]
 
 
-def write_report(root: str | Path, out: str | Path | None = None, figures: bool = True) -> Path:
-    """Write the report of a results folder; returns its folder."""
+def write_report(root: str | Path, out: str | Path | None = None, figures: bool = True,
+                 wrote: Callable[[Path], None] = lambda path: None) -> Path:
+    """Write the report of a results folder; returns its folder. ``wrote`` is called with each
+    table and figure as it is written (a figure takes a second or more), before report.md."""
     campaign, results = load_results(root)
     out = Path(out) if out else Path(root) / "report"
     out.mkdir(parents=True, exist_ok=True)
@@ -105,7 +108,7 @@ def write_report(root: str | Path, out: str | Path | None = None, figures: bool 
     if failed:
         sections += ["## Failed runs", ""] + [f"- `{r.spec.name}`: {r.record['error']}" for r in failed] + [""]
     columns, rows = _group_table(results)
-    _write_table(out / "groups", columns, rows)
+    _write_table(out / "groups", columns, rows, wrote)
     sections += ["## Per group", "", "Controller x group ([groups.csv](groups.csv)); the metrics are means over the "
                  "runs that neither failed nor diverged (a diverged run's metrics cover only the time before it "
                  "diverged). Every run: [runs.md](runs.md) ([runs.csv](runs.csv)).", "",
@@ -113,14 +116,14 @@ def write_report(root: str | Path, out: str | Path | None = None, figures: bool 
     for family, title in FAMILIES.items():
         wanted = ("group", "controller", *(m for m in TABLE_METRICS if m.startswith(family + ".")))
         sections += [f"### {title}", "", _markdown(*_select(columns, rows, wanted)), ""]
-    _write_table(out / "runs", *_run_table(results))
+    _write_table(out / "runs", *_run_table(results), wrote)
     for scenario, (stem, title, paper, metrics) in PAPER_TABLES.items():
         runs = [r for r in results if r.spec.scenario == scenario and r.record and r.record["metrics"]]
         if runs:
-            sections += [f"## The paper's {title}", "", _write_table(out / stem, *_paper_table(runs, paper, metrics)),
-                         "", PAPER_NOTES[scenario], ""]
+            table = _write_table(out / stem, *_paper_table(runs, paper, metrics), wrote)
+            sections += [f"## The paper's {title}", "", table, "", PAPER_NOTES[scenario], ""]
     if figures:
-        sections += _figures(campaign, results, out / "figures")
+        sections += _figures(campaign, results, out / "figures", wrote)
     (out / "report.md").write_text("\n".join(sections).rstrip() + "\n")
     return out
 
@@ -167,7 +170,7 @@ def _paper_table(runs: list[RunResult], paper: dict, metrics: tuple[str, ...]) -
     return columns, rows
 
 
-def _write_table(stem: Path, columns: list[str], rows: list[list]) -> str:
+def _write_table(stem: Path, columns: list[str], rows: list[list], wrote: Callable[[Path], None]) -> str:
     """Write ``stem``.csv (full precision) and ``stem``.md (4 significant digits); returns the Markdown."""
     with open(stem.with_suffix(".csv"), "w", newline="") as fh:
         writer = csv.writer(fh)
@@ -176,6 +179,8 @@ def _write_table(stem: Path, columns: list[str], rows: list[list]) -> str:
                           for row in rows])
     markdown = _markdown(columns, rows)
     stem.with_suffix(".md").write_text(markdown + "\n")
+    wrote(stem.with_suffix(".csv"))
+    wrote(stem.with_suffix(".md"))
     return markdown
 
 
@@ -201,7 +206,7 @@ def _cell(value) -> str:
 
 # --- figures -------------------------------------------------------------------------------------------
 
-def _figures(campaign: Campaign, results: list[RunResult], folder: Path) -> list[str]:
+def _figures(campaign: Campaign, results: list[RunResult], folder: Path, wrote: Callable[[Path], None]) -> list[str]:
     """Draw every figure; returns the Markdown section that shows them."""
     try:
         import matplotlib
@@ -222,20 +227,21 @@ def _figures(campaign: Campaign, results: list[RunResult], folder: Path) -> list
         for kind, draw in GROUP_FIGURES.items():
             fig = draw(plt, group, runs)
             if fig is not None:
-                lines.append(_save(plt, fig, folder, f"{group}_{kind}.png"))
+                lines.append(_save(plt, fig, folder / f"{group}_{kind}.png", wrote))
         lines.append("")
     for sweep in campaign.sweeps:
         members = [r for r in results if r.spec.sweep and r.spec.sweep["name"] == sweep.name]
-        lines += [f"### Sweep {sweep.name}", "", _save(plt, _sweep_figure(plt, sweep, members), folder,
-                                                         f"sweep_{sweep.name}.png"), ""]
+        lines += [f"### Sweep {sweep.name}", "",
+                  _save(plt, _sweep_figure(plt, sweep, members), folder / f"sweep_{sweep.name}.png", wrote), ""]
     return lines
 
 
-def _save(plt, fig, folder: Path, name: str) -> str:
+def _save(plt, fig, path: Path, wrote: Callable[[Path], None]) -> str:
     fig.tight_layout()
-    fig.savefig(folder / name, dpi=100)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
-    return f"![{name}](figures/{name})"
+    wrote(path)
+    return f"![{path.name}](figures/{path.name})"
 
 
 def _event_times(runs) -> list[float]:
