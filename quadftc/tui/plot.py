@@ -20,9 +20,30 @@ COLORS = ("cyan", "magenta", "yellow", "green", "red", "blue", "white")
 LABEL_WIDTH = 9
 
 
-def nice(value: float) -> str:
-    """A y-axis label of at most LABEL_WIDTH - 1 characters."""
-    return f"{value:.3g}"[: LABEL_WIDTH - 1]
+def axis_label(value: float, span: float) -> str:
+    """``value`` as a y-axis label of at most LABEL_WIDTH - 1 characters, rounded to the axis'
+    resolution (4 significant digits of its ``span``) so that a mid-point such as -3.6e-06 on a
+    +-1 axis reads 0; shortened by dropping digits, never by cutting the text."""
+    if span > 0 and math.isfinite(span):
+        value = round(value, 3 - math.floor(math.log10(span)))
+    value += 0.0  # -0.0 -> 0.0
+    candidates = [f"{value:.0f}"] if abs(value) >= 1e3 else []
+    candidates += [f"{value:.{digits}g}" for digits in (3, 2, 1)]
+    return next((text for text in candidates if len(text) < LABEL_WIDTH), candidates[-1])
+
+
+def axis_line(x0: float, x1: float, cols: int) -> str:
+    """The x axis under a canvas of ``cols`` cells: the first time at the left, the last (with its
+    unit) at the right; the first is left out where both would not fit apart."""
+    left, right = f"{x0:.1f}", f"{x1:.1f} s"
+    if len(left) + 1 + len(right) > cols:
+        return right[:cols].rjust(cols)
+    return left + right.rjust(cols - len(left))
+
+
+def crop(text: str, width: int) -> str:
+    """``text`` cut to ``width`` cells with an ellipsis where it was cut."""
+    return text if len(text) <= width else text[: max(width - 1, 0)] + "…"
 
 
 class LinePlot(Widget):
@@ -58,7 +79,7 @@ class LinePlot(Widget):
     def rasterise(self, width: int, height: int) -> list[list[Segment]]:
         """The plot as lines of segments: title, rows with y labels, x axis, legend."""
         cols, rows = width - LABEL_WIDTH, height - 3  # title, x axis and legend lines
-        lines = [[Segment(self.title[:width], BOLD)]]
+        lines = [[Segment(crop(self.title, width), BOLD)]]
         x0, x1 = self.x_range
         ys = [y for _, values, _, _ in self.series for y in values if math.isfinite(y)]
         if cols < 4 or rows < 2 or not ys or x1 <= x0:
@@ -87,7 +108,9 @@ class LinePlot(Widget):
                 _dot(bits, owner, k, px, py, cols, rows)
                 prev = (px, py)
         styles = [_style(style or COLORS[k % len(COLORS)]) for k, (_, _, _, style) in enumerate(self.series)]
-        marks = {0: nice(y1), rows // 2: nice(0.5 * (y0 + y1)), rows - 1: nice(y0)}
+        span = y1 - y0
+        marks = {0: axis_label(y1, span), rows // 2: axis_label(0.5 * (y0 + y1), span),
+                 rows - 1: axis_label(y0, span)}
         for r in range(rows):
             line = [Segment(marks.get(r, "").rjust(LABEL_WIDTH - 1) + "|", DIM)]
             row_bits, row_owner = bits[r], owner[r]
@@ -103,8 +126,7 @@ class LinePlot(Widget):
             if run:
                 line.append(Segment("".join(run), styles[run_owner] if run_owner >= 0 else None))
             lines.append(line)
-        axis = f"{x0:.1f}".ljust(cols // 2) + f"{x1:.1f} s".rjust(cols - cols // 2)
-        lines.append([Segment(" " * LABEL_WIDTH + axis, DIM)])
+        lines.append([Segment(" " * LABEL_WIDTH + axis_line(x0, x1, cols), DIM)])
         legend = [Segment(" " * (LABEL_WIDTH - 1))]
         legend += [Segment(f" {label}", styles[k]) for k, (_, _, label, _) in enumerate(self.series) if label]
         lines.append(legend)
