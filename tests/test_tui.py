@@ -14,9 +14,12 @@ import pytest
 
 from mavlink_helpers import VehicleProcess
 from quadftc.link import conventions as conv
+from textual.widgets import Label
+
 from quadftc.tui.app import (OFF_START, QuadftcTui, fault_state, fault_summary, saturation_time, toggle_changes,
                              write_recent_csv)
-from quadftc.tui.model import parse_assignments, parse_failure
+from quadftc.tui.model import group_of, group_title, parse_assignments, parse_failure
+from quadftc.tui.plot import LABEL_WIDTH, LinePlot
 
 SIZE = (160, 48)
 
@@ -66,6 +69,39 @@ def test_toggle_changes_per_kind_of_fault():
 
 def test_saturation_time():
     assert saturation_time([0.0, 0.1, 0.2, 0.3], [0.2, 1.0, -1.0, 0.5]) == pytest.approx(0.2)
+
+
+def _raster_text(title: str, xs, ys, x_range, width: int, height: int) -> list[str]:
+    plot = LinePlot()
+    plot.show(title, [(xs, ys, "y", None)], x_range)
+    return ["".join(segment.text for segment in line) for line in plot.rasterise(width, height)]
+
+
+@pytest.mark.parametrize("low, high", [(-1.1, 1.1 + 7.26e-6), (-7210.0, 2360.0), (-0.0093, 0.00458), (2e-7, 9e-7),
+                                       (-3.2e6, 9.9e6)])
+def test_y_labels_fit_their_column_and_read_as_the_axis_values(low, high):
+    """Top, middle and bottom labels: at most LABEL_WIDTH - 1 characters, each the value of its row
+    to within 1 % of the span (a label cut short, '-7.21e+0', would read as -7.21)."""
+    lines = _raster_text("t", [0.0, 1.0], [low, high], (0.0, 1.0), 40, 12)
+    rows = lines[1:-2]
+    labels = {r: line[:LABEL_WIDTH - 1].strip() for r, line in enumerate(rows) if line[:LABEL_WIDTH - 1].strip()}
+    assert all(line[LABEL_WIDTH - 1] == "|" for line in rows)
+    pad = 0.05 * (high - low)
+    top, bottom = high + pad, low - pad
+    expected = {0: top, len(rows) // 2: 0.5 * (top + bottom), len(rows) - 1: bottom}
+    assert set(labels) == set(expected)
+    for r, text in labels.items():
+        assert len(text) <= LABEL_WIDTH - 1
+        assert float(text) == pytest.approx(expected[r], abs=0.01 * (top - bottom)), (r, text)
+
+
+def test_x_axis_and_title_are_never_cut_mid_word():
+    title = "e_x in its funnel +-rho (paper frame)"
+    wide = _raster_text(title, [1234.5, 1254.5], [0.0, 1.0], (1234.5, 1254.5), 60, 8)
+    assert wide[0] == title and wide[-2].split() == ["1234.5", "1254.5", "s"]
+    narrow = _raster_text(title, [1234.5, 1254.5], [0.0, 1.0], (1234.5, 1254.5), 20, 8)
+    assert narrow[0] == title[:19] + "…"
+    assert narrow[-2].split() == ["1254.5", "s"] and len(narrow[-2]) <= 20  # the end time whole, the start left out
 
 
 # --- the app against a real vehicle ---------------------------------------------------------------------------
@@ -125,7 +161,7 @@ def test_tui_shows_live_telemetry_and_toggles_faults(flying_vehicle, tmp_path):
             await _until(pilot, lambda: app.snap.changes.get("SIM_CF1_EN") and
                          app.snap.changes["SIM_CF1_EN"].status == "confirmed", 5, "confirmation")
             table = app.query_one("#faults")
-            assert table.get_cell("CF1", "change") == "confirmed"
+            assert str(table.get_cell("CF1", "change")) == "confirmed"
             assert _independent_read(vehicle.port, "SIM_CF1_EN") == 1.0
 
             await pilot.press("e")  # a refused change: EN must be 0 or 1
@@ -134,7 +170,7 @@ def test_tui_shows_live_telemetry_and_toggles_faults(flying_vehicle, tmp_path):
             await pilot.press("enter")
             await _until(pilot, lambda: app.snap.changes["SIM_CF1_EN"].status.startswith("refused"), 5, "refusal")
             await pilot.pause(0.2)
-            assert table.get_cell("CF1", "change").startswith("refused")
+            assert str(table.get_cell("CF1", "change")).startswith("refused")
             assert _independent_read(vehicle.port, "SIM_CF1_EN") == 1.0
 
             await pilot.press("i")  # inject a failure, confirmed by COMMAND_ACK
@@ -169,6 +205,100 @@ def test_main_screen_screenshot_at_a_fixed_size(tmp_path):
         assert text in svg, text
     rows = {int(n) for n in re.findall(r'-line-(\d+)"', svg)}
     assert SIZE[1] - 2 <= len(rows) <= SIZE[1]  # about one clip path per terminal row: the size held
+
+
+def _log_text(app) -> str:
+    return "\n".join(strip.text for strip in app.query_one("#events").lines)
+
+
+async def _inject(pilot, app, text: str) -> None:
+    await pilot.press("i")
+    await pilot.pause(0.2)
+    app.screen.query_one("#prompt-input").value = text
+    await pilot.press("enter")
+
+
+def test_brackets_show_as_typed_and_a_bad_inject_says_why_in_the_event_log(tmp_path):
+    """'[INSTANCE]' in the help and the inject prompt is text, not markup; input that cannot be sent
+    goes to the event log with its reason (not only to a toast)."""
+
+    async def scenario():
+        app = QuadftcTui("udpout:127.0.0.1:9", save_dir=tmp_path)
+        async with app.run_test(size=SIZE) as pilot:
+            await pilot.press("question_mark")
+            await pilot.pause(0.2)
+            shown = [str(app.screen.query_one("#help").render())]
+            await pilot.press("x")  # any key closes the help
+            await pilot.press("i")
+            await pilot.pause(0.2)
+            shown.append(str(app.screen.query_one(Label).render()))
+            await pilot.press("escape")
+            await _inject(pilot, app, "motor melt")
+            await pilot.pause(0.3)
+            return shown, _log_text(app)
+
+    (help_text, prompt), log = asyncio.run(scenario())
+    assert "UNIT TYPE [INSTANCE]" in help_text and "UNIT TYPE [INSTANCE]" in prompt
+    assert "inject 'motor melt' not sent: unknown failure type 'melt'" in log
+
+
+def test_panels_keep_apart_and_a_long_fault_reads_whole(tmp_path):
+    """Neighbouring plots have a gap (their titles do not run together), the fault column fits its
+    titles, the values column is wide, and the line under the panel shows the selected fault whole."""
+    long = {"SIM_CF1_EN": 1.0, "SIM_CF1_TAU": 0.5, "SIM_CF1_TAU_A": 0.2, "SIM_CF1_TAU_W": 3.0, "SIM_CF1_BIAS": -0.25,
+            "SIM_CF1_START": 8.0, "SIM_CF1_STOP": 12.5}
+
+    async def scenario():
+        app = QuadftcTui("udpout:127.0.0.1:9", save_dir=tmp_path)
+        async with app.run_test(size=SIZE) as pilot:
+            with app.monitor.lock:  # as if the vehicle had sent its parameters
+                app.monitor.params.update(conv.default_values(), **long)
+            await _until(pilot, lambda: app.rows, 5, "fault rows")
+            await pilot.pause(0.3)
+            regions = {n: app.query_one(f"#plot-{n}").region for n in ("pos", "att", "err", "obs", "cmd")}
+            table = app.query_one("#faults")
+            widths = {column.key.value: column.width for column in table.columns.values()}
+            titles = [group_title(g) for g in app.rows]
+            return regions, widths, titles, str(app.query_one("#fault-detail").render())
+
+    regions, widths, titles, detail = asyncio.run(scenario())
+    assert regions["att"].x > regions["pos"].right and regions["obs"].x > regions["err"].right
+    assert regions["err"].y > regions["pos"].bottom and regions["cmd"].y > regions["err"].bottom
+    assert widths["fault"] >= max(map(len, titles)) and widths["values"] >= 24
+    summary = fault_summary(list(conv.GROUPS["CF1"]), {**conv.default_values(), **long})
+    assert len(summary) > widths["values"] and detail == f"channel fault thrust: from 8 s; {summary}"
+
+
+def test_a_lockstep_vehicle_s_fault_panel_fills_without_r_and_refusals_say_why():
+    """A lockstep vehicle, no controller, and a receive buffer of some 20 datagrams (the kernel
+    doubles the 8 KiB asked): the parameter list cannot arrive in one burst, as when a busy
+    machine's buffer is full; the TUI asks for what is missing until every fault row is there.
+    Then injections the vehicle refuses are in the event log with the MAV_RESULT and its meaning."""
+    vehicle = VehicleProcess("--mode", "lockstep")
+    groups = {group_of(spec.name) for spec in conv.PARAMS if spec.name.startswith("SIM_")}
+
+    async def scenario():
+        app = QuadftcTui(vehicle.address)
+        app.monitor.link.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8192)
+        async with app.run_test(size=SIZE) as pilot:
+            await _until(pilot, lambda: app.snap and app.snap.connected, 10, "connection")
+            await _until(pilot, lambda: len(app.snap.params) == len(conv.PARAMS), 30, "the whole parameter list")
+            await pilot.pause(0.3)
+            assert set(app.rows) == groups
+            await _inject(pilot, app, "motor off 9")
+            await _until(pilot, lambda: "DENIED" in _log_text(app), 10, "DENIED")
+            await _inject(pilot, app, "battery off")
+            await _until(pilot, lambda: "UNSUPPORTED" in _log_text(app), 10, "UNSUPPORTED")
+            return list(app.monitor.events)
+
+    try:
+        log = asyncio.run(scenario())
+    finally:
+        vehicle.stop()
+    assert any(line.endswith("INJECT_FAILURE motor off 9 (101 1 9): refused, MAV_RESULT_DENIED: the vehicle has no "
+                             "such instance, or a value is invalid") for line in log)
+    assert any(line.endswith("INJECT_FAILURE battery off (100 1 0): refused, MAV_RESULT_UNSUPPORTED: the vehicle does "
+                             "not simulate this unit or failure type") for line in log)
 
 
 @pytest.mark.slow

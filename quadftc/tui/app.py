@@ -13,6 +13,7 @@ import math
 import time
 from pathlib import Path
 
+from rich.text import Text
 from textual.app import App, ComposeResult
 from textual.binding import Binding
 from textual.containers import Grid, Horizontal, Vertical
@@ -25,23 +26,38 @@ from quadftc.tui.plot import COLORS, LinePlot
 from quadftc.tui.model import (CHANNELS, DIAG_SERIES, SERIES, Snapshot, VehicleMonitor, group_of, group_title,
                                parse_assignments, parse_failure, reference_ned)
 
+
+def literal(text: str) -> str:
+    """``text`` for a markup string, shown as it is: every '[' escaped (rich's and textual's
+    escape() leave '[INSTANCE]' alone, and textual's markup still takes it for a tag)."""
+    return text.replace("[", r"\[")
+
+
 WINDOW_S = 20.0  #: seconds of history on the plots
 OFF_START = conv.BIG  #: START of a sensor/disturbance group switched off (it would begin in 1e6 s)
-HELP = """\
+INJECT_SYNTAX = "UNIT TYPE [INSTANCE], e.g. 'motor off 1', 'gyro stuck', 'gps wrong', '101 1 2'"
+SIDE_WIDTH = 74  #: cells of the fault panel and event log
+#: the fault panel's columns and their widths; "values" takes what the others leave (fault_columns)
+FAULT_COLUMNS = (("fault", 20), ("state", 8), ("values", 0), ("change", 10))
+HELP = f"""\
 [b]quadftc tui[/b]: one more MAVLink peer of the vehicle; the controller runs elsewhere.
 
-  [b]up/down[/b]  select a fault in the fault panel (its rows come from the vehicle's parameters)
+  [b]up/down[/b]  select a fault in the fault panel (its rows come from the vehicle's
+           parameters; the line below the panel shows the selected one in full)
   [b]t[/b]        toggle the selected fault on or off
-  [b]e[/b]        edit the selected fault's parameters (NAME=VALUE ..., waveform: NAME, _A, _W, _P, _R)
-  [b]i[/b]        inject a failure (MAV_CMD_INJECT_FAILURE): UNIT TYPE [INSTANCE], e.g. 'motor off 1'
+  [b]e[/b]        edit the selected fault's parameters: NAME=VALUE ...
+           (a waveform: NAME, NAME_A, NAME_W, NAME_P, NAME_R)
+  [b]i[/b]        inject a failure (MAV_CMD_INJECT_FAILURE):
+           {literal(INJECT_SYNTAX)}
   [b]c[/b]        next channel (x, y, z, phi, theta, psi) for the error and observer plots
   [b]s[/b]        save a screenshot (SVG) and the recent data (CSV) in the current folder
   [b]r[/b]        ask the vehicle for its parameters again
   [b]?[/b]        this help        [b]q[/b]  quit
 
-A change shows 'pending' until the vehicle answers: 'confirmed', 'refused (...)' or 'lost'.
-Position and attitude are in NED/FRD; errors, funnels and observer estimates are the controller's
-(paper frame, z up), from its DEBUG_FLOAT_ARRAY diagnostics.
+A change shows 'pending' until the vehicle answers: 'confirmed', 'refused (...)' or
+'lost'; refusals and their reasons go to the event log.
+Position and attitude are in NED/FRD; errors, funnels and observer estimates are the
+controller's (paper frame, z up), from its DEBUG_FLOAT_ARRAY diagnostics.
 
 Press any key to close."""
 
@@ -65,7 +81,7 @@ class PromptScreen(ModalScreen[str]):
 
     def compose(self) -> ComposeResult:
         with Vertical(id="prompt"):
-            yield Label(self.title_text)
+            yield Label(self.title_text, markup=False)
             yield Input(value=self.value, id="prompt-input")
 
     def on_input_submitted(self, event: Input.Submitted) -> None:
@@ -81,15 +97,16 @@ class QuadftcTui(App):
     TITLE = "quadftc"
     CSS = """
     #main { height: 1fr; }
-    #plots { width: 2fr; grid-size: 2 3; grid-rows: 1fr 1fr 1fr; }
+    #plots { width: 1fr; grid-size: 2 3; grid-rows: 1fr 1fr 1fr; grid-gutter: 1 2; padding-right: 1; }
     #plot-cmd { column-span: 2; }
-    #side { width: 66; }
-    #faults { height: 2fr; width: 1fr; }
+    #side { width: %d; }
+    #faults { height: auto; max-height: 70%%; width: 1fr; }
+    #fault-detail { height: auto; max-height: 4; width: 1fr; background: $boost; }
     #events { height: 1fr; width: 1fr; border-top: solid $accent; }
     #status { height: 1; background: $boost; }
-    #help, #prompt { width: 90; height: auto; padding: 1 2; border: thick $accent; background: $surface; }
+    #help, #prompt { width: 92; height: auto; padding: 1 2; border: thick $accent; background: $surface; }
     HelpScreen, PromptScreen { align: center middle; }
-    """
+    """ % SIDE_WIDTH
     BINDINGS = [
         Binding("t", "toggle", "toggle fault"),
         Binding("e", "edit", "edit fault"),
@@ -110,6 +127,7 @@ class QuadftcTui(App):
         self.snap: Snapshot | None = None
         self.rows: list[str] = []
         self.cells: dict[str, tuple] = {}  #: last texts shown per fault row
+        self.detail = ""  #: the text under the fault panel
         self.drawn_at = None  #: (telemetry, diagnostics) lengths and channel of the last plot redraw
 
     def compose(self) -> ComposeResult:
@@ -120,13 +138,14 @@ class QuadftcTui(App):
                     yield LinePlot(id=f"plot-{name}")
             with Vertical(id="side"):
                 yield DataTable(id="faults", cursor_type="row", zebra_stripes=True)
+                yield Static("", id="fault-detail", markup=False)
                 yield RichLog(id="events", wrap=True, markup=False, max_lines=400)
         yield Static("", id="status")
         yield Footer()
 
     def on_mount(self) -> None:
         table = self.query_one("#faults", DataTable)
-        for column, width in (("fault", 18), ("state", 9), ("values", 18), ("change", 12)):
+        for column, width in fault_columns(SIDE_WIDTH - table.styles.scrollbar_size_vertical, table.cell_padding):
             table.add_column(column, key=column, width=width)
         self.monitor.start()
         self.set_interval(1.0 / self.rate, self.redraw)
@@ -150,16 +169,18 @@ class QuadftcTui(App):
             log.write(line)
         self.query_one("#status", Static).update(self.status_line(snap))
         self.update_faults(snap)
+        self.update_detail()
         self.draw_plots(snap)
 
     @staticmethod
     def status_line(s: Snapshot) -> str:
+        address = literal(s.address)
         if not s.ever_connected:
-            return f" waiting for a heartbeat from {s.address} ..."
-        link = f"[green]connected[/] to {s.address}" if s.connected else f"[red]DISCONNECTED[/] from {s.address}"
+            return f" waiting for a heartbeat from {address} ..."
+        link = f"[green]connected[/] to {address}" if s.connected else f"[red]DISCONNECTED[/] from {address}"
         armed = "[b]ARMED[/]" if s.armed else "disarmed"
-        return (f" {link} | {s.mode} | {armed} | {s.status} | t = {s.sim_time:.2f} s | {s.rate:.0f} msg/s | "
-                f"lost {s.lost} | controller: {s.controller}")
+        return (f" {link} | {s.mode} | {armed} | {literal(s.status)} | t = {s.sim_time:.2f} s | {s.rate:.0f} msg/s | "
+                f"lost {s.lost} | controller: {literal(s.controller)}")
 
     def update_faults(self, s: Snapshot) -> None:
         groups: dict[str, list[str]] = {}
@@ -171,7 +192,7 @@ class QuadftcTui(App):
         if order != self.rows:
             table.clear()
             for group in order:
-                table.add_row(group_title(group), "", "", "", key=group)
+                table.add_row(_cell(group_title(group)), "", "", "", key=group)
             self.rows = order
             self.cells = {}
         for group in order:
@@ -180,8 +201,20 @@ class QuadftcTui(App):
             cells = (fault_state(group, s.params, s.sim_time), fault_summary(names, s.params), _worst(pending))
             if self.cells.get(group) != cells:  # touch the table only where something changed
                 for column, text in zip(("state", "values", "change"), cells):
-                    table.update_cell(group, column, text)
+                    table.update_cell(group, column, _cell(text))
                 self.cells[group] = cells
+
+    def update_detail(self) -> None:
+        """The selected fault in full under the panel (its columns cut long values short)."""
+        group = self._selected()
+        text = ""
+        if group is not None and group in self.cells:
+            state, values, change = self.cells[group]
+            text = f"{group_title(group)}: {state}; {values or 'defaults'}"
+            text += f"; last change: {change}" if change else ""
+        if text != self.detail:
+            self.query_one("#fault-detail", Static).update(text)
+            self.detail = text
 
     def draw_plots(self, s: Snapshot) -> None:
         t, d = s.series, s.diag
@@ -201,7 +234,7 @@ class QuadftcTui(App):
                    [([v * deg for v in t[k]], k) for k in ("roll", "pitch", "yaw")],
                    d["td"], [([sg * v * deg for v in d[k]], k) for sg, k in zip(sign, ("phi_d", "theta_d", "psi_d"))])
         rho = d[f"rho_{ch}"]
-        self._plot("err", f"e_{ch} in its funnel +-rho (paper frame)  [c: channel]", d["td"], lo,
+        self._plot("err", f"e_{ch} in its funnel +-rho (paper frame)", d["td"], lo,
                    [(d[f"e_{ch}"], f"e_{ch}"), (rho, "+rho"), ([-v for v in rho], "-rho")])
         self._plot("obs", f"observer D_hat_{ch} vs injected d_{ch}", d["td"], lo,
                    [(d[f"dhat_{ch}"], "D_hat"), (d[f"d_{ch}"], "d injected")])
@@ -257,7 +290,7 @@ class QuadftcTui(App):
             try:
                 wanted = parse_assignments(value)
             except ValueError as exc:
-                self.notify(str(exc), severity="error")
+                self._refuse_input(f"{group_title(group)}: '{value}' not sent", exc)
                 return
             changed = {n: v for n, v in wanted.items() if snap.params.get(n) != v}
             if changed:
@@ -273,12 +306,16 @@ class QuadftcTui(App):
             try:
                 unit, kind, instance = parse_failure(value)
             except ValueError as exc:
-                self.notify(str(exc), severity="error")
+                self._refuse_input(f"inject '{value}' not sent", exc)
                 return
-            self.monitor.inject(unit, kind, instance)
+            self.monitor.inject(unit, kind, instance, " ".join(value.split()))
 
-        self.push_screen(PromptScreen("inject failure: UNIT TYPE [INSTANCE], e.g. 'motor off 1', 'gyro stuck', "
-                                      "'gps wrong', '101 1 2'"), done)
+        self.push_screen(PromptScreen(f"inject failure: {INJECT_SYNTAX}"), done)
+
+    def _refuse_input(self, what: str, reason: Exception) -> None:
+        """Input that could not become a request: a toast and a line in the event log, with the reason."""
+        self.monitor.note(f"{what}: {reason}")
+        self.notify(f"{what}: {reason}", severity="error", markup=False)
 
     def action_channel(self) -> None:
         self.channel = (self.channel + 1) % len(CHANNELS)
@@ -295,7 +332,7 @@ class QuadftcTui(App):
         svg = self.save_screenshot(f"quadftc-{stamp}.svg", str(self.save_dir))
         data = self.save_dir / f"quadftc-{stamp}.csv"
         write_recent_csv(self.monitor.snapshot(), data)
-        self.notify(f"saved {svg} and {data}")
+        self.notify(f"saved {svg} and {data}", markup=False)
 
 
 # --- pure helpers (tested without a terminal) -------------------------------------------------------
@@ -306,6 +343,18 @@ _KNOWN_ORDER = {group: k for k, group in enumerate(conv.GROUPS)}
 def _group_order(group: str) -> tuple:
     """The vehicle's own parameter order for known groups, other vehicles' parameters after them."""
     return (0, _KNOWN_ORDER[group], "") if group in _KNOWN_ORDER else (1, 0, group)
+
+
+def fault_columns(width: int, padding: int = 1) -> list[tuple[str, int]]:
+    """FAULT_COLUMNS for a table ``width`` cells wide: "values" gets what the other columns and
+    the cells' padding (``padding`` each side) leave."""
+    fixed = sum(w for _, w in FAULT_COLUMNS) + 2 * padding * len(FAULT_COLUMNS)
+    return [(name, w or max(width - fixed, 8)) for name, w in FAULT_COLUMNS]
+
+
+def _cell(text: str) -> Text:
+    """A table cell shown as it is (never read as markup), cut with an ellipsis."""
+    return Text(text, no_wrap=True, overflow="ellipsis")
 
 
 def _worst(statuses: list[str]) -> str:

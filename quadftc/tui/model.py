@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import queue
+import socket
 import threading
 import time
 from collections import deque
@@ -25,6 +26,9 @@ from quadftc.link.mavlink import ground_link
 HEARTBEAT_TIMEOUT = 3.0  #: s without the vehicle's heartbeat before the link counts as lost
 RESEND_AFTER = 1.0  #: s before an unconfirmed change is sent again
 RETRIES = 3
+PARAM_QUIET = 0.3  #: s without a PARAM_VALUE after which the missing parameters are asked for again
+PARAM_BATCH = 20  #: PARAM_REQUEST_READs per round (a round must not overflow the receive buffer itself)
+RECEIVE_BUFFER = 1 << 20  #: bytes asked for the socket's receive buffer (the kernel may grant less)
 TELEMETRY_INTERVAL_US = 20_000  #: ask the vehicle for 50 samples per simulated second, for us only
 HISTORY = 1500  #: points kept per series
 #: messages believed only from the vehicle itself (its system, component 1)
@@ -36,6 +40,13 @@ FAILURE_UNITS = {"gyro": 0, "accel": 1, "mag": 2, "baro": 3, "gps": 4, "flow": 5
                  "airspeed": 8, "battery": 100, "motor": 101, "servo": 102, "avoidance": 103, "rc": 104, "mavlink": 105}
 FAILURE_TYPES = {"ok": 0, "off": 1, "stuck": 2, "garbage": 3, "wrong": 4, "slow": 5, "delayed": 6, "intermittent": 7}
 GROUP_TITLES = {"CF": "channel fault", "MOT": "motor", "ENGINE": "ArduPilot engine", "S_": "sensor", "D_": "disturbance"}
+#: why a vehicle answers MAV_CMD_INJECT_FAILURE with other than ACCEPTED (the MAVLink meaning of each)
+INJECT_REFUSALS = {
+    mavlink.MAV_RESULT_DENIED: "the vehicle has no such instance, or a value is invalid",
+    mavlink.MAV_RESULT_UNSUPPORTED: "the vehicle does not simulate this unit or failure type",
+    mavlink.MAV_RESULT_FAILED: "the vehicle could not apply it",
+    mavlink.MAV_RESULT_TEMPORARILY_REJECTED: "the vehicle is busy; try again",
+}
 
 
 @dataclass
@@ -131,6 +142,8 @@ class VehicleMonitor:
     def __init__(self, address: str, key: bytes | None = None):
         self.address = address
         self.link = ground_link(address, key)
+        #: room for a whole parameter list on top of the telemetry of a lockstep vehicle (many times real time)
+        self.link.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
         self.lock = threading.Lock()
         self.outbox: queue.Queue = queue.Queue()
         self.running = False
@@ -140,6 +153,12 @@ class VehicleMonitor:
         self.mode, self.armed, self.status = "?", False, "?"
         self.sim_time = 0.0
         self.params: dict[str, float] = {}
+        self._param_count: int | None = None  #: the vehicle's number of parameters (from PARAM_VALUE)
+        self._param_indices: set[int] = set()  #: indices received since the list was last asked for
+        self._params_wanted = False  #: the list is being completed
+        self._params_asked_at = self._param_rx_at = 0.0
+        self._param_rounds = 0  #: consecutive rounds of PARAM_REQUEST_READ that brought nothing new
+        self._param_seen_at_round = 0
         self.series = {k: deque(maxlen=HISTORY) for k in SERIES}
         self.diag = {k: deque(maxlen=HISTORY) for k in DIAG_SERIES}
         self.changes: dict[str, Change] = {}
@@ -167,6 +186,11 @@ class VehicleMonitor:
             self.thread.join(timeout=2.0)
         self.link.close()
 
+    def note(self, text: str) -> None:
+        """Record an event from the UI (any thread)."""
+        with self.lock:
+            self.event(text)
+
     def event(self, text: str) -> None:
         """Record an event (call with the lock held or from the thread)."""
         stamp = time.strftime("%H:%M:%S")
@@ -180,9 +204,11 @@ class VehicleMonitor:
         for name, value in values.items():
             self.outbox.put(("param", name, float(value), label or f"{name} = {value:g}"))
 
-    def inject(self, unit: int, kind: int, instance: int) -> None:
-        self.outbox.put(("command", mavlink.MAV_CMD_INJECT_FAILURE, (float(unit), float(kind), float(instance)),
-                         f"INJECT_FAILURE unit {unit} type {kind} instance {instance}"))
+    def inject(self, unit: int, kind: int, instance: int, text: str = "") -> None:
+        """MAV_CMD_INJECT_FAILURE; ``text``, what the user typed, names it in the event log."""
+        numbers = f"{unit} {kind} {instance}"
+        label = f"INJECT_FAILURE {text} ({numbers})" if text and text != numbers else f"INJECT_FAILURE {numbers}"
+        self.outbox.put(("command", mavlink.MAV_CMD_INJECT_FAILURE, (float(unit), float(kind), float(instance)), label))
 
     def refresh(self) -> None:
         self.outbox.put(("refresh",))
@@ -211,6 +237,7 @@ class VehicleMonitor:
                     self._check_link(now)
                     self._check_changes(now)
             self._send_requests()
+            self._complete_params(now)
             for msg in self.link.receive(0.05):
                 with self.lock:
                     self._handle(msg)
@@ -269,14 +296,51 @@ class VehicleMonitor:
             self._transmit(change)
 
     def _on_connect(self) -> None:
-        """Ask for the parameters and for a TUI-sized telemetry stream (for this link only)."""
+        """Ask for a TUI-sized telemetry stream (for this link only), then for the parameters: the
+        list's burst of PARAM_VALUEs then shares the socket with 50 samples/s, not the full rate."""
         target = self.link.target_system
-        self.link.send(mavlink.MAVLink_param_request_list_message(target, 1))
         for mid, interval in ((mavlink.MAVLINK_MSG_ID_ATTITUDE, TELEMETRY_INTERVAL_US),
                               (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, TELEMETRY_INTERVAL_US),
                               (mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, -1)):
             self.link.send(mavlink.MAVLink_command_long_message(target, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                                                 mid, interval, 0, 0, 0, 0, 0))
+        self.link.send(mavlink.MAVLink_param_request_list_message(target, 1))
+        self._param_count = None
+        self._param_indices = set()
+        self._params_wanted = True
+        self._params_asked_at = time.monotonic()
+        self._param_rounds = self._param_seen_at_round = 0
+
+    def _complete_params(self, now: float) -> None:
+        """Ask again for what the parameter list did not bring (datagrams lost to a full receive
+        buffer, say): once no PARAM_VALUE came for PARAM_QUIET s, the whole list if none came,
+        else up to PARAM_BATCH missing indices by PARAM_REQUEST_READ; after RETRIES rounds that
+        brought nothing, give up and say so (``r`` starts again)."""
+        if not self._params_wanted or not self.connected:
+            return
+        if now - max(self._params_asked_at, self._param_rx_at) < PARAM_QUIET:
+            return
+        target = self.link.target_system
+        received = len(self._param_indices)
+        if self._param_count is not None and received >= self._param_count:
+            self._params_wanted = False
+            return
+        if received == self._param_seen_at_round:
+            self._param_rounds += 1
+        else:
+            self._param_rounds, self._param_seen_at_round = 0, received
+        if self._param_rounds > RETRIES:
+            self._params_wanted = False
+            with self.lock:
+                self.event(f"parameter list incomplete: {received} of {self._param_count or '?'} (r asks again)")
+            return
+        if self._param_count is None:
+            self.link.send(mavlink.MAVLink_param_request_list_message(target, 1))
+        else:
+            missing = (i for i in range(self._param_count) if i not in self._param_indices)
+            for _, index in zip(range(PARAM_BATCH), missing):
+                self.link.send(mavlink.MAVLink_param_request_read_message(target, 1, b"", index))
+        self._params_asked_at = now
 
     def _handle(self, msg) -> None:
         """Dispatch one message; what the vehicle routes from other systems (a GCS, a hostile
@@ -314,6 +378,10 @@ class VehicleMonitor:
     def _on_param_value(self, msg) -> None:
         name, value = msg.param_id, msg.param_value
         self.params[name] = value
+        self._param_rx_at = time.monotonic()
+        if 0 <= msg.param_index < msg.param_count:
+            self._param_count = msg.param_count
+            self._param_indices.add(msg.param_index)
         if name.startswith("SIM_D_"):
             self._disturbances = conv.disturbance_windows(self._values())
         change = self.changes.get(name)
@@ -329,9 +397,15 @@ class VehicleMonitor:
         change = self.changes.get(f"cmd {msg.command}")
         if change is None or change.status != "pending":
             return
-        name = mavlink.enums["MAV_RESULT"][msg.result].name if msg.result in mavlink.enums["MAV_RESULT"] else str(msg.result)
-        change.status = "confirmed" if msg.result == mavlink.MAV_RESULT_ACCEPTED else f"refused ({name})"
-        self.event(f"{change.label}: {name}")
+        results = mavlink.enums["MAV_RESULT"]
+        name = results[msg.result].name if msg.result in results else str(msg.result)
+        if msg.result == mavlink.MAV_RESULT_ACCEPTED:
+            change.status = "confirmed"
+            self.event(f"{change.label}: {name}")
+            return
+        change.status = f"refused ({name})"
+        reason = INJECT_REFUSALS.get(msg.result)  # the TUI's only command is MAV_CMD_INJECT_FAILURE
+        self.event(f"{change.label}: refused, {name}" + (f": {reason}" if reason else ""))
 
     def _on_statustext(self, msg) -> None:
         self.event(f"vehicle: {msg.text}")
