@@ -257,13 +257,12 @@ class ControllerNode:
     def run_event(self, event: dict, t: float) -> None:
         """Send one schedule event and wait for the vehicle to confirm it."""
         if "set" in event:
-            try:
-                self.link.set_params(event["set"])
+            try:  # the fault status is what the vehicle holds (float32), not what was asked
+                self.params.update(self.link.set_params(event["set"]))
                 result = "accepted"
             except LinkError as exc:
                 result = f"refused: {exc}"
-            for name, value in event["set"].items():
-                self.params[name] = value
+                self.params.update(self.link.fetch_params())
             self.fault_windows = conv.channel_fault_windows(self._fault_values())
         else:
             e = event["inject"]

@@ -365,6 +365,27 @@ def test_schedule_events_take_effect_at_their_simulated_time(vehicle, tmp_path):
     assert abs(clean["itae"]["phi"] - local["itae"]["phi"]) > 1e-4  # the faults did change the flight
 
 
+@pytest.mark.slow
+def test_a_fault_set_before_or_scheduled_gives_the_same_flight(vehicle, tmp_path):
+    """The same channel fault set before the flight (as quadftc demo does) or by the controller's
+    schedule at t = 0 (as campaigns do) gives the same flight, bit for bit: either way the
+    informed controller is told the float32 value the vehicle confirmed and applies."""
+    fault = {"SIM_CF1_EN": 1.0, "SIM_CF1_TAU": 0.05, "SIM_CF1_TAU_A": 0.02, "SIM_CF1_TAU_W": 1.0}  # not float32 numbers
+    flights = {}
+    for how in ("before", "scheduled"):
+        v = vehicle()
+        if how == "before":
+            link = connected_ground_link(v)
+            link.set_params(fault)
+            link.close()
+        schedule = ["--schedule", json.dumps({"events": [{"t": 0.0, "set": fault}]})] if how == "scheduled" else []
+        out = tmp_path / f"{how}.json"
+        result = run_fly(v, "--trajectory", "hover", "--duration", "2", "--json", str(out), "--quiet", *schedule)
+        assert result.returncode == 0, result.stderr
+        flights[how] = json.loads(out.read_text())["controllers"]["nlesoppftc"]
+    assert flights["scheduled"] == flights["before"]
+
+
 def test_bad_schedule_and_gains_are_refused_clearly(vehicle):
     v = vehicle()
     for args, needle in ((["--schedule", '{"events": [{"t": 1, "set": {"SIM_NOPE": 1}}]}'], "unknown parameter"),

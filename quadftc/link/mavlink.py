@@ -187,15 +187,16 @@ class VehicleLink:
         raise self._unanswered(f"no PARAM_VALUE for {name} after {retries} tries")
 
     def set_params(self, values: dict[str, float]) -> dict[str, float]:
-        """Set several parameters; raises LinkError if the vehicle refused any."""
-        refused = {}
+        """Set several parameters; returns the values the vehicle confirmed (float32: 0.64 comes
+        back as 0.6399999857), raises LinkError if the vehicle refused any."""
+        confirmed, refused = {}, {}
         for name, value in values.items():
-            got = self.set_param(name, value)
+            got = confirmed[name] = self.set_param(name, value)
             if not math.isclose(got, value, rel_tol=1e-6, abs_tol=1e-9):
                 refused[name] = got
         if refused:
             raise LinkError(f"vehicle refused {sorted(refused)}")
-        return values
+        return confirmed
 
     def command(self, command: int, *params: float, timeout: float = 1.0, retries: int = 3) -> int:
         """COMMAND_LONG and wait for its COMMAND_ACK; returns the MAV_RESULT."""
