@@ -14,22 +14,29 @@ from quadftc.scenario import ScenarioError
 
 
 def _reproduce(args) -> int:
-    from quadftc.reproduce import CASES, format_table, run_case, to_json, write_json_atomic
+    from quadftc.reproduce import ALL_RUNS, CASES, all_runs_json, format_table, run_case, to_json, write_json_atomic
 
     controllers = tuple(CONTROLLERS) if args.controller == "both" else (args.controller,)
     case = "2-noise" if (args.case == "2" and args.noise) else args.case
     if args.noise and args.case != "2":
         print("quadftc reproduce: --noise applies to case 2 only", file=sys.stderr)
         return 2
-    informed = not args.blind
-    results = run_case(case, controllers, args.config, informed, args.duration)
-    mode = "fault-informed" if informed else "blind"
-    print(f"case {case} ({CASES[case]}), configuration '{args.config}', {mode}")
-    print(format_table(case, {name: r.metrics for name, r in results.items()}))
+    if args.all and (args.config != "tuned" or args.blind):
+        print("quadftc reproduce: --all flies every configuration and mode; drop --config and --blind", file=sys.stderr)
+        return 2
+    runs, diverged = [], False
+    for config, informed in ALL_RUNS if args.all else ((args.config, not args.blind),):
+        results = run_case(case, controllers, config, informed, args.duration)
+        mode = "fault-informed" if informed else "blind"
+        print(f"case {case} ({CASES[case]}), configuration '{config}', {mode}")
+        print(format_table(case, {name: r.metrics for name, r in results.items()}), flush=True)
+        runs.append(to_json(case, results, config, informed))
+        diverged = diverged or any(r.metrics["diverged"] for r in results.values())
+        if args.json:  # after every run, so that an interrupted --all leaves the runs flown so far
+            write_json_atomic(args.json, all_runs_json(case, runs) if args.all else runs[0])
     if args.json:
-        write_json_atomic(args.json, to_json(case, results, args.config, informed))
         print(f"wrote {args.json}")
-    return 1 if any(r.metrics["diverged"] for r in results.values()) and args.strict else 0
+    return 1 if diverged and args.strict else 0
 
 
 def _fly(args) -> int:
@@ -182,7 +189,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="gain set: 'paper' as printed, 'tuned' for the paper's input limits (default)")
     _add_mode(rep)
     rep.add_argument("--duration", type=POSITIVE, default=None, help="seconds to fly (default: the case's 20 s)")
-    rep.add_argument("--json", metavar="PATH", type=output_file, help="write the metrics as JSON")
+    rep.add_argument("--all", action="store_true",
+                     help="fly every configuration in every mode (tuned and paper, informed and blind), one table each")
+    rep.add_argument("--json", metavar="PATH", type=output_file, help="write the metrics as JSON (with --all: every run)")
     rep.add_argument("--strict", action="store_true", help="exit 1 if any flight diverged")
     rep.set_defaults(func=_reproduce)
 

@@ -27,6 +27,11 @@ TABLE2 = {
 }
 
 
+#: The flights of ``quadftc reproduce --all``: each gain set in each mode (config, informed), for both
+#: controllers; the golden file of the regression tests (tests/data/golden_case3.json) holds them.
+ALL_RUNS = (("tuned", True), ("tuned", False), ("paper", True), ("paper", False))
+
+
 def run_case(case: str, controllers=tuple(CONTROLLERS), config: str = "tuned", informed: bool = True,
              duration: float | None = None) -> dict[str, FlightResult]:
     """Fly one case for each controller in process."""
@@ -35,8 +40,14 @@ def run_case(case: str, controllers=tuple(CONTROLLERS), config: str = "tuned", i
 
 
 def to_json(case: str, results: dict[str, FlightResult], config: str, informed: bool) -> dict:
+    """The JSON form of one run (one gain set and mode, one or both controllers)."""
     return {"case": case, "scenario": CASES[case], "config": config, "informed": informed,
             "controllers": {name: r.metrics for name, r in results.items()}}
+
+
+def all_runs_json(case: str, runs: list[dict]) -> dict:
+    """The JSON form of ``--all``: the runs of :data:`ALL_RUNS` flown so far, each as :func:`to_json`."""
+    return {"case": case, "scenario": CASES[case], "runs": runs}
 
 
 def write_json_atomic(path: str | Path, document: dict) -> None:
