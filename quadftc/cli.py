@@ -89,6 +89,7 @@ def _fly(args) -> int:
     wall = max(node.wall_end - node.wall_start, 1e-9)
     stats = {"samples": node.samples, "bad_samples": node.bad_samples, "implausible_samples": node.implausible_samples,
              "foreign_messages": node.foreign_messages,
+             "repeated_samples": node.repeated_samples, "skipped_samples": node.skipped_samples,
              "wall_s": round(wall, 4),
              "cycles_per_s": round(node.samples / wall, 1)}
     if args.link == "px4-sim":

@@ -1,9 +1,20 @@
 """The controller as a MAVLink process: telemetry in, SET_ACTUATOR_CONTROL_TARGET out.
 
-The node answers every complete sample (a LOCAL_POSITION_NED and an ATTITUDE with the same
+The node answers complete samples (a LOCAL_POSITION_NED and an ATTITUDE with the same
 time_boot_ms) with one command whose time_usec echoes the sample, so the same loop serves a
 lockstep vehicle (which waits for it) and a real-time one (which holds it). Time is the
 vehicle's: lockstep runs as fast as the loop allows with no change here.
+
+Two rules make the loop survive its transport, in both modes:
+
+- Idempotent answers: a sample that arrives again (the lockstep vehicle re-sends the sample it
+  waits for when the command was lost) gets the command already computed for it, re-sent; the
+  controller is not stepped again and nothing is recorded (``repeated_samples``).
+- Newest first: everything queued on the socket is read before answering, and only the newest
+  complete sample is answered; older ones are counted (``skipped_samples``) and dropped. In real
+  time a controller that fell behind acts on the present instead of working through a backlog;
+  in lockstep only one sample is ever outstanding (the vehicle publishes the next one only after
+  the command for this one), so an older sample in the queue is one already answered.
 
 Fault-informed mode learns the channel fault status from the vehicle's SIM_CF* parameters (the
 full list at start, then every PARAM_VALUE broadcast), the MAVLink form of Fig. 2's dashed arrow.
@@ -40,6 +51,7 @@ COMMAND = mavlink.MAVLink_set_actuator_control_target_message
 #: then: a lockstep vehicle only gets ahead by the samples a link fault lost, a real-time one by the
 #: wall clock. A later sample is no vehicle's step (a forgery, or a broken clock): counted, ignored.
 MAX_SAMPLE_GAP_MS = 1000
+DRAIN_LIMIT = 256  #: datagrams read before answering the newest sample among them (a flood cannot stall us)
 
 
 def parse_schedule(document) -> list[dict]:
@@ -94,7 +106,11 @@ class ControllerNode:
         self.fault_windows = [None] * 4
         self.position = self.attitude = None
         self.samples = 0
-        self.last_ms = -1
+        self.last_ms = -1  #: time_boot_ms of the newest sample taken
+        self.answered_ms = -1  #: time_boot_ms of the sample the last command answered
+        self.repeated_samples = 0  #: samples that arrived again after their answer: the answer re-sent
+        self.skipped_samples = 0  #: samples never answered because a newer one was already queued
+        self._repeats_unanswered = 0  #: repeated samples since the last new one (the uplink may be down)
         self.bad_samples = 0  #: samples with a non-finite value, skipped
         self.implausible_samples = 0  #: samples too far ahead of the last one (MAX_SAMPLE_GAP_MS), ignored
         self.foreign_messages = 0  #: messages routed by the vehicle from other systems, ignored
@@ -131,12 +147,16 @@ class ControllerNode:
         self._next_beat = self.wall_start = self._last_sample_wall = time.monotonic()
 
     def _keep_alive(self, silence: str) -> None:
-        """Our heartbeat at 1 Hz; LinkError when no sample came for ``sample_timeout`` s."""
+        """Our heartbeat at 1 Hz; LinkError when no new sample came for ``sample_timeout`` s."""
         now = time.monotonic()
         if now >= self._next_beat:
             self.link.heartbeat()
             self._next_beat = now + 1.0
         if now - self._last_sample_wall > self.sample_timeout:
+            if self._repeats_unanswered:
+                raise LinkError(f"the vehicle re-sent the sample of t = {self.last_ms / 1000:g} s "
+                                f"{self._repeats_unanswered} times in {self.sample_timeout:g} s: our commands do not "
+                                "reach it")
             ignored = (f" ({self.implausible_samples} samples ignored: their time jumped more than "
                        f"{MAX_SAMPLE_GAP_MS / 1000:g} s ahead)" if self.implausible_samples else "")
             raise LinkError(f"no {silence} for {self.sample_timeout:g} s{ignored}")
@@ -148,50 +168,89 @@ class ControllerNode:
         while not self._done:
             self._keep_alive("telemetry from the vehicle")
             data = link.receive_datagram(0.1)
-            if data is None:
-                continue
-            frames = HotFrames.unpack(data, SAMPLE_FRAMES) if link.hot is not None else None  # signed: verify
-            if (frames is not None and len(frames) >= 2 and frames[0][0] == LPN and frames[1][0] == ATT
-                    and data[5] == link.target_system and data[6] == 1):  # from the vehicle itself
-                self.on_sample(frames[0][1], frames[1][1])
-            else:
-                for msg in link.parser.parse(data):
-                    self.on_message(msg)
+            newest, drained = None, 0
+            while data is not None:  # drain the socket: answer only the newest sample queued
+                sample = self.sample_in(data)
+                if sample is not None:
+                    if self.implausible(sample[1][0]):  # a forgery must not displace a genuine sample
+                        self.implausible_samples += 1
+                    elif newest is None:
+                        newest = sample
+                    else:
+                        self.skipped_samples += 1
+                        if sample[1][0] >= newest[1][0]:
+                            newest = sample
+                drained += 1
+                data = link.receive_datagram(0.0) if drained < DRAIN_LIMIT else None
+            if newest is not None:
+                self.on_sample(*newest)
         self.wall_end = time.monotonic()
         return self.metrics.result()
 
-    def on_message(self, msg) -> None:
-        """Anything but a hot-path sample: PARAM_VALUE (fault status) or telemetry in another shape.
+    def sample_in(self, data: bytes):
+        """The complete sample a datagram carries, as wire-order (LOCAL_POSITION_NED, ATTITUDE)
+        values, or None; any other message in it is handled here (:meth:`on_message`)."""
+        link = self.link
+        frames = HotFrames.unpack(data, SAMPLE_FRAMES) if link.hot is not None else None  # signed: verify
+        if (frames is not None and len(frames) >= 2 and frames[0][0] == LPN and frames[1][0] == ATT
+                and data[5] == link.target_system and data[6] == 1):  # from the vehicle itself
+            return frames[0][1], frames[1][1]
+        sample = None
+        for msg in link.parser.parse(data):
+            sample = self.on_message(msg) or sample
+        return sample
+
+    def on_message(self, msg):
+        """Anything but a hot-path sample: PARAM_VALUE (fault status) or telemetry in another shape;
+        returns the sample this message completes, if any.
 
         Only the vehicle's own messages count: what it routes from other peers (a GCS, a hostile
         sender) must not pass for its telemetry or its fault status."""
         if msg.get_srcSystem() != self.link.target_system or msg.get_srcComponent() != 1:
             self.foreign_messages += 1
-            return
+            return None
         kind = msg.get_type()
         if kind == "PARAM_VALUE":
             self.params[msg.param_id] = msg.param_value
             if msg.param_id.startswith("SIM_CF"):
                 self.fault_windows = conv.channel_fault_windows(self._fault_values())
-        elif kind == "LOCAL_POSITION_NED":
+            return None
+        if kind == "LOCAL_POSITION_NED":
             self.position = (msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
         elif kind == "ATTITUDE":
             self.attitude = (msg.time_boot_ms, msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
         else:
-            return
-        if kind != "PARAM_VALUE" and self.position is not None and self.attitude is not None:
-            self.on_sample(self.position, self.attitude)
+            return None
+        if self.position is not None and self.attitude is not None and self.position[0] == self.attitude[0]:
+            return self.position, self.attitude
+        return None
+
+    def implausible(self, ms: int) -> bool:
+        """Whether a sample of time_boot_ms ``ms`` lies further ahead of the last one taken than a
+        vehicle can step (MAX_SAMPLE_GAP_MS beyond the wall time since)."""
+        gap = ms - self.last_ms
+        return (self.last_ms >= 0 and gap > MAX_SAMPLE_GAP_MS
+                and gap > MAX_SAMPLE_GAP_MS + 1000.0 * (time.monotonic() - self._last_sample_wall))
 
     def on_sample(self, pos, att) -> None:
-        """One telemetry sample (wire-order LOCAL_POSITION_NED and ATTITUDE values): answer it."""
+        """One telemetry sample (wire-order LOCAL_POSITION_NED and ATTITUDE values): answer it,
+        or, if it is the sample last answered, send that answer again."""
         ms = att[0]
-        if pos[0] != ms or ms <= self.last_ms:
+        if pos[0] != ms:
             return
-        if (self.last_ms >= 0 and ms - self.last_ms > MAX_SAMPLE_GAP_MS
-                and ms - self.last_ms > MAX_SAMPLE_GAP_MS + 1000.0 * (time.monotonic() - self._last_sample_wall)):
+        if ms <= self.last_ms:
+            if ms == self.answered_ms:  # our command was lost (or is late): the same answer again
+                self.repeated_samples += 1
+                self._repeats_unanswered += 1
+                self.resend_command()
+            elif ms < self.last_ms:
+                self.skipped_samples += 1  # older than one already taken: its answer is moot
+            return  # else the sample taken last, unanswered (non-finite, or past the end): still not
+        if self.implausible(ms):
             self.implausible_samples += 1
             return
         self.last_ms = ms
+        self._repeats_unanswered = 0
         ned = self._ned
         ned[0], ned[1], ned[2], ned[3], ned[4], ned[5] = pos[1], pos[2], pos[3], pos[4], pos[5], pos[6]
         ned[6], ned[7], ned[8], ned[9], ned[10], ned[11] = att[1], att[2], att[3], att[4], att[5], att[6]
@@ -246,8 +305,14 @@ class ControllerNode:
 
     def send_command(self, time_usec: int, cmd: list) -> None:
         """SET_ACTUATOR_CONTROL_TARGET, group 0, echoing the sample's time."""
-        c, link = self._controls, self.link
-        conv.normalise_command(cmd[0], cmd[1], cmd[2], cmd[3], self.limits, c)
+        conv.normalise_command(cmd[0], cmd[1], cmd[2], cmd[3], self.limits, self._controls)
+        self.answered_ms = time_usec // 1000
+        self.resend_command()
+
+    def resend_command(self) -> None:
+        """(Re-)send the last command: the normalised controls kept from :meth:`send_command`,
+        framed anew (a fresh sequence number; signed, a fresh signing timestamp)."""
+        c, link, time_usec = self._controls, self.link, self.answered_ms * 1000
         if link.hot is not None:
             link.send_frame(link.hot.pack(COMMAND, time_usec, c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7],
                                           conv.CONTROL_GROUP, link.target_system, 1))

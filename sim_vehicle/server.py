@@ -11,9 +11,12 @@
 - Routing: a message not addressed to this vehicle (no target, target 0 or another system) is
   forwarded to every other peer, as an autopilot does; never one that claims the vehicle's own
   (system, component), or ids another live peer uses (a spoof: counted, not routed).
-- Lockstep: publish a sample, wait for the command whose time_usec echoes it, step, repeat (the
-  sample is re-sent every ``resend_interval`` s of wall time until answered). Real time: step on
-  the wall clock, hold the last command; a watchdog applies the failsafe when commands stop.
+- Lockstep: publish a sample, wait for the command whose time_usec echoes it, step, repeat. An
+  unanswered sample is re-sent after ``resend_interval`` s of wall time, then at doubling
+  intervals up to RESEND_MAX, so a lost datagram costs milliseconds and an idle vehicle stays
+  quiet.
+- Real time: step on the wall clock, hold the last command; a watchdog applies the failsafe when
+  commands stop. At most RECEIVE_BATCH datagrams are handled between two physics ticks.
 """
 
 from __future__ import annotations
@@ -43,6 +46,9 @@ FORWARD_BURST = 1000.0
 ID_HOLD = 2.0  #: s: the (system, component) a peer uses stays its own until it has been silent this long
 LATENCY_BINS = 20000  #: 10 us bins up to 200 ms (the last bin holds everything slower)
 MAX_PEERS = 32
+RESEND_FIRST = 0.005  #: s, lockstep: first re-send of an unanswered sample (what a lost datagram costs)
+RESEND_MAX = 0.2  #: s, the re-send interval doubles up to this while nothing answers
+RECEIVE_BATCH = 32  #: datagrams handled per turn of the real-time loop: a flood cannot stall the physics
 TELEMETRY_IDS = (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                  mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
 LPN, ATT, ATQ = (mavlink.MAVLink_local_position_ned_message, mavlink.MAVLink_attitude_message,
@@ -189,7 +195,7 @@ class VehicleServer:
 
     def __init__(self, vehicle: Vehicle, listen=("127.0.0.1", 14560), outs=(), mode: str = "lockstep",
                  telemetry_rate: float = 1000.0, armed: bool = False, failsafe: str = "land",
-                 failsafe_timeout: float = 0.5, tlog_path=None, resend_interval: float = 0.2,
+                 failsafe_timeout: float = 0.5, tlog_path=None, resend_interval: float = RESEND_FIRST,
                  system: int = 1, component: int = 1, key: bytes | None = None, allow_sysids=None,
                  signing_store: SigningStore | None = None):
         if mode not in ("lockstep", "realtime"):
@@ -203,6 +209,7 @@ class VehicleServer:
         self.steps_per_sample = max(1, int(round(rate / telemetry_rate)))
         self.failsafe, self.failsafe_timeout = failsafe, failsafe_timeout
         self.resend_interval = resend_interval
+        self.resend_wait = resend_interval  #: lockstep: s from the last (re-)send of a sample to the next re-send
         self.system, self.component = system, component
         self.key = key
         #: with a key: PARAM_SET, COMMAND_* and actuator commands only when signed (replays refused);
@@ -215,6 +222,8 @@ class VehicleServer:
             self.signing_store.load(self.signing)
         self.allow_sysids = frozenset(allow_sysids) if allow_sysids else None
         self.sock = udp_socket(*listen)
+        self.poller = select.poll()  #: lockstep waits on this (to the millisecond; SO_RCVTIMEO is coarser)
+        self.poller.register(self.sock, select.POLLIN)
         self.address = self.sock.getsockname()
         self.peers: dict[tuple, Peer] = {}
         self.id_owners: dict[tuple, tuple] = {}  #: (system, component) -> address of the peer that uses it
@@ -295,6 +304,7 @@ class VehicleServer:
         ms = int(round(v.t * 1000.0))
         self.sample_ms = ms
         self.last_publish_wall = time.monotonic()
+        self.resend_wait = self.resend_interval
         if not v.measure(self.measurement):
             self.awaiting = False  # a lost sample: nothing to answer, the vehicle moves on
             return
@@ -381,11 +391,11 @@ class VehicleServer:
 
     # -- receiving --------------------------------------------------------------------------------
 
-    def receive(self, block: bool) -> None:
+    def receive(self, block: bool, limit: int = RECEIVE_BATCH) -> None:
         """Handle incoming datagrams: with ``block``, the next one (waiting at most RECEIVE_SLICE);
-        without, every one already queued."""
+        without, those already queued, at most ``limit``."""
         flags = 0 if block else socket.MSG_DONTWAIT
-        while True:
+        for _ in range(1 if block else limit):
             try:
                 data, address = self.sock.recvfrom(MAX_DATAGRAM, flags)
             except (BlockingIOError, InterruptedError, socket.timeout):
@@ -526,7 +536,7 @@ class VehicleServer:
         now = time.monotonic()
         if self.mode == "lockstep":
             if not self.awaiting or time_usec != self.sample_ms * 1000:
-                self.counters.stale_commands += 1
+                self.counters.stale_commands += 1  # a late or repeated answer: that sample is done
                 return
         else:
             if time_usec > self.sample_ms * 1000:  # it cannot answer a sample not yet sent
@@ -764,11 +774,15 @@ class VehicleServer:
                     self._housekeeping(now)
                     next_beat = now + 1.0
                 if self.mode == "lockstep":
-                    if self.awaiting and now - self.last_publish_wall >= self.resend_interval:
-                        self.resend_sample()
-                    elif not self.awaiting:
+                    if self.awaiting:  # wait for the command, re-sending the sample when it is late
+                        wait = self.last_publish_wall + self.resend_wait - now
+                        if wait <= 0.0:
+                            self.resend_sample()
+                            self.resend_wait = wait = min(2.0 * self.resend_wait, RESEND_MAX)
+                        if self.poller.poll(wait * 1000.0):
+                            self.receive(block=True)
+                    else:
                         self.advance()  # the last sample was lost: nothing to wait for
-                    self.receive(block=True)
                 else:
                     if now >= next_tick:
                         late = now - next_tick

@@ -36,7 +36,9 @@ def test_loss_is_counted_repeatable_and_tolerated(tmp_path):
     # about 20 % of the samples lost on the way down, and 20 % of the rest on the way up
     assert 0.2 * samples * 0.8 < stats["link_lost_down"] < 0.2 * samples * 1.2
     assert stats["commands_applied"] + lost == samples
-    assert stats == stats_again and lossy == again  # the same seed repeats exactly
+    simulated = ("link_lost_down", "link_lost_up", "commands_applied", "samples", "sim_time")  # not wall-clock counts
+    assert {k: stats[k] for k in simulated} == {k: stats_again[k] for k in simulated}
+    assert lossy == again  # the same seed repeats exactly
     assert not lossy["diverged"] and lossy["itae"] != clean["itae"]
 
 

@@ -115,7 +115,9 @@ def test_parameter_protocol_round_trips(vehicle):
     conn.mav.param_set_send(1, 1, b"SIM_D_Z", -3.5, mavlink.MAV_PARAM_TYPE_REAL32)
     echo = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=3, condition="PARAM_VALUE.param_id == 'SIM_D_Z'")
     assert echo.param_value == pytest.approx(-3.5)
-    seen = [m for m in other.receive(1.0) if m.get_type() == "PARAM_VALUE" and m.param_id == "SIM_D_Z"]
+    seen, deadline = [], time.monotonic() + 3.0
+    while not seen and time.monotonic() < deadline:  # telemetry (a re-sent sample) may come first
+        seen = [m for m in other.receive(0.1) if m.get_type() == "PARAM_VALUE" and m.param_id == "SIM_D_Z"]
     assert seen and seen[0].param_value == pytest.approx(-3.5)
     assert _read(conn, "SIM_D_Z") == pytest.approx(-3.5)
 

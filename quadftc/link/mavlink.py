@@ -154,8 +154,10 @@ class VehicleLink:
         return LinkError(what)
 
     def fetch_params(self, timeout: float = 5.0) -> dict[str, float]:
-        """The vehicle's whole parameter list (PARAM_REQUEST_LIST, missing ones re-read by index)."""
-        self.send(mavlink.MAVLink_param_request_list_message(self.target_system, 1))
+        """The vehicle's whole parameter list (PARAM_REQUEST_LIST, re-sent while no PARAM_VALUE
+        comes; missing ones re-read by index), so a lossy link only makes it slower."""
+        request = mavlink.MAVLink_param_request_list_message(self.target_system, 1)
+        self.send(request)
         values: dict[str, float] = {}
         count, deadline, last_rx = None, time.monotonic() + timeout, time.monotonic()
         while time.monotonic() < deadline:
@@ -166,7 +168,10 @@ class VehicleLink:
                     last_rx = time.monotonic()
             if count is not None and len(values) >= count:
                 return values
-            if count is not None and time.monotonic() - last_rx > 0.3:
+            if count is None and time.monotonic() - last_rx > 0.3:  # the request (or every answer) was lost
+                self.send(request)
+                last_rx = time.monotonic()
+            elif count is not None and time.monotonic() - last_rx > 0.3:
                 known = set(values)
                 for i, spec in enumerate(conv.PARAMS):
                     if spec.name not in known and i < count:
