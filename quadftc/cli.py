@@ -238,7 +238,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_mode(demo)
     demo.add_argument("--duration", type=POSITIVE, default=None, help="simulated seconds (default 20)")
     demo.add_argument("--tui", action="store_true",
-                      help="fly NLESOPPFTC in real time with the TUI attached (q quits and stops everything)")
+                      help="fly NLESOPPFTC at the wall clock's pace (lockstep, sim-vehicle --speed 1) with the TUI "
+                           "attached (q quits and stops everything)")
     demo.set_defaults(func=_demo)
 
     tui = sub.add_parser("tui", help="watch a running vehicle and toggle its faults live",

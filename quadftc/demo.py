@@ -116,14 +116,16 @@ def run_demo(out: Path, config: str = "tuned", informed: bool = True, duration: 
 
 def run_demo_tui(out: Path, config: str = "tuned", informed: bool = True, duration: float | None = None,
                  scenario: str = "case3") -> int:
-    """The demo in real time with the TUI attached: NLESOPPFTC flies case 3 (faults at t = 8 s)
-    while the TUI shows it; quitting the TUI stops the controller and the vehicle."""
+    """The demo at the wall clock's pace with the TUI attached: NLESOPPFTC flies case 3 (faults at
+    t = 8 s) while the TUI shows it; quitting the TUI stops the controller and the vehicle.
+
+    The vehicle runs paced lockstep (``--speed 1``), not real time: the flight is the
+    deterministic lockstep flight, and a loaded machine slows it down instead of making it diverge."""
     from quadftc.tui.app import QuadftcTui
 
     out.mkdir(parents=True, exist_ok=True)
     case = load_scenario(scenario)
-    # armed from the start, so that it hovers at the origin (hover thrust) until the controller takes over
-    vehicle, port = start_vehicle(case.airframe.name, out / "tui-demo.tlog", ("--mode", "realtime", "--armed"))
+    vehicle, port = start_vehicle(case.airframe.name, out / "tui-demo.tlog", ("--mode", "lockstep", "--speed", "1"))
     address = f"udpout:127.0.0.1:{port}"
     flight = None
     try:

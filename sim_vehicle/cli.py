@@ -28,6 +28,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                    help="lockstep: advance only when the command answering each sample arrives (as fast as the "
                         "loop allows); realtime: run on the wall clock and hold the last command (default %(default)s)")
+    p.add_argument("--speed", type=POSITIVE, default=None, metavar="X",
+                   help="lockstep: never run faster than X times real time (1: the wall clock's pace, like "
+                        "PX4_SIM_SPEED_FACTOR); the physics stays that of unpaced lockstep (default: unpaced)")
     p.add_argument("--rate", type=POSITIVE, default=1000.0, help="physics rate, Hz (default %(default)s)")
     p.add_argument("--telemetry-rate", type=POSITIVE, default=None,
                    help="samples per second of simulated time, at most 1000 (default: the physics rate, capped at 1000)")
@@ -103,7 +106,7 @@ def main(argv=None) -> int:
         server = VehicleServer(vehicle, (host, port), outs, args.mode,
                                args.telemetry_rate or min(args.rate, 1000.0), args.armed, args.failsafe,
                                args.failsafe_timeout, args.log, key=key, allow_sysids=allow,
-                               signing_store=SigningStore(args.signing_key) if key else None)
+                               signing_store=SigningStore(args.signing_key) if key else None, speed=args.speed)
     except OSError as exc:
         if exc.errno == errno.EADDRINUSE:
             print(f"sim-vehicle: {args.listen} is already in use: choose another port (port 0 picks a free one)",

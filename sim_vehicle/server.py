@@ -14,7 +14,8 @@
 - Lockstep: publish a sample, wait for the command whose time_usec echoes it, step, repeat. An
   unanswered sample is re-sent after ``resend_interval`` s of wall time, then at doubling
   intervals up to RESEND_MAX, so a lost datagram costs milliseconds and an idle vehicle stays
-  quiet.
+  quiet. With ``speed`` X the steps are paced: the sample of simulated time t never leaves before
+  (wall time at the start) + t / X, and the physics stays exactly that of unpaced lockstep.
 - Real time: step on the wall clock, hold the last command; a watchdog applies the failsafe when
   commands stop. At most RECEIVE_BATCH datagrams are handled between two physics ticks.
 """
@@ -49,6 +50,7 @@ MAX_PEERS = 32
 RESEND_FIRST = 0.005  #: s, lockstep: first re-send of an unanswered sample (what a lost datagram costs)
 RESEND_MAX = 0.2  #: s, the re-send interval doubles up to this while nothing answers
 RECEIVE_BATCH = 32  #: datagrams handled per turn of the real-time loop: a flood cannot stall the physics
+PACE_SLACK = 0.05  #: s, paced lockstep: a lag the vehicle catches up; behind by more, it re-anchors the pace
 TELEMETRY_IDS = (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                  mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
 LPN, ATT, ATQ = (mavlink.MAVLink_local_position_ned_message, mavlink.MAVLink_attitude_message,
@@ -197,9 +199,11 @@ class VehicleServer:
                  telemetry_rate: float = 1000.0, armed: bool = False, failsafe: str = "land",
                  failsafe_timeout: float = 0.5, tlog_path=None, resend_interval: float = RESEND_FIRST,
                  system: int = 1, component: int = 1, key: bytes | None = None, allow_sysids=None,
-                 signing_store: SigningStore | None = None):
+                 signing_store: SigningStore | None = None, speed: float | None = None):
         if mode not in ("lockstep", "realtime"):
             raise ValueError(f"mode must be lockstep or realtime, got {mode!r}")
+        if speed is not None and (mode != "lockstep" or not 0.0 < speed < math.inf):
+            raise ValueError("speed paces lockstep and must be a positive number (real time always runs at 1)")
         if failsafe not in FAILSAFE_ACTIONS:
             raise ValueError(f"failsafe must be one of {', '.join(FAILSAFE_ACTIONS)}, got {failsafe!r}")
         rate = 1.0 / vehicle.dt
@@ -210,6 +214,9 @@ class VehicleServer:
         self.failsafe, self.failsafe_timeout = failsafe, failsafe_timeout
         self.resend_interval = resend_interval
         self.resend_wait = resend_interval  #: lockstep: s from the last (re-)send of a sample to the next re-send
+        self.speed = speed  #: paced lockstep: simulated seconds per wall second at most (None: unpaced)
+        self.pace_anchor = None  #: (wall s, simulated s) the pace counts from; moved on after a stall
+        self.flight_start = self.last_step_wall = None  #: (wall s, simulated s) of the first step; wall s of the last
         self.system, self.component = system, component
         self.key = key
         #: with a key: PARAM_SET, COMMAND_* and actuator commands only when signed (replays refused);
@@ -371,6 +378,8 @@ class VehicleServer:
     def advance(self) -> None:
         """Step the physics to the next sample instant and publish it."""
         v = self.vehicle
+        if self.flight_start is None:
+            self.flight_start = (time.monotonic(), v.t)
         if not self.armed:
             v.set_command(0.0, 0.0, 0.0, 0.0)
         for _ in range(self.steps_per_sample):
@@ -381,6 +390,29 @@ class VehicleServer:
                     v.set_command(*u)
             v.step()
         self.publish_sample()
+        self.last_step_wall = self.last_publish_wall
+
+    def pace_wait(self, now: float) -> float:
+        """Lockstep: wall seconds until the next sample may be published (<= 0: now).
+
+        Paced, the sample of simulated time t leaves no earlier than wall + (t - t_anchor) / speed
+        from the anchor (wall, t_anchor). A lag up to PACE_SLACK is caught up; after a longer stall
+        (the controller connected late, the machine was busy) the pace counts from now instead, so
+        the vehicle never races to make up lost time: a loaded machine slows the flight down.
+        """
+        if self.speed is None:
+            return 0.0
+        v = self.vehicle
+        tick = v.dt * self.steps_per_sample
+        if self.pace_anchor is not None:
+            wall, t = self.pace_anchor
+            due = wall + (v.t + tick - t) / self.speed
+            if now - due <= PACE_SLACK:
+                return due - now
+        self.pace_anchor = (now, v.t)
+        if self.flight_start is None:
+            self.flight_start = self.pace_anchor  # the pace and the real-time factor count from here
+        return tick / self.speed
 
     def apply_failsafe(self) -> None:
         af = self.vehicle.airframe
@@ -560,7 +592,9 @@ class VehicleServer:
             elif self.armed:
                 self.vehicle.set_command(*u)
         if self.mode == "lockstep":
-            self.advance()
+            self.awaiting = False
+            if self.speed is None:
+                self.advance()  # unpaced: straight on; paced, the run loop steps when the pace allows
 
     # parameters
 
@@ -781,8 +815,12 @@ class VehicleServer:
                             self.resend_wait = wait = min(2.0 * self.resend_wait, RESEND_MAX)
                         if self.poller.poll(wait * 1000.0):
                             self.receive(block=True)
-                    else:
-                        self.advance()  # the last sample was lost: nothing to wait for
+                    else:  # answered, or the sample was lost: step, as soon as the pace allows
+                        wait = self.pace_wait(now)
+                        if wait <= 0.0:
+                            self.advance()
+                        elif self.poller.poll(min(wait, next_beat - now) * 1000.0):
+                            self.receive(block=False)
                 else:
                     if now >= next_tick:
                         late = now - next_tick
@@ -832,6 +870,12 @@ class VehicleServer:
             out.update(signed_ok=self.signing.goodsig_count, replays=self.signing.badsig_count,
                        refused_unsigned=self.signing.reject_count)
         out["sim_time"] = self.vehicle.t
+        if self.speed is not None:
+            out["speed"] = self.speed
+        if self.flight_start is not None and self.last_step_wall is not None:
+            wall, t = self.flight_start
+            if self.last_step_wall > wall:  # simulated seconds per wall second while stepping
+                out["real_time_factor"] = round((self.vehicle.t - t) / (self.last_step_wall - wall), 4)
         out["peers"] = len(self.peers)
         total = sum(self.latency_hist)
         if total:

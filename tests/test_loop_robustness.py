@@ -1,5 +1,5 @@
 """The control loop survives its transport: lost datagrams (lockstep), a slow controller (real
-time). Real processes over UDP on 127.0.0.1; loss comes from a real proxy."""
+time), a paced lockstep. Real processes over UDP on 127.0.0.1; loss comes from a real proxy."""
 
 from __future__ import annotations
 
@@ -209,3 +209,23 @@ def test_realtime_vehicle_handles_a_bounded_batch_per_tick():
         server.close()
     assert sum(handled) == 3 * RECEIVE_BATCH
     assert max(handled) == RECEIVE_BATCH  # a backlog is worked off a batch per tick, never in one go
+
+
+# --- paced lockstep: the wall clock's pace, the same physics -------------------------------------------
+
+def test_paced_lockstep_flies_the_unpaced_flight_no_faster_than_real_time(tmp_path):
+    unpaced, unpaced_stats, unpaced_vehicle, _ = case3_flight(tmp_path, "unpaced", duration="2")
+    paced, stats, vehicle_stats, _ = case3_flight(tmp_path, "paced", duration="2", vehicle_args=("--speed", "1"))
+    assert paced == unpaced  # determinism: pacing only waits
+    assert "speed" not in unpaced_vehicle and vehicle_stats["speed"] == 1.0
+    assert vehicle_stats["real_time_factor"] <= 1.0
+    assert stats["wall_s"] >= 1.9  # 2 s of simulated time at speed 1 cannot take less (load only slows it)
+
+
+@pytest.mark.parametrize("args", [("--speed", "0"), ("--speed", "nan"), ("--speed", "-1"),
+                                  ("--mode", "realtime", "--speed", "1")])
+def test_bad_speed_is_refused_clearly(args):
+    result = subprocess.run([sys.executable, "-m", "sim_vehicle", "--listen", "udpin:127.0.0.1:0", *args],
+                            capture_output=True, text=True, timeout=30)
+    assert result.returncode == 2
+    assert "speed" in result.stderr and "Traceback" not in result.stderr
