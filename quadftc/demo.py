@@ -115,9 +115,11 @@ def run_demo(out: Path, config: str = "tuned", informed: bool = True, duration: 
 
 
 def run_demo_tui(out: Path, config: str = "tuned", informed: bool = True, duration: float | None = None,
-                 scenario: str = "case3") -> int:
+                 scenario: str = "case3", watch=None) -> int:
     """The demo at the wall clock's pace with the TUI attached: NLESOPPFTC flies case 3 (faults at
     t = 8 s) while the TUI shows it; quitting the TUI stops the controller and the vehicle.
+    ``watch``, given the vehicle's address, runs the TUI (default: in this terminal;
+    docs/tui_screenshot.py drives it).
 
     The vehicle runs paced lockstep (``--speed 1``), not real time: the flight is the
     deterministic lockstep flight, and a loaded machine slows it down instead of making it diverge."""
@@ -139,7 +141,7 @@ def run_demo_tui(out: Path, config: str = "tuned", informed: bool = True, durati
                                    "--duration", str(duration or case.duration), "--json",
                                    str(out / "tui-demo.json"), "--quiet"],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        QuadftcTui(address).run()
+        (watch or (lambda vehicle: QuadftcTui(vehicle).run()))(address)
     finally:
         if flight is not None and flight.poll() is None:
             stop_process(flight)

@@ -95,13 +95,18 @@ def test_y_labels_fit_their_column_and_read_as_the_axis_values(low, high):
         assert float(text) == pytest.approx(expected[r], abs=0.01 * (top - bottom)), (r, text)
 
 
-def test_x_axis_and_title_are_never_cut_mid_word():
+def test_x_axis_title_and_legend_are_never_cut_mid_word():
     title = "e_x in its funnel +-rho (paper frame)"
     wide = _raster_text(title, [1234.5, 1254.5], [0.0, 1.0], (1234.5, 1254.5), 60, 8)
     assert wide[0] == title and wide[-2].split() == ["1234.5", "1254.5", "s"]
     narrow = _raster_text(title, [1234.5, 1254.5], [0.0, 1.0], (1234.5, 1254.5), 20, 8)
     assert narrow[0] == title[:19] + "…"
     assert narrow[-2].split() == ["1254.5", "s"] and len(narrow[-2]) <= 20  # the end time whole, the start left out
+    plot = LinePlot()
+    names = ["roll", "pitch", "yaw", "phi_d", "theta_d", "psi_d"]
+    plot.show("attitude", [([0.0, 1.0], [0.0, 1.0], name, None) for name in names], (0.0, 1.0))
+    legend = "".join(segment.text for segment in plot.rasterise(40, 8)[-1])
+    assert legend.split() == names and len(legend) <= 40  # moved left rather than cut
 
 
 # --- the app against a real vehicle ---------------------------------------------------------------------------

@@ -127,9 +127,10 @@ class LinePlot(Widget):
                 line.append(Segment("".join(run), styles[run_owner] if run_owner >= 0 else None))
             lines.append(line)
         lines.append([Segment(" " * LABEL_WIDTH + axis_line(x0, x1, cols), DIM)])
-        legend = [Segment(" " * (LABEL_WIDTH - 1))]
-        legend += [Segment(f" {label}", styles[k]) for k, (_, _, label, _) in enumerate(self.series) if label]
-        lines.append(legend)
+        legend = [Segment(f" {label}", styles[k]) for k, (_, _, label, _) in enumerate(self.series) if label]
+        # under the canvas where it fits, else moved left
+        indent = min(LABEL_WIDTH - 1, width - sum(len(segment.text) for segment in legend))
+        lines.append([Segment(" " * max(indent, 0)), *legend])
         return lines
 
 
