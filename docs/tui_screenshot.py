@@ -1,12 +1,12 @@
 """Regenerate docs/img/tui.png: the TUI during the paper's case 3, as ``quadftc demo --tui`` shows it.
 
 Runs the demo's flight (quadftc.demo.run_demo_tui: NLESOPPFTC, faults at t = 8 s, the vehicle in
-lockstep paced at the wall clock) with
-the TUI driven by textual's pilot at 160 x 48 until t = AT s, saves textual's SVG export and
-converts it with ``rsvg-convert`` (Debian: librsvg2-bin; fonts-firacode for the text). librsvg
-ignores the SVG's textLength, which keeps textual's runs of text on the terminal's grid (its
-spaces and its fallback font's braille are wider or narrower than a cell), so each cell is
-placed on its own, braille at the font size that makes it one cell wide.
+lockstep paced at the wall clock) with the TUI driven by textual's pilot at 160 x 48 until
+t = AT s, saves textual's SVG export and converts it with ``rsvg-convert`` (Debian: librsvg2-bin;
+fonts-firacode for the text). librsvg ignores the SVG's textLength, which keeps textual's runs of
+text on the terminal's grid (its spaces and its fallback font's braille are wider or narrower
+than a cell), so each cell is placed on its own, braille at the font size that makes it one cell
+wide.
 
     python docs/tui_screenshot.py [--out docs/img/tui.png] [--at 14]
 
