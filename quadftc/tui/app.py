@@ -273,7 +273,7 @@ class QuadftcTui(App):
             return
         changes = toggle_changes(group, snap.params, snap.sim_time)
         if not changes:
-            self.notify(f"{group_title(group)}: set a value first (e)", severity="warning")
+            self.notify(f"{group_title(group)}: set a value first (e)", severity="warning", markup=False)
             return
         self.monitor.set_params(changes)
 
