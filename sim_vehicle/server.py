@@ -42,8 +42,14 @@ from sim_vehicle.vehicle import Vehicle
 
 FAILSAFE_ACTIONS = ("land", "cut", "hold")
 PEER_TIMEOUT = 5.0  #: s of silence after which a peer stops receiving telemetry
+PEER_IDLE = 2.0  #: s of silence after which an unsigned peer of a full signed vehicle may be replaced
 FORWARD_RATE = 500.0  #: messages per second one peer may have routed to the others (a flood is not amplified)
 FORWARD_BURST = 1000.0
+#: bytes per second a peer's requests may cost in answers (a whole parameter list is about 8 kB
+#: unsigned, 11 kB signed), and the burst; on a signed vehicle an unsigned peer's telemetry draws
+#: from the same budget, and a key holder has none (it is not limited)
+REPLY_RATE = 10240.0
+REPLY_BURST = 32768.0
 ID_HOLD = 2.0  #: s: the (system, component) a peer uses stays its own until it has been silent this long
 LATENCY_BINS = 20000  #: 10 us bins up to 200 ms (the last bin holds everything slower)
 MAX_PEERS = 32
@@ -51,11 +57,16 @@ RESEND_FIRST = 0.005  #: s, lockstep: first re-send of an unanswered sample (wha
 RESEND_MAX = 0.2  #: s, the re-send interval doubles up to this while nothing answers
 RECEIVE_BATCH = 32  #: datagrams handled per turn of the real-time loop: a flood cannot stall the physics
 PACE_SLACK = 0.05  #: s, paced lockstep: a lag the vehicle catches up; behind by more, it re-anchors the pace
+UNSIGNED_SLOTS = 8  #: of a signed vehicle's MAX_PEERS, the most unsigned peers may hold (the rest: key holders)
 TELEMETRY_IDS = (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                  mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
 LPN, ATT, ATQ = (mavlink.MAVLink_local_position_ned_message, mavlink.MAVLink_attitude_message,
                  mavlink.MAVLink_attitude_quaternion_message)
 COMMAND = mavlink.MAVLink_set_actuator_control_target_message
+#: requests the vehicle answers (PARAM_VALUE, COMMAND_ACK, STATUSTEXT): paid from the sender's budget
+ANSWERED = frozenset({mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
+                      mavlink.MAVLINK_MSG_ID_PARAM_SET, mavlink.MAVLINK_MSG_ID_COMMAND_LONG,
+                      mavlink.MAVLINK_MSG_ID_COMMAND_INT})
 COMMAND_FRAME = {COMMAND.id: COMMAND}
 
 # MAV_CMD_INJECT_FAILURE: which measured signals a sensor unit stands for, and the value each
@@ -143,6 +154,22 @@ class LinkFault:
 
 
 @dataclass
+class TokenBucket:
+    """``rate`` units per second, at most ``burst`` held; :meth:`level` refills it to now."""
+
+    rate: float
+    burst: float
+    tokens: float = math.inf
+    time: float = 0.0
+
+    def level(self, now: float) -> float:
+        """The units available at wall time ``now`` (s, monotonic); take them from ``tokens``."""
+        self.tokens = min(self.burst, self.tokens + (now - self.time) * self.rate)
+        self.time = now
+        return self.tokens
+
+
+@dataclass
 class Peer:
     """One link. Like an autopilot's channel it has its own sequence numbers (``enc``), so a peer
     can count what it lost, and its own telemetry rates."""
@@ -154,8 +181,10 @@ class Peer:
     pinned: bool = False  #: an --out target: never expires
     told_lag: float = -math.inf  #: wall time it was last told why its signed frames are refused
     hot: HotFrames | None = None  #: hand framing of the sample messages, with ``enc``'s sequence
-    forward_tokens: float = FORWARD_BURST  #: token bucket of messages this peer may still have routed
-    forward_time: float = 0.0
+    #: messages this peer may still have routed to the others
+    forwarding: TokenBucket = field(default_factory=lambda: TokenBucket(FORWARD_RATE, FORWARD_BURST))
+    #: bytes its requests may still cost in answers (and, unsigned on a signed vehicle, in telemetry)
+    sending: TokenBucket = field(default_factory=lambda: TokenBucket(REPLY_RATE, REPLY_BURST))
     signed: bool = False  #: it has sent a correctly signed message (a holder of the key)
     #: samples between two of each telemetry message for this peer (MAV_CMD_SET_MESSAGE_INTERVAL
     #: is per link, as in ArduPilot: a TUI can slow its own stream without slowing the controller's)
@@ -179,6 +208,10 @@ class Counters:
     command_acks: int = 0
     forwarded: int = 0
     forward_dropped: int = 0  #: messages not routed because their sender exceeded FORWARD_RATE
+    requests_dropped: int = 0  #: requests not handled: their sender had spent its REPLY_RATE budget
+    replies_dropped: int = 0  #: answer frames not sent (a parameter list cut short by the budget)
+    telemetry_dropped: int = 0  #: samples not sent to an unsigned peer of a signed vehicle (its budget)
+    peers_evicted: int = 0  #: peers dropped to make room for a new one (unsigned, heard from longest ago)
     spoofed_ids: int = 0  #: messages not routed: they claim the vehicle's ids or another live peer's
     failsafes: int = 0
     samples: int = 0
@@ -258,6 +291,9 @@ class VehicleServer:
         self.in_failsafe = False
         self.running = True
         self.signing_save_warned = False
+        #: the peer whose datagram is being handled pays for every frame sent meanwhile (None: a key
+        #: holder, or the vehicle's own traffic: not limited)
+        self.payer: Peer | None = None
 
     # -- sending ----------------------------------------------------------------------------------
 
@@ -266,12 +302,20 @@ class VehicleServer:
         return Peer(address, enc, parser or DatagramParser(signing=self.signing), pinned=pinned,
                     hot=None if self.key else HotFrames(enc))
 
-    def send_msg(self, msg, address, log: bool = True) -> None:
-        """Pack ``msg`` with the sequence numbers of the peer at ``address`` and send it."""
+    def send_msg(self, msg, address, log: bool = True) -> bool:
+        """Pack ``msg`` with the sequence numbers of the peer at ``address`` and send it, charged to
+        the peer being answered (``payer``); False, and not packed, once that peer's budget is spent."""
+        payer = self.payer
+        if payer is not None and payer.sending.tokens <= 0.0:
+            self.counters.replies_dropped += 1
+            return False
         frame = self.peers[address].enc.pack(msg)
+        if payer is not None:
+            payer.sending.tokens -= len(frame)
         if log and self.tlog:
             self.tlog.write(frame)
         self._send(frame, address)
+        return True
 
     def broadcast_msg(self, msg) -> None:
         """Send ``msg`` to every peer (logged once)."""
@@ -327,25 +371,36 @@ class VehicleServer:
         self.counters.link_duplicated += copies - 1
         logged = [False, False, False]  # the tlog keeps one copy of each message of the sample
         quaternion = None
+        budgeted = self.signing is not None  # signed frames are dear: unsigned peers get their budget's worth
+        now = self.last_publish_wall
         for address, peer in self.peers.items():
-            dec, pack = peer.decimation, self._packer(peer)
+            dec = peer.decimation
+            lpn, att, atq = k % dec[LPN.id] == 0, k % dec[ATT.id] == 0, k % dec[ATQ.id] == 0
+            if not (lpn or att or atq):
+                continue
+            limited = budgeted and not peer.signed
+            if limited and peer.sending.level(now) <= 0.0:
+                self.counters.telemetry_dropped += 1
+                continue
+            pack = self._packer(peer)
             parts = []
-            if k % dec[LPN.id] == 0:
+            if lpn:
                 parts.append(pack(LPN, ms, n[0], n[1], n[2], n[3], n[4], n[5]))
                 self._log_once(logged, 0, parts[-1])
-            if k % dec[ATT.id] == 0:
+            if att:
                 parts.append(pack(ATT, ms, n[6], n[7], n[8], n[9], n[10], n[11]))
                 self._log_once(logged, 1, parts[-1])
-            if k % dec[ATQ.id] == 0:
+            if atq:
                 if quaternion is None:
                     quaternion = euler_to_quaternion(n[6], n[7], n[8])
                 q0, q1, q2, q3 = quaternion
                 parts.append(pack(ATQ, ms, q0, q1, q2, q3, n[9], n[10], n[11], 0.0, 0.0, 0.0, 0.0))
                 self._log_once(logged, 2, parts[-1])
-            if parts:
-                data = b"".join(parts)
-                for _ in range(copies):
-                    self._send(data, address)
+            data = b"".join(parts)
+            if limited:
+                peer.sending.tokens -= len(data) * copies
+            for _ in range(copies):
+                self._send(data, address)
         self.awaiting = self.mode == "lockstep"
         if self.mode == "realtime":
             self.publish_wall[ms] = self.last_publish_wall
@@ -451,26 +506,52 @@ class VehicleServer:
                 if block:
                     return
                 continue
-            if peer is None:
-                if len(self.peers) >= MAX_PEERS:
+            new = peer is None
+            if new:
+                peer = self._admit(address, parser, any(msg.get_signed() for msg in messages))
+                if peer is None:
                     self.counters.peers_refused += 1
                     if block:
                         return
                     continue
-                peer = self.peers[address] = self._new_peer(address, parser)
-                self.send_statustext(f"new peer {address[0]}:{address[1]}")
             peer.last_rx = time.monotonic()
-            if lag is not None:
-                self._tell_lag(peer, lag)
-            for msg in messages:
-                self.counters.messages += 1
-                if msg.get_signed():
-                    peer.signed = True
-                if self.tlog:
-                    self.tlog.write(msg.get_msgbuf())
-                self.dispatch(msg, address)
+            peer.sending.level(peer.last_rx)
+            try:
+                self.payer = None if peer.signed else peer
+                if new:
+                    self.send_statustext(f"new peer {address[0]}:{address[1]}")
+                if lag is not None:
+                    self._tell_lag(peer, lag)
+                for msg in messages:
+                    self.counters.messages += 1
+                    if msg.get_signed() and not peer.signed:
+                        peer.signed, self.payer = True, None
+                    if self.tlog:
+                        self.tlog.write(msg.get_msgbuf())
+                    self.dispatch(msg, address)
+            finally:
+                self.payer = None
             if block:
                 return
+
+    def _admit(self, address, parser: DatagramParser, signed: bool) -> Peer | None:
+        """A new peer, or None if there is no room for it. When the table is full, the unsigned peer
+        heard from longest ago makes room. On a signed vehicle key holders are never evicted, unsigned
+        peers hold at most UNSIGNED_SLOTS slots, and an unsigned newcomer only replaces an unsigned
+        peer silent for PEER_IDLE s (so squatters can neither take a key holder's slot nor churn the
+        table to renew their budgets). On an unsigned vehicle anyone may connect: a newcomer always
+        gets the slot of the peer heard from longest ago."""
+        unsigned = [p for p in self.peers.values() if not p.pinned and not p.signed]
+        restricted = self.signing is not None and not signed
+        if len(self.peers) >= MAX_PEERS or (restricted and len(unsigned) >= UNSIGNED_SLOTS):
+            victim = min(unsigned, key=lambda p: p.last_rx, default=None)
+            if victim is None or (restricted and time.monotonic() - victim.last_rx < PEER_IDLE):
+                return None
+            del self.peers[victim.address]
+            self.counters.peers_evicted += 1
+        peer = self.peers[address] = self._new_peer(address, parser)
+        peer.signed = signed
+        return peer
 
     def _tell_lag(self, peer: Peer, lag: float) -> None:
         """Tell a key holder (at most once a second) that its correctly signed frames are refused for
@@ -507,6 +588,9 @@ class VehicleServer:
         if handler is None:
             self.counters.ignored += 1
             return
+        if msg.get_msgId() in ANSWERED and self.payer is not None and self.payer.sending.tokens <= 0.0:
+            self.counters.requests_dropped += 1  # its answers would be dropped: not worth handling
+            return
         if self.allow_sysids is not None and msg.get_msgId() in PROTECTED and msg.get_srcSystem() not in self.allow_sysids:
             self.counters.refused_sysid += 1
             if msg.get_type() in ("COMMAND_LONG", "COMMAND_INT"):
@@ -524,12 +608,10 @@ class VehicleServer:
         and only if its sender may claim its (system, component)."""
         peer = self.peers[address]
         now = time.monotonic()
-        peer.forward_tokens = min(FORWARD_BURST, peer.forward_tokens + (now - peer.forward_time) * FORWARD_RATE)
-        peer.forward_time = now
-        if peer.forward_tokens < 1.0:
+        if peer.forwarding.level(now) < 1.0:
             self.counters.forward_dropped += 1
             return
-        peer.forward_tokens -= 1.0
+        peer.forwarding.tokens -= 1.0
         if not self._claim_ids(msg, address, now):
             self.counters.spoofed_ids += 1
             return
@@ -604,8 +686,10 @@ class VehicleServer:
                                                    conv.PARAM_INDEX[name])
 
     def on_param_request_list(self, msg, address) -> None:
-        for spec in conv.PARAMS:
-            self.send_msg(self.param_value(spec.name), address)
+        for i, spec in enumerate(conv.PARAMS):
+            if not self.send_msg(self.param_value(spec.name), address):
+                self.counters.replies_dropped += len(conv.PARAMS) - i - 1  # the rest of the list
+                return
 
     def on_param_request_read(self, msg, address) -> None:
         name = msg.param_id

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import select
 import socket
 import stat
 import subprocess
@@ -20,6 +21,7 @@ from quadftc.flight import build_controller
 from quadftc.link.mavlink import VehicleLink, ground_link
 from quadftc.node import ControllerNode
 from quadftc.reference import make_trajectory
+from sim_vehicle.server import REPLY_BURST, REPLY_RATE, UNSIGNED_SLOTS
 
 
 @pytest.fixture
@@ -372,3 +374,115 @@ def test_a_corrupt_timestamp_file_is_one_clear_line(keys):
     result = subprocess.run([sys.executable, "-m", "sim_vehicle", "--signing-key", str(keys[0]), "--duration", "0.1"],
                             capture_output=True, text=True, timeout=30)
     assert result.returncode == 2 and "key.timestamp" in result.stderr and "Traceback" not in result.stderr
+
+
+# --- unsigned peers cannot starve the others (issue 10, item 11) -------------------------------------------
+
+class Squatters:
+    """``n`` keyless peers (systems 100, 101, ...) that heartbeat every 0.5 s and count the bytes of
+    telemetry the vehicle sends each of them."""
+
+    def __init__(self, vehicle: VehicleProcess, n: int):
+        self.target = ("127.0.0.1", vehicle.port)
+        self.socks = []
+        for _ in range(n):
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.bind(("127.0.0.1", 0))
+            sock.setblocking(False)
+            self.socks.append(sock)
+        self.encoders = [Encoder(100 + i, 1) for i in range(n)]
+        self.telemetry_bytes = [0] * n
+        self.parser = DatagramParser({mavlink.MAVLINK_MSG_ID_ATTITUDE})
+        self.running = True
+        self.started = time.monotonic()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        next_beat = 0.0
+        while self.running:
+            if time.monotonic() >= next_beat:
+                for sock, enc in zip(self.socks, self.encoders):
+                    sock.sendto(enc.pack(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)), self.target)
+                next_beat = time.monotonic() + 0.5
+            for sock in select.select(self.socks, [], [], 0.05)[0]:
+                i = self.socks.index(sock)
+                while True:
+                    try:
+                        data = sock.recv(MAX_DATAGRAM)
+                    except BlockingIOError:
+                        break
+                    if self.parser.parse(data):  # a sample
+                        self.telemetry_bytes[i] += len(data)
+
+    def stop(self) -> float:
+        """Stop; returns the wall time they ran, s."""
+        self.running = False
+        self.thread.join(timeout=10)
+        for sock in self.socks:
+            sock.close()
+        return time.monotonic() - self.started
+
+
+def test_a_controller_connects_and_flies_despite_32_squatters():
+    v = VehicleProcess()
+    squatters = Squatters(v, 32)
+    try:
+        time.sleep(1.0)  # every slot taken
+        result = run_fly(v, "--trajectory", "hover", "--duration", "2", "--quiet")
+        assert result.returncode == 0, result.stderr
+    finally:
+        squatters.stop()
+        stats = v.stats()
+    assert stats["commands_applied"] == 2000 and stats["peers_evicted"] >= 1
+
+
+def test_a_signed_vehicle_keeps_slots_and_time_for_key_holders(keys):
+    """31 keyless squatters on a signed vehicle hold at most UNSIGNED_SLOTS slots, and each gets at
+    most its byte budget of (signed, costly) telemetry, while the signed controller flies."""
+    v = VehicleProcess("--signing-key", str(keys[0]))
+    squatters = Squatters(v, 31)
+    try:
+        time.sleep(1.0)
+        result = run_fly(v, "--signing-key", str(keys[0]), "--trajectory", "hover", "--duration", "3", "--quiet")
+        assert result.returncode == 0, result.stderr
+    finally:
+        wall = squatters.stop()
+        stats = v.stats()
+    assert stats["commands_applied"] == 3000
+    assert stats["peers_refused"] > 0 and stats["peers"] <= UNSIGNED_SLOTS + 1  # squatters (none evicted), the controller
+    assert stats["telemetry_dropped"] > 0 and sum(b > 0 for b in squatters.telemetry_bytes) <= UNSIGNED_SLOTS
+    # an upper bound that a busy machine can only make easier to meet
+    assert max(squatters.telemetry_bytes) <= REPLY_BURST + REPLY_RATE * wall
+
+
+def test_a_param_request_flood_gets_a_bounded_answer_and_the_flight_goes_on(tmp_path):
+    """PARAM_REQUEST_LIST at about 200/s (221 PARAM_VALUEs each) used to cost the vehicle more than it
+    could send (a real-time vehicle fell behind and its controller diverged): now each peer's answers
+    are bounded by its byte budget, and the flight goes on."""
+    v = VehicleProcess()
+    flood = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    flood.bind(("127.0.0.1", 0))
+    flood.setblocking(False)
+    enc, parser = Encoder(200, 1), DatagramParser({mavlink.MAVLINK_MSG_ID_PARAM_VALUE})
+    answer_bytes = 0
+    try:
+        flight, _ = _start_fly(v, tmp_path / "fly.json", "--duration", "4")
+        started = time.monotonic()
+        for _ in range(400):
+            flood.sendto(enc.pack(mavlink.MAVLink_param_request_list_message(1, 1)), ("127.0.0.1", v.port))
+            time.sleep(0.005)
+            while True:
+                try:
+                    data = flood.recv(MAX_DATAGRAM)
+                except BlockingIOError:
+                    break
+                answer_bytes += sum(len(m.get_msgbuf()) for m in parser.parse(data))
+        wall = time.monotonic() - started
+        fly_stats = _finish_fly(flight)
+    finally:
+        flood.close()
+        stats = v.stats()
+    assert fly_stats["samples"] == 4000 and stats["commands_applied"] == 4000
+    assert stats["requests_dropped"] > 0 and stats["replies_dropped"] > 0
+    assert answer_bytes <= REPLY_BURST + REPLY_RATE * (wall + 1.0)  # + what was still queued after
