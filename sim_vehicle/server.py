@@ -935,15 +935,22 @@ class VehicleServer:
     def stop(self) -> None:
         self.running = False
 
-    def _save_signing(self) -> None:
+    def _save_signing(self, now: bool = False) -> None:
+        """Keep the signing state (``now``: wait for it; else in the background); warn once if it fails."""
         store = self.signing_store
-        if store is not None and not store.save(self.signing) and not self.signing_save_warned:
+        if store is None:
+            return
+        if now:
+            store.save(self.signing)
+        else:
+            store.save_in_background(self.signing)
+        if store.failed and not self.signing_save_warned:
             self.signing_save_warned = True
             print(f"sim-vehicle: {store.failed}: a restart would accept replays of the last minute", file=sys.stderr,
                   flush=True)
 
     def close(self) -> None:
-        self._save_signing()
+        self._save_signing(now=True)
         if self.tlog:
             self.tlog.close()
         self.sock.close()

@@ -16,7 +16,7 @@ import time
 import pytest
 
 from mavlink_helpers import VehicleProcess, connected_ground_link, run_fly
-from quadftc.link.codec import MAX_DATAGRAM, DatagramParser, Encoder, load_key, mavlink
+from quadftc.link.codec import MAX_DATAGRAM, DatagramParser, Encoder, SigningStore, load_key, mavlink, signing_state
 from quadftc.flight import build_controller
 from quadftc.link.mavlink import VehicleLink, ground_link
 from quadftc.node import ControllerNode
@@ -486,3 +486,20 @@ def test_a_param_request_flood_gets_a_bounded_answer_and_the_flight_goes_on(tmp_
     assert fly_stats["samples"] == 4000 and stats["commands_applied"] == 4000
     assert stats["requests_dropped"] > 0 and stats["replies_dropped"] > 0
     assert answer_bytes <= REPLY_BURST + REPLY_RATE * (wall + 1.0)  # + what was still queued after
+
+
+def test_signing_store_merges_and_reports_what_it_cannot_write(tmp_path):
+    a, b = signing_state(bytes(32)), signing_state(bytes(32))
+    a.stream_timestamps.update({(0, 255, 190): 5, (0, 1, 191): 9})
+    b.stream_timestamps.update({(0, 255, 190): 7})
+    b.timestamp = a.timestamp - 1000
+    for state in (a, b):  # two vehicles sharing one key file, saving in turn
+        store = SigningStore(tmp_path / "key")
+        store.save_in_background(state)
+        assert store.save(state) and not store.failed
+    restored = signing_state(bytes(32))
+    restored.timestamp = 0
+    SigningStore(tmp_path / "key").load(restored)
+    assert restored.stream_timestamps == {(0, 255, 190): 7, (0, 1, 191): 9} and restored.timestamp == a.timestamp
+    nowhere = SigningStore(tmp_path / "missing" / "key")
+    assert not nowhere.save(a) and "cannot store signing timestamps" in nowhere.failed

@@ -12,6 +12,7 @@ import json
 import os
 import socket
 import struct
+import threading
 import time
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -101,6 +102,7 @@ class SigningStore:
         self.path = f"{key_path}.timestamp"
         self.saved = None  #: (clock, number of streams) at the last save: nothing new, no write
         self.failed = ""  #: why the last save failed ('' if it did not)
+        self._writer: threading.Thread | None = None
 
     def _read(self) -> tuple[int, dict]:
         try:
@@ -122,16 +124,36 @@ class SigningStore:
             state.stream_timestamps[stream] = max(ts, state.stream_timestamps.get(stream, 0))
 
     def save(self, state) -> bool:
-        """Store ``state`` (merged with the file); False, with the reason in ``failed``, if it cannot."""
-        if self.saved == (state.timestamp, len(state.stream_timestamps)) and not self.failed:
-            return True
+        """Store ``state`` now (after any save still running); False, with the reason in
+        ``failed``, if it cannot."""
+        if self._writer is not None:
+            self._writer.join()
+        self._write(*self._snapshot(state))
+        return not self.failed
+
+    def save_in_background(self, state) -> None:
+        """Store a copy of ``state`` on a thread of its own (a write and fsync take milliseconds,
+        more than a control loop may wait), unless nothing changed or a save is still running."""
+        if self._writer is not None and self._writer.is_alive():
+            return
+        snapshot = self._snapshot(state)
+        if snapshot[2] == self.saved and not self.failed:
+            return
+        self._writer = threading.Thread(target=self._write, args=snapshot, name="signing-store", daemon=True)
+        self._writer.start()
+
+    @staticmethod
+    def _snapshot(state) -> tuple:
+        return state.timestamp, dict(state.stream_timestamps), (state.timestamp, len(state.stream_timestamps))
+
+    def _write(self, clock: int, streams: dict, version: tuple) -> None:
         try:
-            clock, streams = self._read()
+            stored_clock, stored = self._read()
         except SigningKeyError:
-            clock, streams = 0, {}  # replaced by what we hold
-        for stream, ts in state.stream_timestamps.items():
-            streams[stream] = max(ts, streams.get(stream, 0))
-        document = {"timestamp": max(clock, state.timestamp), "streams": [[*k, v] for k, v in sorted(streams.items())]}
+            stored_clock, stored = 0, {}  # replaced by what we hold
+        for stream, ts in streams.items():
+            stored[stream] = max(ts, stored.get(stream, 0))
+        document = {"timestamp": max(clock, stored_clock), "streams": [[*k, v] for k, v in sorted(stored.items())]}
         temporary = f"{self.path}.{os.getpid()}.tmp"
         try:
             with open(temporary, "w") as f:
@@ -145,9 +167,8 @@ class SigningStore:
                 os.unlink(temporary)
             except OSError:
                 pass
-            return False
-        self.saved, self.failed = (state.timestamp, len(state.stream_timestamps)), ""
-        return True
+            return
+        self.saved, self.failed = version, ""
 
 
 class Encoder:
