@@ -11,7 +11,8 @@ Per step, with measurement y (12 floats, paper frame) and reference r (quadftc.r
 4. attitude loop: U_i = I_i (Theta_d'' + e'' - f_i - D_hat_i), f_i of eqs. (46)-(48);
 5. fault-informed mode inverts the channel fault status (tau, u^f) it is told (eq. 3, the dashed
    arrow of Fig. 2): U = (U_eff - u^f) / (1 - tau); blind mode sends U_eff as it is;
-6. saturation to the airframe limits.
+6. saturation to the airframe limits: optionally first at the rotors (``allocate_rotors``,
+   :mod:`quadftc.control.allocation`), then each channel.
 
 Every safeguard is an explicit field of :class:`Safeguards`.
 """
@@ -22,6 +23,7 @@ import math
 from dataclasses import dataclass
 
 from quadftc.airframe import Airframe, channels_to_motors, rotor_speed_residual
+from quadftc.control.allocation import RotorAllocator
 
 PI = math.pi
 TWO_PI = 2.0 * math.pi
@@ -43,6 +45,9 @@ class Safeguards:
     filter_omega: float = 40.0  #: natural frequency of the phi_d/theta_d command filter, rad/s
     filter_zeta: float = 1.0  #: damping ratio of that filter
     saturate: bool = True  #: clip the outputs to the airframe's channel limits
+    #: allocate U_eff to the rotors (roll/pitch, then thrust, then yaw; quadftc.control.allocation)
+    #: before the fault inversion; needs an airframe with per-motor limits (motor_thrust_max)
+    allocate_rotors: bool = False
 
 
 def tracking_errors(state, ref, attitude_target, out: list) -> None:
@@ -94,6 +99,10 @@ class CascadeController:
         self.drag_rot = tuple(af.arm_length * k / i for k, i in zip(af.drag_rotational, af.inertia))
         self.filters = (CommandFilter(safeguards.filter_omega, safeguards.filter_zeta),
                         CommandFilter(safeguards.filter_omega, safeguards.filter_zeta))
+        #: rotor-level allocation (None: channels are clipped on their own); its
+        #: set_rotor_max tells it of a known rotor failure
+        self.allocator = RotorAllocator(af) if safeguards.allocate_rotors else None
+        self.rotor_thrust = [0.0] * 4  #: T_1..T_4 of the last allocation, N (allocate_rotors)
         self.command = [af.hover_thrust, 0.0, 0.0, 0.0]  #: U1..U4 sent, N and N m
         self.effective = [af.hover_thrust, 0.0, 0.0, 0.0]  #: U1..U4 the vehicle should feel
         self.error = [0.0] * 6  #: e of each channel (x, y, z, phi, theta, psi)
@@ -206,7 +215,10 @@ class CascadeController:
         eff[2] = iy * (ftheta.a + laws[4].accel(t, e_theta, q - ftheta.v) - f_theta - d_hat[4])
         eff[3] = iz * (ref[11] + laws[5].accel(t, e_psi, r - ref[10]) - f_psi - d_hat[5])
 
-        # 5.-6. fault inversion and saturation
+        # 5.-6. fault inversion and saturation; rotor limits act on what the vehicle feels (after
+        # the channel faults), so the allocation comes before the inversion
+        if self.allocator is not None:
+            self.allocator.allocate(eff, self.rotor_thrust)
         cmd = self.command
         floor = safe.effectiveness_floor
         for i in range(4):
