@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 
 from quadftc.airframe import AirframeError
 from quadftc.cliargs import NON_NEGATIVE, POSITIVE, output_file, output_folder
@@ -50,6 +51,7 @@ def _fly(args) -> int:
     from quadftc.link.codec import load_key
     from quadftc.link.px4sim import Px4SimLink, SimulatorLost
     from quadftc.node import Px4SimNode, parse_schedule
+    from quadftc.processes import exit_status
 
     airframe = load_airframe(args.airframe)
     controller = build_controller(args.controller, airframe, args.config, informed=not args.blind,
@@ -76,14 +78,25 @@ def _fly(args) -> int:
         print(f"controller on {link.local_address[0]}:{link.local_address[1]} -> {args.connect}", flush=True)
     try:
         node.setup(heartbeat_timeout=args.timeout)
-        metrics = node.run()
     except LinkError as exc:
         print(f"quadftc fly: {exc}", file=sys.stderr)
         link.close()
         return 2
-    node.finish()
+    stopped, status = "", 0  # why the flight ended before its duration, and the exit status that says so
+    try:
+        node.run()
+    except LinkError as exc:  # the vehicle went silent, or refused a schedule event
+        stopped, status = str(exc), 2
+    except KeyboardInterrupt as exc:  # Ctrl-C, SIGTERM, SIGHUP, the parent's death (quadftc.processes)
+        stopped, status = f"interrupted by {str(exc) or 'SIGINT'}", exit_status(exc)
+    if stopped:
+        node.wall_end = time.monotonic()
+        link.close()  # no disarm: the vehicle may be gone; its failsafe or idle timeout takes over
+    else:
+        node.finish()
+    metrics = node.metrics.result()
     mode = "fault-informed" if not args.blind else "blind"
-    if not args.quiet:
+    if not args.quiet and not stopped:
         print(f"{args.controller} ({args.config}, {mode}) flew {metrics['duration']:.3f} s of simulated time")
         print(format_table("", {args.controller: metrics}))
     wall = max(node.wall_end - node.wall_start, 1e-9)
@@ -98,12 +111,17 @@ def _fly(args) -> int:
     else:
         stats.update(bad_frames=link.bad_frames, unknown_ids=link.parser.unknown, foreign_datagrams=link.foreign)
     print(f"stats: {json.dumps(stats, sort_keys=True)}", flush=True)
-    document = {"case": args.trajectory, "config": args.config, "informed": not args.blind,
-                "controllers": {args.controller: metrics}, "events": node.executed}
+    document = {"case": args.trajectory, "config": args.config, "informed": not args.blind, "complete": not stopped,
+                "incomplete_reason": stopped, "controllers": {args.controller: metrics}, "events": node.executed}
     if args.json:
         write_json_atomic(args.json, document)
     if args.csv:
-        node.log.write_csv(args.csv)
+        node.log.write_csv(args.csv, incomplete=stopped)
+    if stopped:
+        written = [path for path in (args.json, args.csv) if path]
+        print(f"quadftc fly: {stopped}; the flight stopped after {metrics['duration']:.3f} of {args.duration:g} s"
+              + (f", partial flight in {' and '.join(written)} (complete: false)" if written else ""), file=sys.stderr)
+        return status
     return 1 if metrics["diverged"] else 0
 
 
@@ -113,7 +131,11 @@ def _tui(args) -> int:
 
     parse_address(args.connect, "udpout")  # a bad address is a user error, not a traceback
     key = load_key(args.signing_key) if args.signing_key else None
-    QuadftcTui(args.connect, rate=args.rate, key=key).run()
+    from quadftc.processes import on_termination
+
+    app = QuadftcTui(args.connect, rate=args.rate, key=key)
+    with on_termination(app.exit):  # SIGTERM quits the TUI as q does
+        app.run()
     return 0
 
 
@@ -262,15 +284,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from quadftc.processes import die_with_parent, exit_status, raise_on_termination
+
+    raise_on_termination()  # SIGTERM and SIGHUP stop every command as Ctrl-C does
+    die_with_parent()  # started by quadftc demo or a campaign: stop when it dies
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     except (AirframeError, ScenarioError, ValueError, OSError) as exc:
         print(f"quadftc {args.command}: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"quadftc {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        print(f"quadftc {args.command}: interrupted{f' by {exc}' if str(exc) else ''}", file=sys.stderr)
+        return exit_status(exc)
 
 
 if __name__ == "__main__":

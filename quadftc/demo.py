@@ -18,6 +18,7 @@ from pathlib import Path
 
 from quadftc.link.conventions import params_for_faults
 from quadftc.link.mavlink import ground_link
+from quadftc.processes import child_env, on_termination
 from quadftc.reproduce import format_table, write_json_atomic
 from quadftc.scenario import load_scenario
 
@@ -34,7 +35,7 @@ def start_vehicle(airframe: str, tlog: Path | None, extra=()) -> tuple[subproces
     if tlog:
         cmd += ["--log", str(tlog)]
     errors = tempfile.TemporaryFile(mode="w+")  # a file, not a pipe: nobody reads it while the vehicle runs
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=errors, text=True)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=errors, text=True, env=child_env())
     line = proc.stdout.readline()
     if "listening on" not in line:
         proc.kill()
@@ -46,15 +47,31 @@ def start_vehicle(airframe: str, tlog: Path | None, extra=()) -> tuple[subproces
 
 
 def stop_process(proc: subprocess.Popen, timeout: float = 5.0) -> str:
-    """Interrupt (SIGINT), wait, kill if needed; returns what it printed on stdout afterwards."""
+    """SIGTERM (it writes what it has and stops), wait, kill if needed; returns what it printed on
+    stdout afterwards."""
     if proc.poll() is None:
-        proc.send_signal(subprocess.signal.SIGINT)
+        proc.terminate()
     try:
         out, _ = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
         proc.kill()
         out, _ = proc.communicate()
     return out or ""
+
+
+def run_child(cmd: list[str], timeout: float, what: str) -> subprocess.CompletedProcess:
+    """Run ``cmd`` as a child that dies with this process (quadftc.processes), its output captured.
+    On a timeout (ProcessError) or an interrupt it is stopped with SIGTERM first, so that it
+    writes what it has (``quadftc fly``: the partial flight)."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=child_env())
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        raise ProcessError(f"{what} did not finish within {timeout:g} s") from None
+    finally:
+        if proc.poll() is None:
+            stop_process(proc)
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
 
 def fly_one(controller: str, scenario_name: str, out: Path, config: str, informed: bool, duration: float | None,
@@ -73,10 +90,7 @@ def fly_one(controller: str, scenario_name: str, out: Path, config: str, informe
                "--trajectory", scenario.trajectory_spec["name"], "--airframe", scenario.airframe.name,
                "--duration", str(duration or scenario.duration), "--json", str(json_path),
                "--csv", str(out / f"{controller}.csv"), "--quiet"]
-        try:
-            flight = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
-        except subprocess.TimeoutExpired:
-            raise ProcessError(f"quadftc fly ({controller}) did not finish within {timeout:g} s") from None
+        flight = run_child(cmd, timeout, f"quadftc fly ({controller})")
         if flight.returncode not in (0, 1) or not json_path.exists():
             raise ProcessError(f"quadftc fly ({controller}) failed: {flight.stderr.strip() or flight.stdout.strip()}")
         return json.loads(json_path.read_text())["controllers"][controller]
@@ -90,20 +104,30 @@ def run_demo(out: Path, config: str = "tuned", informed: bool = True, duration: 
     out.mkdir(parents=True, exist_ok=True)
     results, failures = {}, []
     started = time.monotonic()
-    for controller in CONTROLLERS:
-        t = time.monotonic()
-        try:
-            results[controller] = fly_one(controller, scenario, out, config, informed, duration, timeout)
-            print(f"{controller}: flown over MAVLink in {time.monotonic() - t:.1f} s", flush=True)
-        except (ProcessError, OSError, RuntimeError) as exc:
-            failures.append(f"{controller}: {exc}")
-            print(f"{controller}: FAILED: {exc}", flush=True)
+
+    def write_summary(complete: bool) -> None:
+        write_json_atomic(out / "demo.json", {"case": scenario, "config": config, "informed": informed,
+                                             "complete": complete, "controllers": results})
+
+    try:
+        for controller in CONTROLLERS:
+            t = time.monotonic()
+            try:
+                results[controller] = fly_one(controller, scenario, out, config, informed, duration, timeout)
+                print(f"{controller}: flown over MAVLink in {time.monotonic() - t:.1f} s", flush=True)
+            except (ProcessError, OSError, RuntimeError) as exc:
+                failures.append(f"{controller}: {exc}")
+                print(f"{controller}: FAILED: {exc}", flush=True)
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the flight in progress wrote its partial files
+        write_summary(complete=False)
+        print(f"demo interrupted: {len(results)} of {len(CONTROLLERS)} flights finished; outputs in {out}/ "
+              "(demo.json and the interrupted flight's JSON say \"complete\": false)", file=sys.stderr)
+        raise
     if results:
         mode = "fault-informed" if informed else "blind"
         print(f"\n{scenario} over MAVLink (lockstep), configuration '{config}', {mode}")
         print(format_table("3" if scenario == "case3" else "", results))
-        write_json_atomic(out / "demo.json", {"case": scenario, "config": config, "informed": informed,
-                                             "controllers": results})
+        write_summary(complete=len(results) == len(CONTROLLERS))
     print(f"\noutputs in {out}/ (tlogs, CSV, JSON); {time.monotonic() - started:.1f} s in all")
     diverged = [n for n, m in results.items() if m["diverged"]]
     for name in diverged:
@@ -123,11 +147,10 @@ def run_demo_tui(out: Path, config: str = "tuned", informed: bool = True, durati
 
     The vehicle runs paced lockstep (``--speed 1``), not real time: the flight is the
     deterministic lockstep flight, and a loaded machine slows it down instead of making it diverge."""
-    from quadftc.tui.app import QuadftcTui
-
     out.mkdir(parents=True, exist_ok=True)
     case = load_scenario(scenario)
-    vehicle, port = start_vehicle(case.airframe.name, out / "tui-demo.tlog", ("--mode", "lockstep", "--speed", "1"))
+    vehicle, port = start_vehicle(case.airframe.name, out / "tui-demo.tlog", ("--mode", "lockstep", "--speed", "1",
+                                                                                    "--idle-timeout", "0"))
     address = f"udpout:127.0.0.1:{port}"
     flight = None
     try:
@@ -140,16 +163,26 @@ def run_demo_tui(out: Path, config: str = "tuned", informed: bool = True, durati
                                    "--trajectory", case.trajectory_spec["name"], "--airframe", case.airframe.name,
                                    "--duration", str(duration or case.duration), "--json",
                                    str(out / "tui-demo.json"), "--quiet"],
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        (watch or (lambda vehicle: QuadftcTui(vehicle).run()))(address)
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=child_env())
+        (watch or _watch_in_this_terminal)(address)
     finally:
         if flight is not None and flight.poll() is None:
             stop_process(flight)
         stop_process(vehicle)
     result = out / "tui-demo.json"
-    if result.exists():
-        metrics = json.loads(result.read_text())["controllers"]["nlesoppftc"]
+    flight = json.loads(result.read_text()) if result.exists() else {"complete": False}
+    if flight["complete"]:
+        metrics = flight["controllers"]["nlesoppftc"]
         print(format_table("3" if scenario == "case3" else "", {"nlesoppftc": metrics}))
         return 1 if metrics["diverged"] else 0
-    print("the flight did not finish before the TUI was closed")
+    print("the flight did not finish before the TUI was closed" + (f" (what it flew: {result})" if result.exists() else ""))
     return 0
+
+
+def _watch_in_this_terminal(address: str) -> None:
+    """The TUI on ``address``; SIGTERM quits it as q does, so that the demo then stops everything."""
+    from quadftc.tui.app import QuadftcTui
+
+    app = QuadftcTui(address)
+    with on_termination(app.exit):
+        app.run()

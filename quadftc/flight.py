@@ -108,11 +108,16 @@ class FlightLog:
         k = LOG_COLUMNS.index(name)
         return [row[k] for row in self.rows]
 
-    def write_csv(self, path) -> None:
+    def write_csv(self, path, incomplete: str = "") -> None:
+        """The rows under a header of LOG_COLUMNS; a flight that stopped early (``incomplete``: why)
+        ends with the comment line ``# incomplete: ...`` (numpy and ``pandas.read_csv(comment="#")``
+        skip it)."""
         with open(path, "w", newline="") as fh:
             writer = csv.writer(fh)
             writer.writerow(LOG_COLUMNS)
             writer.writerows(self.rows)
+            if incomplete:
+                fh.write(f"# incomplete: {incomplete}\n")
 
 
 @dataclass

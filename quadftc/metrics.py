@@ -96,7 +96,8 @@ class FlightMetrics:
         return ""
 
     def result(self) -> dict:
-        """The metrics as the JSON form of ``quadftc reproduce`` (infinities become None)."""
+        """The metrics as the JSON form of ``quadftc reproduce`` (infinities become None, and so do
+        the means of a flight that recorded no step: strict JSON has no NaN)."""
         d = self.duration or math.nan
 
         def finite(v):
@@ -104,7 +105,7 @@ class FlightMetrics:
 
         out = {
             "itae": dict(zip(ERROR_CHANNELS, self.itae)),
-            "rmse": {k: math.sqrt(v / d) for k, v in zip(ERROR_CHANNELS, self.sq)},
+            "rmse": {k: finite(math.sqrt(v / d)) for k, v in zip(ERROR_CHANNELS, self.sq)},
             "energy": dict(zip(INPUT_CHANNELS, self.energy)),
             "saturation_time": dict(zip(INPUT_CHANNELS, self.saturation)),
             "duration": self.duration,
@@ -113,6 +114,6 @@ class FlightMetrics:
             "divergence_reason": self.divergence_reason,
         }
         if self.funnels:
-            out["funnel_inside_fraction"] = {k: v / d for k, v in zip(ERROR_CHANNELS, self.inside)}
+            out["funnel_inside_fraction"] = {k: finite(v / d) for k, v in zip(ERROR_CHANNELS, self.inside)}
             out["funnel_first_exit"] = {k: finite(v) for k, v in zip(ERROR_CHANNELS, self.first_exit)}
         return out

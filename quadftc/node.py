@@ -320,7 +320,8 @@ class ControllerNode:
             link.send(COMMAND(time_usec, conv.CONTROL_GROUP, link.target_system, 1, c))
 
     def run_event(self, event: dict, t: float) -> None:
-        """Send one schedule event and wait for the vehicle to confirm it."""
+        """Send one schedule event and wait for the vehicle to confirm it; LinkError if it refuses
+        (the event is recorded in ``executed`` first)."""
         if "set" in event:
             try:  # the fault status is what the vehicle holds (float32), not what was asked
                 self.params.update(self.link.set_params(event["set"]))
@@ -337,6 +338,9 @@ class ControllerNode:
                 self.params.update(self.link.fetch_params())
                 self.fault_windows = conv.channel_fault_windows(self._fault_values())
         self.executed.append({"t": event["t"], "sim_time": t, "event": event, "result": result})
+        if result not in ("accepted", "MAV_RESULT_ACCEPTED"):  # the flight would not be the one asked for
+            what = ", ".join(f"{k} = {v:g}" for k, v in (event.get("set") or event["inject"]).items())
+            raise LinkError(f"the vehicle refused the schedule event at t = {event['t']:g} s ({what}): {result}")
 
     def send_diagnostics(self, ms: int, t: float) -> None:
         ctl = self.ctl

@@ -8,10 +8,15 @@ import signal
 import sys
 
 from quadftc.airframe import AirframeError, builtin_airframes, load_airframe
-from quadftc.cliargs import FINITE, POSITIVE, output_file
+from quadftc.cliargs import FINITE, NON_NEGATIVE, POSITIVE, output_file
 from quadftc.link.codec import SigningStore, load_key, parse_address
+from quadftc.processes import die_with_parent
 from sim_vehicle.server import FAILSAFE_ACTIONS, VehicleServer
 from sim_vehicle.vehicle import Vehicle
+
+
+IDLE_TIMEOUT = 60.0  #: s, default of --idle-timeout
+IDLED = 3  #: exit status of a lockstep vehicle that stopped for want of a controller
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -43,6 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--initial", nargs=3, type=FINITE, default=(0.0, 0.0, 0.0), metavar=("N", "E", "D"),
                    help="initial position in NED, m (default 0 0 0)")
     p.add_argument("--duration", type=POSITIVE, default=None, help="stop after this many simulated seconds")
+    p.add_argument("--idle-timeout", type=NON_NEGATIVE, default=IDLE_TIMEOUT, metavar="S",
+                   help="lockstep: exit (status 3) when no command came for S s of wall time, so that a vehicle "
+                        "whose controller is gone does not wait for ever; 0: never (default %(default)g)")
     p.add_argument("--px4-sim", metavar="tcpin:HOST:PORT",
                    help="also be the simulator side of the PX4 simulator MAVLink API: wait for a PX4-API autopilot "
                         "(PX4 SITL, quadftc fly --link px4-sim) on this TCP address and run in lockstep with it "
@@ -74,6 +82,7 @@ def params_table() -> str:
 
 
 def main(argv=None) -> int:
+    die_with_parent()  # started by quadftc demo or a campaign: stop when it dies
     args = build_parser().parse_args(argv)
     if args.list_params:
         print(params_table())
@@ -130,7 +139,9 @@ def main(argv=None) -> int:
             print(f"sim-vehicle: {exc}", file=sys.stderr)
             server.close()
             return 2
-    signal.signal(signal.SIGTERM, lambda *_: server.stop())
+    server.idle_timeout = args.idle_timeout
+    for signum in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, lambda *_: server.stop())
     print(f"sim-vehicle listening on {server.address[0]}:{server.address[1]} ({args.mode}, {airframe.name})", flush=True)
     if px4 is not None:
         print(f"px4-sim listening on tcp:{px4.address[0]}:{px4.address[1]}", flush=True)
@@ -140,6 +151,10 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         pass
     print(f"stats: {server.stats_json()}", flush=True)
+    if server.idled:
+        print(f"sim-vehicle: no command for {args.idle_timeout:g} s in lockstep: stopped (--idle-timeout)",
+              file=sys.stderr)
+        return IDLED
     return 0
 
 

@@ -294,6 +294,10 @@ class VehicleServer:
         #: the peer whose datagram is being handled pays for every frame sent meanwhile (None: a key
         #: holder, or the vehicle's own traffic: not limited)
         self.payer: Peer | None = None
+        #: lockstep: stop when no command came for this many s of wall time, 0 never (--idle-timeout);
+        #: ``idled`` tells that this is why run() returned
+        self.idle_timeout = 0.0
+        self.idled = False
 
     # -- sending ----------------------------------------------------------------------------------
 
@@ -882,7 +886,7 @@ class VehicleServer:
     def run(self, until_sim_time: float = math.inf) -> None:
         """Serve until :meth:`stop`, or until the simulated time reaches ``until_sim_time`` s."""
         self.publish_sample()
-        next_beat = time.monotonic()
+        next_beat = started = time.monotonic()
         tick = self.vehicle.dt * self.steps_per_sample
         next_tick = time.monotonic() + tick
         try:
@@ -892,6 +896,9 @@ class VehicleServer:
                     self._housekeeping(now)
                     next_beat = now + 1.0
                 if self.mode == "lockstep":
+                    if self.idle_timeout and now - (self.last_command_wall or started) > self.idle_timeout:
+                        self.idled = True  # no controller: nobody will ever answer (an orphan)
+                        break
                     if self.awaiting:  # wait for the command, re-sending the sample when it is late
                         wait = self.last_publish_wall + self.resend_wait - now
                         if wait <= 0.0:

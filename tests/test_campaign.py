@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from process_helpers import descendants, running
 from quadftc.campaign.executors import LocalExecutor
 from quadftc.campaign.report import write_report
 from quadftc.campaign.runner import ResultStore, RunOutcome
@@ -152,14 +153,14 @@ def test_killing_a_campaign_and_rerunning_it_finishes_the_rest(tmp_path):
             assert first.poll() is None and time.monotonic() < deadline, "the campaign ended before it was killed"
             time.sleep(0.05)
         time.sleep(0.3)  # more runs in flight
-        processes = _descendants(first.pid)
+        processes = descendants(first.pid)
         first.kill()  # SIGKILL: no chance to clean up; its workers must notice and stop their processes
     finally:
         first.kill()
         first.communicate()
     assert any("sim_vehicle" in cmdline for _, cmdline in processes)
     deadline = time.monotonic() + 15
-    while (alive := [c for p, c in processes if _running(p)]) and time.monotonic() < deadline:
+    while (alive := [c for p, c in processes if running(p)]) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not alive
     before = records(out)
@@ -175,36 +176,6 @@ def test_killing_a_campaign_and_rerunning_it_finishes_the_rest(tmp_path):
     assert sorted(p.name for p in (out / "runs").iterdir()) == sorted([*after, *(f"{n}.json" for n in after)])
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert "(6 finished before, 0 flown now)" in again.stdout
-
-
-def _descendants(pid: int) -> list[tuple[int, str]]:
-    """The processes below ``pid`` (from /proc), with their command lines."""
-    children: dict[int, list[int]] = {}
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                with open(f"/proc/{entry}/stat") as fh:
-                    children.setdefault(int(fh.read().rsplit(")", 1)[1].split()[1]), []).append(int(entry))
-            except OSError:
-                continue
-    out, todo = [], list(children.get(pid, []))
-    while todo:
-        p = todo.pop()
-        try:
-            with open(f"/proc/{p}/cmdline") as fh:
-                out.append((p, fh.read().replace("\0", " ")))
-        except OSError:
-            continue
-        todo += children.get(p, [])
-    return out
-
-
-def _running(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"  # a zombie has stopped
-    except OSError:
-        return False
 
 
 def _exit_on_one(x: int) -> int:
@@ -288,7 +259,9 @@ def test_the_report_has_tables_and_figures(small, tmp_path):
     for kind in ("trajectory3d", "position", "attitude", "errors", "observer", "commands"):
         assert f"faults_{kind}.png" in figures and f"![faults_{kind}.png](figures/faults_{kind}.png)" in text
     assert "case3_observer.png" not in figures  # SMCFTC has no observer
-    assert "sweep_loe.png" in figures and "blackout_position.png" not in figures  # a failed run has no series
+    assert "sweep_loe.png" in figures and "blackout_position.png" not in figures  # a failed run is not drawn
+    with open(out / "runs" / "blackout" / "series.csv") as fh:  # but what it flew before it failed is kept
+        assert fh.read().rstrip().splitlines()[-1].startswith("# incomplete: no telemetry from the vehicle")
     assert all((report / "figures" / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for f in figures)
     progress = result.stderr.splitlines()  # one line per file, as it is written
     assert f"wrote {report / 'groups.csv'}" in progress

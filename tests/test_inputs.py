@@ -11,26 +11,13 @@ import time
 
 import pytest
 
-from mavlink_helpers import VehicleProcess, connected_ground_link, run_fly, wait_sample
+from mavlink_helpers import connected_ground_link, run_fly, wait_sample
 from quadftc.campaign.runner import ResultStore
 from quadftc.campaign.spec import load_campaign
 from quadftc.link.codec import Encoder, mavlink
 
 MOTOR, GYRO = mavlink.FAILURE_UNIT_SYSTEM_MOTOR, mavlink.FAILURE_UNIT_SENSOR_GYRO
 OFF, STUCK = mavlink.FAILURE_TYPE_OFF, mavlink.FAILURE_TYPE_STUCK
-
-
-@pytest.fixture
-def vehicle():
-    procs = []
-
-    def start(*extra):
-        procs.append(VehicleProcess(*extra))
-        return procs[-1]
-
-    yield start
-    for v in procs:
-        v.stop()
 
 
 def _command_int(link, command: int, *params: float, timeout: float = 3.0) -> int:

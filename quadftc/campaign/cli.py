@@ -8,7 +8,6 @@ tqdm) happen inside the commands, so that registering costs nothing.
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 
 from quadftc.cliargs import POSITIVE, POSITIVE_INT, output_folder
@@ -71,25 +70,18 @@ def _run(args) -> int:
     if not args.out:
         raise CampaignError("run: --out DIR is required (or --dry-run)")
     executor = make_executor(args.executor, args.workers, args.scheduler)
-    previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
         with executor:
             counts = run_campaign(campaign, args.out, executor, args.timeout, args.retry_failed)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # Ctrl-C, SIGTERM, SIGHUP (quadftc.processes)
         print(f"campaign {campaign.name}: interrupted; the finished runs are kept in {args.out}, run the same "
               "command again to fly the rest", file=sys.stderr)
         raise
-    finally:
-        signal.signal(signal.SIGTERM, previous)
     total = len(campaign.runs)
     print(f"campaign {campaign.name}: {total} runs, {counts['ok']} ok, {counts['diverged']} diverged, "
           f"{counts['failed']} failed ({counts['skipped']} finished before, {counts['flown']} flown now); "
           f"results in {args.out}, report: quadftc campaign report {args.out}")
     return 1 if counts["failed"] else 0
-
-
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt
 
 
 def _report(args) -> int:
@@ -103,6 +95,9 @@ def _report(args) -> int:
 
 def main(argv=None) -> int:
     """``python -m quadftc.campaign run|report ...``: the same commands without the quadftc front end."""
+    from quadftc.processes import exit_status, raise_on_termination
+
+    raise_on_termination()
     parser = argparse.ArgumentParser(prog="quadftc")
     add_parser(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(["campaign", *(sys.argv[1:] if argv is None else argv)])
@@ -111,6 +106,6 @@ def main(argv=None) -> int:
     except (ValueError, OSError) as exc:  # CampaignError, AirframeError ...: the message says what is wrong
         print(f"quadftc campaign: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         print("quadftc campaign: interrupted", file=sys.stderr)
-        return 130
+        return exit_status(exc)

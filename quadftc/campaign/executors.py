@@ -15,10 +15,9 @@ import logging
 import multiprocessing
 import os
 import signal
-import threading
-import time
 
 from quadftc.campaign.spec import CampaignError
+from quadftc.processes import die_with_parent
 
 
 class LocalExecutor:
@@ -57,20 +56,15 @@ class LocalExecutor:
 def _worker_init(parent: int) -> None:
     """In each pool process: leave the terminal's process group (Ctrl-C is for the campaign process
     to handle), make SIGTERM raise SystemExit so that a run's ``finally`` stops its processes, and
-    stop when the campaign process dies (killed with no chance to terminate the pool)."""
+    get that SIGTERM when the campaign process dies (killed with no chance to terminate the pool).
+    The run's processes in turn die with the worker (quadftc.processes), even if it is killed."""
     os.setpgrp()
     signal.signal(signal.SIGTERM, _exit_on_signal)
-    threading.Thread(target=_watch_parent, args=(parent,), name="watch-parent", daemon=True).start()
+    die_with_parent(parent)
 
 
 def _exit_on_signal(signum, frame):
     raise SystemExit(128 + signum)
-
-
-def _watch_parent(parent: int) -> None:
-    while os.getppid() == parent:
-        time.sleep(0.5)
-    os.kill(os.getpid(), signal.SIGTERM)
 
 
 class DaskExecutor:

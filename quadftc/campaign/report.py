@@ -78,12 +78,12 @@ class RunResult:
         return math.nan if value is None else float(value)
 
     def series(self) -> dict[str, list[float]] | None:
-        """The time series (LOG_COLUMNS, 100 Hz) or None."""
+        """The time series (LOG_COLUMNS, 100 Hz) or None; of a flight that stopped early, what it flew."""
         path = self.folder / "series.csv"
         if not path.exists():
             return None
         with open(path, newline="") as fh:
-            rows = list(csv.reader(fh))
+            rows = list(csv.reader(line for line in fh if not line.startswith("#")))  # "# incomplete: ..."
         return {name: [float(r[k]) for r in rows[1:]] for k, name in enumerate(rows[0])}
 
 
@@ -219,7 +219,8 @@ def _figures(campaign: Campaign, results: list[RunResult], folder: Path, wrote: 
     lines = ["## Figures", ""]
     groups: dict[str, list[tuple[RunResult, dict]]] = {}
     for r in results:
-        series = r.series() if r.spec.sweep is None else None
+        # a failed run is not a result: its partial series (if any) stays in its folder, undrawn
+        series = r.series() if r.spec.sweep is None and r.status != "failed" else None
         if series:
             groups.setdefault(r.spec.group, []).append((r, series))
     for group, runs in groups.items():

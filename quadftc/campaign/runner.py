@@ -20,7 +20,6 @@ import functools
 import json
 import shutil
 import socket
-import subprocess
 import sys
 import tempfile
 import time
@@ -29,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from quadftc.campaign.spec import METRIC_NAMES, Campaign, CampaignError, RunSpec
-from quadftc.demo import ProcessError, start_vehicle, stop_process
+from quadftc.demo import ProcessError, run_child, start_vehicle, stop_process
 from quadftc.reproduce import write_json_atomic
 
 RUN_FILES = ("vehicle.tlog", "series.csv", "flight.json")
@@ -77,24 +76,17 @@ def _fly(run: RunSpec, tmp: Path, timeout: float) -> dict:
     (tmp / "schedule.json").write_text(json.dumps({"events": run.schedule}))
     (tmp / "gains.json").write_text(json.dumps(run.gains))
     vehicle, port = start_vehicle(run.airframe, tmp / "vehicle.tlog")
-    fly = None
     try:
-        fly = subprocess.Popen(
+        fly = run_child(
             [sys.executable, "-m", "quadftc", "fly", "--connect", f"udpout:127.0.0.1:{port}",
              "--controller", run.controller, "--config", run.config, "--informed" if run.informed else "--blind",
              "--trajectory", run.trajectory, "--airframe", run.airframe, "--duration", repr(run.duration),
              "--gains", f"@{tmp / 'gains.json'}", "--schedule", f"@{tmp / 'schedule.json'}",
              "--json", str(tmp / "flight.json"), "--csv", str(tmp / "series.csv"), "--quiet"],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        try:
-            out, err = fly.communicate(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            raise RunError(f"quadftc fly did not finish within {timeout:g} s") from None
+            timeout, "quadftc fly")
     finally:
-        if fly is not None and fly.poll() is None:
-            fly.kill()
-            fly.communicate()
         vehicle_out = stop_process(vehicle)
+    out, err = fly.stdout, fly.stderr
     if fly.returncode not in (0, 1) or not (tmp / "flight.json").exists():
         lines = (err or out).strip().splitlines()
         raise RunError(f"quadftc fly exited with status {fly.returncode}: {lines[-1] if lines else 'no output'}")
@@ -102,11 +94,7 @@ def _fly(run: RunSpec, tmp: Path, timeout: float) -> dict:
     metrics, events = flight["controllers"][run.controller], flight["events"]
     result = {"status": "diverged" if metrics["diverged"] else "ok", "metrics": metrics, "events": events,
               "vehicle_stats": _stats_line(vehicle_out), "fly_stats": _stats_line(out)}
-    refused = [e for e in events if e["result"] not in ("accepted", "MAV_RESULT_ACCEPTED")]
-    if refused:
-        e = refused[0]
-        result.update(status="failed", error=f"the vehicle refused the event at t = {e['t']:g} s: {e['result']}")
-    elif len(events) < len(run.schedule) and not metrics["diverged"]:
+    if len(events) < len(run.schedule) and not metrics["diverged"]:
         result.update(status="failed", error=f"only {len(events)} of {len(run.schedule)} events were sent")
     return result
 

@@ -1,0 +1,270 @@
+"""Processes stop cleanly on SIGTERM as on SIGINT, write what they have, and do not outlive their
+parent (issue 10, item 8). Real processes; Linux (/proc)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from mavlink_helpers import connected_ground_link, drive_lockstep
+from process_helpers import descendants, running, still_running, wait_for
+from quadftc.flight import LOG_COLUMNS
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+
+FLY = [sys.executable, "-m", "quadftc", "fly", "--trajectory", "hover", "--duration", "600", "--quiet"]
+
+
+def _flying(vehicle_process, past_ms: int = 300):
+    """Wait until the vehicle's simulated clock passed ``past_ms`` (its samples reach every peer)."""
+    link = connected_ground_link(vehicle_process)
+
+    def clock():
+        link.heartbeat()
+        while messages := link.receive(0.1):  # every queued sample, oldest first
+            for msg in messages:
+                if msg.get_type() == "ATTITUDE" and msg.time_boot_ms > past_ms:
+                    return msg.time_boot_ms
+        return None
+
+    try:
+        return wait_for(clock, f"a sample past {past_ms} ms", deadline=60)
+    finally:
+        link.close()
+
+
+def _partial(json_path, csv_path, reason: str) -> dict:
+    """The partial flight files: marked incomplete, with what was flown."""
+    document = json.loads(json_path.read_text())
+    assert document["complete"] is False and reason in document["incomplete_reason"]
+    metrics = document["controllers"]["nlesoppftc"]
+    assert 0.25 < metrics["duration"] < 600 and not metrics["diverged"]
+    lines = csv_path.read_text().splitlines()
+    assert lines[0].split(",") == list(LOG_COLUMNS) and lines[-1].startswith("# incomplete: ") and reason in lines[-1]
+    assert len(lines) > 25  # 100 Hz rows for the 0.25 s and more flown
+    return metrics
+
+
+def _fly_and_stop(v, tmp_path, stop) -> tuple[int, str]:
+    """Fly a long hover on ``v``, call ``stop(fly process)`` once it flies; its exit status and stderr."""
+    fly = subprocess.Popen([*FLY, "--connect", v.address, "--json", str(tmp_path / "f.json"),
+                            "--csv", str(tmp_path / "f.csv")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _flying(v)
+        stop(fly)
+        _, err = fly.communicate(timeout=60)
+    finally:
+        if fly.poll() is None:
+            fly.kill()
+    return fly.returncode, err
+
+
+@pytest.mark.parametrize("signum,status", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_fly_stopped_by_a_signal_writes_the_partial_flight(vehicle, tmp_path, signum, status):
+    returncode, err = _fly_and_stop(vehicle(), tmp_path, lambda fly: fly.send_signal(signum))
+    assert returncode == status, err
+    name = signal.Signals(signum).name
+    assert f"interrupted by {name}" in err and "complete: false" in err and "Traceback" not in err
+    _partial(tmp_path / "f.json", tmp_path / "f.csv", f"interrupted by {name}")
+
+
+def test_fly_writes_the_partial_flight_when_the_vehicle_dies(vehicle, tmp_path):
+    v = vehicle()
+    returncode, err = _fly_and_stop(v, tmp_path, lambda fly: v.proc.kill())
+    assert returncode == 2
+    assert "no telemetry from the vehicle" in err and "partial flight in" in err and "Traceback" not in err
+    _partial(tmp_path / "f.json", tmp_path / "f.csv", "no telemetry from the vehicle")
+
+
+def test_an_injection_the_vehicle_refuses_fails_the_flight(vehicle, tmp_path):
+    v = vehicle()
+    out = tmp_path / "f.json"
+    schedule = json.dumps({"events": [{"t": 0.2, "inject": {"unit": 101, "type": 1, "instance": 9}}]})  # no motor 9
+    result = subprocess.run([*FLY, "--connect", v.address, "--duration", "1", "--schedule", schedule, "--json", str(out)],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2
+    assert "the vehicle refused the schedule event at t = 0.2 s" in result.stderr and "DENIED" in result.stderr
+    document = json.loads(out.read_text())
+    assert document["complete"] is False and document["events"][0]["result"] == "MAV_RESULT_DENIED"
+    assert document["controllers"]["nlesoppftc"]["duration"] == pytest.approx(0.2, abs=2e-3)
+
+
+def test_sim_vehicle_stops_cleanly_on_sigterm(vehicle):
+    v = vehicle()
+    v.proc.terminate()
+    stdout, _ = v.proc.communicate(timeout=30)
+    assert v.proc.returncode == 0 and stdout.startswith("stats: ")
+    assert json.loads(stdout[len("stats: "):])["samples"] == 1
+
+
+def test_a_lockstep_vehicle_without_a_controller_exits_by_itself(vehicle):
+    driven = vehicle("--idle-timeout", "2", "--armed")
+    link = connected_ground_link(driven)
+    first = time.monotonic()
+    while time.monotonic() - first < 4.0:  # twice its idle timeout, but it is being flown
+        drive_lockstep(link, [0.0, 0.0, 0.0, 0.5], 50)
+    link.close()
+    assert driven.proc.poll() is None
+    assert driven.proc.wait(timeout=60) == 3  # and once its controller went away, it stops
+    idle = subprocess.run([sys.executable, "-m", "sim_vehicle", "--listen", "udpin:127.0.0.1:0", "--idle-timeout", "1"],
+                          capture_output=True, text=True, timeout=60)  # nobody ever commands it
+    assert idle.returncode == 3 and "no command for 1 s in lockstep: stopped (--idle-timeout)" in idle.stderr
+    assert json.loads(idle.stdout.splitlines()[-1][len("stats: "):])["commands_applied"] == 0
+
+
+# --- children die with their parent ------------------------------------------------------------------
+
+def _wait_children(pid: int, names: tuple[str, ...], deadline: float = 120.0) -> list[tuple[int, str]]:
+    """The descendants of ``pid`` once one command line holding each of ``names`` is among them."""
+    return wait_for(lambda: (found := descendants(pid)) and all(any(n in c for _, c in found) for n in names)
+                    and found, f"processes {names}", deadline)
+
+
+@pytest.mark.slow
+def test_killing_the_demo_leaves_no_vehicle_or_controller(tmp_path):
+    demo = subprocess.Popen([sys.executable, "-m", "quadftc", "demo", "--out", str(tmp_path), "--duration", "600"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        children = _wait_children(demo.pid, ("sim_vehicle", "quadftc fly"))
+    finally:
+        demo.kill()  # SIGKILL: no chance to stop its children
+        demo.wait()
+    assert not still_running(children)
+
+
+@pytest.mark.slow
+def test_sigterm_stops_the_demo_with_what_it_has(tmp_path):
+    demo = subprocess.Popen([sys.executable, "-m", "quadftc", "demo", "--out", str(tmp_path), "--duration", "600"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        children = _wait_children(demo.pid, ("sim_vehicle", "quadftc fly"))
+        wait_for(lambda: (tmp_path / "nlesoppftc.tlog").exists() and (tmp_path / "nlesoppftc.tlog").stat().st_size > 1e5,
+                 "the first flight under way")
+        demo.terminate()
+        _, err = demo.communicate(timeout=60)
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+    assert demo.returncode == 143 and "demo interrupted" in err and "Traceback" not in err, err
+    assert not still_running(children)
+    assert json.loads((tmp_path / "demo.json").read_text())["complete"] is False
+    flight = json.loads((tmp_path / "nlesoppftc.json").read_text())
+    assert flight["complete"] is False and "SIGTERM" in flight["incomplete_reason"]
+
+
+LONG_CAMPAIGN = """
+    name = "long"
+    [[runs]]
+    name = "long"
+    duration = 600.0
+    trajectory = "hover"
+"""
+
+
+def _campaign(tmp_path) -> subprocess.Popen:
+    path = tmp_path / "long.toml"
+    path.write_text(textwrap.dedent(LONG_CAMPAIGN))
+    return subprocess.Popen([sys.executable, "-m", "quadftc.campaign", "run", str(path), "--out", str(tmp_path / "out"),
+                             "--workers", "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+@pytest.mark.slow
+def test_killing_a_campaign_worker_leaves_no_vehicle_or_controller(tmp_path):
+    campaign = _campaign(tmp_path)
+    try:
+        children = _wait_children(campaign.pid, ("sim_vehicle", "quadftc fly"))
+        worker = next(pid for pid, cmd in children if "multiprocessing" in cmd)
+        runs = [(pid, cmd) for pid, cmd in descendants(worker)]
+        assert len(runs) == 2
+        subprocess.run(["kill", "-9", str(worker)], check=True)
+        assert not still_running(runs)  # the lockstep vehicle was orphaned for ever before
+        assert campaign.poll() is None
+        campaign.terminate()  # SIGTERM: it stops as on Ctrl-C
+        _, err = campaign.communicate(timeout=60)
+    finally:
+        if campaign.poll() is None:
+            campaign.kill()
+    assert campaign.returncode == 143 and "interrupted" in err, err
+    assert not still_running(children)
+
+
+@pytest.mark.slow
+def test_killing_a_campaign_leaves_no_worker_vehicle_or_controller(tmp_path):
+    campaign = _campaign(tmp_path)
+    try:
+        children = _wait_children(campaign.pid, ("sim_vehicle", "quadftc fly"))
+    finally:
+        campaign.kill()
+        campaign.wait()
+    assert not still_running(children)
+
+
+CHILD_WATCHING_ITS_PARENT = """
+import os, subprocess, sys
+child = subprocess.Popen([sys.executable, "-c", "import os, sys, time; from quadftc.processes import watch_parent; "
+                          "parent = os.getppid(); print(os.getpid(), flush=True); watch_parent(parent, 0.05); "
+                          "time.sleep(600)"],
+                         stdout=subprocess.PIPE, text=True)
+print(child.stdout.readline().strip(), flush=True)
+child.wait()
+"""
+
+
+def test_the_portable_fallback_notices_that_the_parent_died():
+    """Without PR_SET_PDEATHSIG: watch_parent sends SIGTERM once the parent pid changed."""
+    parent = subprocess.Popen([sys.executable, "-c", CHILD_WATCHING_ITS_PARENT], stdout=subprocess.PIPE, text=True)
+    try:
+        child = int(parent.stdout.readline())
+        assert running(child)
+    finally:
+        parent.kill()
+        parent.wait()
+    assert not still_running([(child, "watcher")])
+
+
+def test_a_child_whose_parent_is_already_gone_stops_at_once():
+    """The race die_with_parent closes: the parent died before the child could ask the kernel."""
+    from quadftc.processes import PARENT_PID
+
+    result = subprocess.run([sys.executable, "-m", "sim_vehicle", "--listen", "udpin:127.0.0.1:0"],
+                            env={**os.environ, PARENT_PID: "1"}, capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == -signal.SIGTERM and "listening" not in result.stdout
+
+
+def test_sigterm_quits_the_tui_as_q_does(vehicle):
+    """A Textual app broken off by an exception leaves its driver threads, and the process hangs."""
+    import pty
+    import select
+
+    v = vehicle()
+    pid, fd = pty.fork()
+    if pid == 0:  # the child: the TUI on the pseudo-terminal
+        os.execvp(sys.executable, [sys.executable, "-m", "quadftc", "tui", "--connect", v.address])
+    screen = b""
+
+    def read_for(seconds: float) -> None:
+        nonlocal screen
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and select.select([fd], [], [], 0.1)[0]:
+            try:
+                screen += os.read(fd, 65536)
+            except OSError:
+                return
+
+    try:
+        wait_for(lambda: read_for(0.5) or b"connected to" in screen, "the TUI's status line", deadline=60, poll=0.0)
+        os.kill(pid, signal.SIGTERM)
+        status = wait_for(lambda: read_for(0.1) or os.waitpid(pid, os.WNOHANG)[1], "the TUI's exit", deadline=30)
+    finally:
+        if running(pid):
+            os.kill(pid, signal.SIGKILL)
+        os.close(fd)
+    assert os.waitstatus_to_exitcode(status) == 143
