@@ -1,11 +1,15 @@
-"""Rotor-level allocation on the `paper-motors` airframe: the tables and figures of
-docs/reproduction.md, "Rotor-level allocation (airframe paper-motors)".
+"""Rotor-level allocation and the loss of a rotor: the tables and figures of
+docs/reproduction.md, "Rotor-level allocation" and "Loss of a whole rotor".
 
-Flies the scenarios in process (quadftc.flight.fly, 1 kHz) with and without
-``Safeguards.allocate_rotors`` and prints one Markdown table row per flight (ITAE x, y, z, phi,
-theta, psi; divergence time). Needs matplotlib (Agg backend).
+Part ``allocation``: flies case1/case3 and case1-motors/case3-motors in process
+(quadftc.flight.fly, 1 kHz) with and without ``Safeguards.allocate_rotors`` and prints one
+Markdown row per flight (ITAE x, y, z, phi, theta, psi; divergence time).
+Part ``loss``: flies rotor-loss and rotor-loss-hover (rotor 1 off at 8 s, airframe
+paper-motors-8n) with NLESOPPFTC and allocation; the controller is told of the loss at once or
+later, and either gives up its torques (CascadeController.set_rotor_max) or keeps its attitude
+law (only the allocator told). Prints one row per flight. Needs matplotlib (Agg backend).
 
-    python docs/rotors.py [--out docs/img]
+    python docs/rotors.py [--out docs/img] [--part allocation|loss|all]
 
 Figures:
 
@@ -13,12 +17,15 @@ Figures:
                       for (inverse mixer of U), channel clipping against rotor-level allocation
 - motors_case3.png    case3-motors, NLESOPPFTC informed: z, psi and |e_xy| on `paper` and on
                       `paper-motors` with and without allocation
+- rotor_loss.png      the rotor-loss flights: horizontal path, distance to the reference, e_z
+                      and yaw rate
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 from pathlib import Path
 
 import matplotlib
@@ -28,8 +35,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from figures import HERE, REF, col, onset, save  # noqa: E402
 from quadftc.airframe import channels_to_motors, load_airframe  # noqa: E402
-from quadftc.flight import fly  # noqa: E402
+from quadftc.flight import build_controller, fly  # noqa: E402
 from quadftc.scenario import load_scenario  # noqa: E402
+from sim_vehicle.faults import MotorFault  # noqa: E402
+from sim_vehicle.vehicle import Vehicle  # noqa: E402
 
 CHANNELS = ("x", "y", "z", "phi", "theta", "psi")
 ALLOCATE = {"safeguards": {"allocate_rotors": True}}
@@ -124,17 +133,135 @@ def case3_figure(paper, off, on, out: Path) -> None:
     save(fig, out, "motors_case3.png")
 
 
+# -- loss of a rotor ------------------------------------------------------------------------------
+
+TILT_LIMIT = math.radians(85.0)  #: the divergence criterion of quadftc.metrics
+
+
+def fly_rotor_loss(scenario_name: str, told_after: float | None, give_up_torques: bool = True) -> dict:
+    """Fly a rotor-loss scenario with NLESOPPFTC (tuned, informed, allocation); the controller is
+    told ``told_after`` s after the rotor stops (None: never). Returns time series at 100 Hz."""
+    scenario = load_scenario(scenario_name)
+    af = scenario.airframe
+    loss = next(f for f in scenario.faults() if isinstance(f, MotorFault) and f.kind == "off")
+    vehicle = Vehicle(af, scenario.faults(), dt=1e-3, initial_state=scenario.initial_state)
+    ctl = build_controller("nlesoppftc", af, "tuned", True, ALLOCATE)
+    tell = ctl.set_rotor_max if give_up_torques else ctl.allocator.set_rotor_max
+    trajectory = scenario.trajectory()
+    y, ref, tau, bias = [0.0] * 12, [0.0] * 12, [0.0] * 4, [0.0] * 4
+    vehicle.measure(y)
+    trajectory.sample(0.0, ref)
+    ctl.reset(0.0, y, ref)
+    told = told_after is None
+    out = {k: [] for k in ("t", "x", "y", "z", "x_d", "y_d", "z_d", "r", "tilt")}
+    diverged = None
+    for k in range(int(round(scenario.duration * 1000))):
+        t = vehicle.t
+        if not told and t >= loss.start + told_after:
+            tell(loss.index, 0.0)
+            told = True
+        vehicle.measure(y)
+        trajectory.sample(t, ref)
+        vehicle.faults.channel_status(t, tau, bias)
+        vehicle.set_command(*ctl.step(t, y, ref, tau, bias))
+        vehicle.step()
+        s = vehicle.state
+        if k % 10 == 0:
+            tilt = math.acos(min(1.0, math.cos(s[6]) * math.cos(s[7])))  # body z from vertical
+            for key, value in zip(out, (t, s[0], s[1], s[2], ref[0], ref[1], ref[2], s[11], tilt)):
+                out[key].append(value)
+        if not vehicle.is_finite() or abs(s[6]) > TILT_LIMIT or abs(s[7]) > TILT_LIMIT:
+            diverged = vehicle.t
+            break
+    out["distance"] = [math.dist(a, b) for a, b in zip(zip(out["x"], out["y"], out["z"]),
+                                                       zip(out["x_d"], out["y_d"], out["z_d"]))]
+    out["e_z"] = [a - b for a, b in zip(out["z"], out["z_d"])]
+    out["diverged"], out["loss_time"] = diverged, loss.start
+    return out
+
+
+LOSS_RUNS = (  # scenario, told after (s), torques given up, line style
+    ("rotor-loss-hover", 0.0, True, dict(color="tab:blue", lw=1.4)),
+    ("rotor-loss-hover", 0.02, True, dict(color="tab:green", lw=1.2)),
+    ("rotor-loss-hover", 0.1, True, dict(color="tab:olive", lw=1.0, ls="--")),
+    ("rotor-loss-hover", 0.02, False, dict(color="tab:red", lw=1.0)),
+    ("rotor-loss", 0.0, True, dict(color="tab:purple", lw=1.4)),
+    ("rotor-loss", 0.02, False, dict(color="tab:orange", lw=1.0)),
+)
+
+
+def loss_label(name: str, told_after: float, give_up: bool) -> str:
+    return f"{name}, told after {told_after * 1000:.0f} ms, {'torques given up' if give_up else 'attitude law kept'}"
+
+
+def loss_table() -> list:
+    print("| scenario, controller told after | torques | max distance 8-20 s (m) | first > 1 m (s) | "
+          "max abs e_z 8-20 s (m) | yaw rate at end (rad/s) | diverged |")
+    print("|---|---|---|---|---|---|---|")
+    runs = []
+    for name, told_after, give_up, style in LOSS_RUNS:
+        r = fly_rotor_loss(name, told_after, give_up)
+        after = [i for i, t in enumerate(r["t"]) if t >= r["loss_time"]]
+        beyond = next((f"{r['t'][i]:.2f}" for i in after if r["distance"][i] > 1.0), "-")
+        end = "" if r["diverged"] is None else f"† {r['diverged']:.2f} s"
+        torques = "given up" if give_up else "attitude law kept"
+        print(f"| {name}, {told_after * 1000:.0f} ms | {torques} | {max(r['distance'][i] for i in after):.3g} | "
+              f"{beyond} | {max(abs(r['e_z'][i]) for i in after):.3g} | {r['r'][-1]:.1f} | {end} |", flush=True)
+        runs.append((loss_label(name, told_after, give_up), r, style))
+    return runs
+
+
+def loss_figure(runs, out: Path) -> None:
+    fig, axes = plt.subplots(2, 3, figsize=(15, 8.5))
+    (hover, paper, dist), (ez, yaw, tilt) = axes
+    for label, r, style in runs:
+        shown = [i for i, t in enumerate(r["t"]) if t >= 6.0]
+        ax = hover if label.startswith("rotor-loss-hover") else paper
+        ax.plot([r["x"][i] for i in shown], [r["y"][i] for i in shown], label=label, **style)
+        for ax, key in ((dist, "distance"), (ez, "e_z"), (yaw, "r"), (tilt, "tilt")):
+            ax.plot(r["t"], r[key], **style)
+    reference = next(r for label, r, _ in runs if label.startswith("rotor-loss,"))
+    paper.plot(reference["x_d"], reference["y_d"], **REF)
+    hover.plot([0.0], [0.0], "k+", ms=14, label="hover point")
+    hover.set_title("rotor-loss-hover: horizontal path, 6-20 s")
+    paper.set_title("rotor-loss (paper trajectory): horizontal path, 6-20 s")
+    for ax in (hover, paper):
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.legend(fontsize=7, loc="best")
+    dist.axhline(1.0, color="k", lw=0.8, ls=":")
+    dist.set_ylim(0.0, 6.0)
+    dist.set_ylabel("distance to the reference position (m)")
+    ez.set_ylim(-0.3, 0.3)
+    ez.set_ylabel("$e_z$ (m)")
+    yaw.set_ylabel(r"yaw rate $\dot\psi$ (rad/s)")
+    tilt.set_ylabel("tilt of the body z axis (rad)")
+    tilt.set_ylim(0.0, 1.6)
+    for ax in (dist, ez, yaw, tilt):
+        ax.set_xlabel("t (s)")
+        ax.set_xlim(6.0, 20.0)
+        onset(ax)
+    fig.suptitle("Rotor 1 off at 8 s, paper-motors-8n, NLESOPPFTC tuned with rotor-level allocation "
+                 "(the curves of a diverged flight end at the divergence)")
+    save(fig, out, "rotor_loss.png")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=HERE / "img", help="output folder (default docs/img)")
+    ap.add_argument("--part", choices=("allocation", "loss", "all"), default="all", help="what to fly (default all)")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    runs = table()
-    rotors_figure(runs[("case1", "case1-motors, channels clipped", "nlesoppftc", True)],
-                  runs[("case1", "case1-motors, rotor allocation", "nlesoppftc", True)], args.out)
-    case3_figure(runs[("case3", "case3-motors faults on paper", "nlesoppftc", True)],
-                 runs[("case3", "case3-motors, channels clipped", "nlesoppftc", True)],
-                 runs[("case3", "case3-motors, rotor allocation", "nlesoppftc", True)], args.out)
+    if args.part in ("allocation", "all"):
+        runs = table()
+        rotors_figure(runs[("case1", "case1-motors, channels clipped", "nlesoppftc", True)],
+                      runs[("case1", "case1-motors, rotor allocation", "nlesoppftc", True)], args.out)
+        case3_figure(runs[("case3", "case3-motors faults on paper", "nlesoppftc", True)],
+                     runs[("case3", "case3-motors, channels clipped", "nlesoppftc", True)],
+                     runs[("case3", "case3-motors, rotor allocation", "nlesoppftc", True)], args.out)
+    if args.part in ("loss", "all"):
+        loss_figure(loss_table(), args.out)
 
 
 if __name__ == "__main__":

@@ -15,8 +15,9 @@ from scipy.optimize import linprog
 from quadftc.airframe import channels_to_motors, load_airframe, motors_to_channels
 from quadftc.control.allocation import AllocationError, RotorAllocator
 from quadftc.control.cascade import CascadeController, Safeguards
-from quadftc.flight import fly
+from quadftc.flight import build_controller, fly
 from quadftc.scenario import load_scenario
+from sim_vehicle.vehicle import Vehicle
 from test_cascade_steps import FixedDemand, documented_default
 
 TOP = 4.0  #: N, paper-motors' rotor limit
@@ -280,3 +281,66 @@ def test_nlesoppftc_climbs_on_paper_motors_only_with_allocation():
     off = fly(scenario, "nlesoppftc", "tuned", True, duration=6.0)
     assert abs(on.log.column("e_z")[-1]) < 0.05 and min(on.log.column("z")) > -0.5
     assert min(off.log.column("z")) < -5.0
+
+
+# -- rotor loss ------------------------------------------------------------------------------------
+
+
+def test_a_lost_rotor_makes_the_cascade_give_up_its_torques():
+    """Told that rotor 1 is lost, the cascade sends thrust only: rotors 2 and 4 share it, rotor 3
+    stops (it could only pitch one way), and the yaw torque is their reaction torque."""
+    af = load_airframe("paper-motors-8n")
+    y = [0.0, 0.0, 1.0] + [0.0] * 9
+    ref = [0.0, 0.0, 1.0] + [0.0] * 9
+    ctl = cascade(af, (0.0, 0.0, 0.0, 30.0, -20.0, 10.0), allocate_rotors=True)
+    ctl.reset(0.0, y, ref)
+    assert ctl.step(0.0, y, ref)[1] != 0.0  # the demands reach the command while all rotors run
+    ctl.set_rotor_max(0, 0.0)
+    cmd = ctl.step(0.0, y, ref)
+    hover = af.hover_thrust
+    assert ctl.rotor_thrust == pytest.approx([0.0, hover / 2, 0.0, hover / 2], abs=1e-9)
+    assert cmd == pytest.approx([hover, 0.0, 0.0, af.yaw_ratio * hover], abs=1e-9)
+    ctl.set_rotor_max(0, 8.0)  # back: the torques are served again
+    assert ctl.step(0.0, y, ref)[1] == pytest.approx(af.inertia[0] * 30.0, abs=1e-9)
+
+
+def test_rotor_limits_need_allocation(motors):
+    ctl = cascade(motors, (0.0,) * 6)
+    with pytest.raises(ValueError, match="allocate_rotors"):
+        ctl.set_rotor_max(0, 0.0)
+
+
+def fly_hover_losing_rotor_1(give_up_torques: bool, told_after: float, seconds: float) -> tuple:
+    """rotor-loss-hover with NLESOPPFTC; the controller learns of the loss ``told_after`` s late.
+    Returns (largest |e_z| after the loss (m), largest tilt (rad), last yaw rate (rad/s))."""
+    scenario = load_scenario("rotor-loss-hover")
+    vehicle = Vehicle(scenario.airframe, scenario.faults(), initial_state=scenario.initial_state)
+    ctl = build_controller("nlesoppftc", scenario.airframe, "tuned", True, {"safeguards": {"allocate_rotors": True}})
+    tell = ctl.set_rotor_max if give_up_torques else ctl.allocator.set_rotor_max
+    y, ref = [0.0] * 12, [0.0] * 12
+    scenario.trajectory().sample(0.0, ref)
+    vehicle.measure(y)
+    ctl.reset(0.0, y, ref)
+    e_z = tilt = 0.0
+    told = False
+    while vehicle.t < seconds and tilt < math.radians(85.0):
+        if not told and vehicle.t >= 8.0 + told_after:
+            tell(0, 0.0)
+            told = True
+        vehicle.measure(y)
+        vehicle.set_command(*ctl.step(vehicle.t, y, ref))
+        vehicle.step()
+        s = vehicle.state
+        if vehicle.t > 8.0:
+            e_z, tilt = max(e_z, abs(s[2] - ref[2])), max(tilt, abs(s[6]), abs(s[7]))
+    return e_z, tilt, vehicle.state[11]
+
+
+def test_after_a_rotor_loss_the_vehicle_stays_up_spinning_only_with_its_torques_given_up():
+    """Rotor 1 off at 8 s, the controller told 20 ms later. Giving up roll/pitch/yaw torque, the
+    vehicle holds its altitude and its tilt while it spins up; keeping the attitude law (which
+    cancels the gyroscopic coupling with a pitch torque rotor 3 cannot give) it turns over."""
+    e_z, tilt, yaw_rate = fly_hover_losing_rotor_1(True, 0.02, 14.0)
+    assert e_z < 0.1 and tilt < 0.3 and yaw_rate > 50.0
+    _, tilt, _ = fly_hover_losing_rotor_1(False, 0.02, 14.0)
+    assert tilt >= math.radians(85.0)

@@ -103,6 +103,7 @@ class CascadeController:
         #: set_rotor_max tells it of a known rotor failure
         self.allocator = RotorAllocator(af) if safeguards.allocate_rotors else None
         self.rotor_thrust = [0.0] * 4  #: T_1..T_4 of the last allocation, N (allocate_rotors)
+        self.rotor_lost = False  #: a rotor is known lost (set_rotor_max): torques given up
         self.command = [af.hover_thrust, 0.0, 0.0, 0.0]  #: U1..U4 sent, N and N m
         self.effective = [af.hover_thrust, 0.0, 0.0, 0.0]  #: U1..U4 the vehicle should feel
         self.error = [0.0] * 6  #: e of each channel (x, y, z, phi, theta, psi)
@@ -114,6 +115,19 @@ class CascadeController:
         self._known = [0.0] * 6  #: model acceleration per observer channel (reused every step)
         self._rates = [0.0] * 6  #: measured rate per observer channel
         self.t_prev = None
+
+    def set_rotor_max(self, index: int, thrust_max: float) -> None:
+        """Tell the controller the upper thrust bound of rotor ``index`` (0..3), N; 0: lost.
+
+        Needs ``allocate_rotors``. While a rotor is lost the controller gives up roll, pitch and
+        yaw torque and commands thrust only: the two rotors beside the lost one carry the vehicle
+        at equal thrust, the one opposite stops, the vehicle spins up about its z axis and its
+        tilt stays where it was (docs/control.md, "Rotor loss"). Not for the hot path.
+        """
+        if self.allocator is None:
+            raise ValueError(f"{self.name}: rotor limits need Safeguards(allocate_rotors=True)")
+        self.allocator.set_rotor_max(index, thrust_max)
+        self.rotor_lost = 0.0 in self.allocator.rotor_max
 
     # -- life cycle -------------------------------------------------------------------------------
 
@@ -218,6 +232,8 @@ class CascadeController:
         # 5.-6. fault inversion and saturation; rotor limits act on what the vehicle feels (after
         # the channel faults), so the allocation comes before the inversion
         if self.allocator is not None:
+            if self.rotor_lost:
+                eff[1] = eff[2] = eff[3] = 0.0
             self.allocator.allocate(eff, self.rotor_thrust)
         cmd = self.command
         floor = safe.effectiveness_floor
