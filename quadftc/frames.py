@@ -7,6 +7,12 @@ angles; the state's rates are Euler-angle rates. MAVLink: world NED, body FRD, Z
 The two are related by a rotation of 180 degrees about x: y and z change sign, so pitch and yaw
 (angles, rates, torques) change sign while roll does not. Thrust is the same number in both.
 
+Euler angles: the paper's state integrates them freely (a vehicle that tumbles reaches any
+angle), MAVLink reports them in [-pi, pi]: :func:`paper_to_ned` wraps them. The controller needs no
+continuous angle: it uses them in sines and cosines, and wraps the yaw error it forms against a
+reference that may leave [-pi, pi] (quadftc.control.cascade.wrap_angle), so a wrapped and a
+continuous yaw give it the same error.
+
 Functions here fill preallocated lists (no allocation on the hot path).
 """
 
@@ -20,6 +26,14 @@ SIGNAL_SIGN = (1.0, -1.0, -1.0, 1.0, -1.0, -1.0, 1.0, -1.0, -1.0, 1.0, -1.0, -1.
 CHANNEL_SIGN = (1.0, 1.0, -1.0, -1.0)
 #: sign of the six disturbance axes (x, y, z, phi, theta, psi)
 AXIS_SIGN = (1.0, -1.0, -1.0, 1.0, -1.0, -1.0)
+
+
+TAU = 2.0 * math.pi
+
+
+def wrap_pi(angle: float) -> float:
+    """``angle`` (rad) moved by a multiple of 2 pi into [-pi, pi]; exactly itself when already there."""
+    return math.remainder(angle, TAU) if math.isfinite(angle) else angle
 
 
 def euler_rates_to_body(phi: float, theta: float, phi_d: float, theta_d: float, psi_d: float):
@@ -43,10 +57,11 @@ def body_rates_to_euler(phi: float, theta: float, p: float, q: float, r: float):
 
 def paper_to_ned(state, out: list) -> None:
     """Paper-frame 12-state (Euler rates) -> MAVLink values in ``out`` (12 floats):
-    x, y, z, vx, vy, vz (NED, m, m/s), roll, pitch, yaw (rad), rollspeed, pitchspeed, yawspeed
-    (FRD body rates, rad/s)."""
-    for i in range(9):
+    x, y, z, vx, vy, vz (NED, m, m/s), roll, pitch, yaw (rad, each wrapped to [-pi, pi]),
+    rollspeed, pitchspeed, yawspeed (FRD body rates, rad/s)."""
+    for i in range(6):
         out[i] = SIGNAL_SIGN[i] * state[i]
+    out[6], out[7], out[8] = wrap_pi(state[6]), wrap_pi(-state[7]), wrap_pi(-state[8])
     roll, pitch = out[6], out[7]
     out[9], out[10], out[11] = euler_rates_to_body(roll, pitch, state[9], -state[10], -state[11])
 
