@@ -170,7 +170,7 @@ def fly_rotor_loss(scenario_name: str, told_after: float | None, give_up_torques
             tilt = math.acos(min(1.0, math.cos(s[6]) * math.cos(s[7])))  # body z from vertical
             for key, value in zip(out, (t, s[0], s[1], s[2], ref[0], ref[1], ref[2], s[11], tilt)):
                 out[key].append(value)
-        if not vehicle.is_finite() or abs(s[6]) > TILT_LIMIT or abs(s[7]) > TILT_LIMIT:
+        if vehicle.halted or abs(s[6]) > TILT_LIMIT or abs(s[7]) > TILT_LIMIT:  # crashed, diverged, or tipped over
             diverged = vehicle.t
             break
     out["distance"] = [math.dist(a, b) for a, b in zip(zip(out["x"], out["y"], out["z"]),

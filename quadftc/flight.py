@@ -139,11 +139,19 @@ def log_row(t: float, state, errors, ref, ctl: CascadeController, funnels) -> tu
             *(law.s for law in ctl.laws))
 
 
+def vehicle_failure(vehicle: Vehicle) -> str:
+    """Why a halted vehicle stopped, as a divergence reason of the metrics."""
+    if vehicle.diverged:
+        return f"vehicle diverged ({vehicle.divergence_reason})"
+    return f"vehicle crashed: touchdown at {vehicle.last_touchdown.speed:.2f} m/s"
+
+
 def fly(scenario: Scenario, controller: str = "nlesoppftc", config: str = "tuned", informed: bool = True,
         duration: float | None = None, rate_hz: float = 1000.0, control_divider: int = 1,
         log_rate_hz: float = 100.0, gains: dict | None = None) -> FlightResult:
     """Fly ``scenario`` in process; the vehicle steps at ``rate_hz``, the controller every
-    ``control_divider`` steps. Divergence ends the flight early and is reported in the metrics."""
+    ``control_divider`` steps. Divergence, of the metrics or of the vehicle, or a crash into the ground
+    ends the flight early and is reported in the metrics."""
     af = scenario.airframe
     vehicle = Vehicle(af, scenario.faults(), dt=1.0 / rate_hz, initial_state=scenario.initial_state)
     ctl = build_controller(controller, af, config, informed, gains)
@@ -173,7 +181,7 @@ def fly(scenario: Scenario, controller: str = "nlesoppftc", config: str = "tuned
             if k % log_every == 0:
                 log.rows.append(log_row(t, vehicle.state, true_error, ref, ctl, funnels))
         vehicle.step()
-        if not vehicle.is_finite():
-            metrics.record(vehicle.t, 0.0, (math.nan,) * 6, cmd)
+        if vehicle.halted:
+            metrics.end(vehicle.t, vehicle_failure(vehicle))
             break
     return FlightResult(scenario.name, controller, config, informed, metrics.result(), log)

@@ -9,7 +9,8 @@ Accumulated online, one :meth:`FlightMetrics.record` per control step (rectangle
   too), and the first exit time;
 - time at saturation: time with the command on a channel limit;
 - divergence: a non-finite value, a position error beyond ``max_position_error`` (m) or a tilt
-  beyond ``max_tilt`` (rad); the time it was first seen is kept and recording stops.
+  beyond ``max_tilt`` (rad), or a failure of the vehicle (:meth:`FlightMetrics.end`: a crash into
+  the ground, a diverged state); the time it was first seen is kept and recording stops.
 """
 
 from __future__ import annotations
@@ -83,6 +84,12 @@ class FlightMetrics:
                 elif t < self.first_exit[i]:
                     self.first_exit[i] = t
         return True
+
+    def end(self, t: float, reason: str) -> None:
+        """Mark the flight as diverged at t (s) for a reason seen outside the metrics (the vehicle
+        crashed or diverged); recording stops. A flight already diverged keeps its first reason."""
+        if not self.diverged:
+            self.diverged, self.divergence_time, self.divergence_reason = True, t, reason
 
     def _divergence(self, errors, command, tilt) -> str:
         total = errors[0] + errors[1] + errors[2] + errors[3] + errors[4] + errors[5]

@@ -19,6 +19,8 @@ Two rules make the loop survive its transport, in both modes:
 Fault-informed mode learns the channel fault status from the vehicle's SIM_CF* parameters (the
 full list at start, then every PARAM_VALUE broadcast), the MAVLink form of Fig. 2's dashed arrow.
 Diagnostics go out as DEBUG_FLOAT_ARRAY (quadftc.link.conventions.DIAG_FIELDS) at ``diag_rate``.
+A STATUSTEXT of severity EMERGENCY from the vehicle (it crashed or diverged) ends the flight as
+diverged.
 
 A fault *schedule* (:func:`parse_schedule`) is executed by this node: each event is sent to the
 vehicle (PARAM_SET confirmed by PARAM_VALUE, or COMMAND_LONG confirmed by COMMAND_ACK) when the
@@ -131,7 +133,8 @@ class ControllerNode:
         self.fault_windows = conv.channel_fault_windows(self._fault_values())
         if arm:
             self.link.arm(True)
-        self.link.only((LPN, ATT, mavlink.MAVLINK_MSG_ID_PARAM_VALUE, mavlink.MAVLINK_MSG_ID_COMMAND_ACK))
+        self.link.only((LPN, ATT, mavlink.MAVLINK_MSG_ID_PARAM_VALUE, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
+                        mavlink.MAVLINK_MSG_ID_STATUSTEXT))
 
     def _fault_values(self) -> dict[str, float]:
         values = conv.default_values()
@@ -182,7 +185,7 @@ class ControllerNode:
                             newest = sample
                 drained += 1
                 data = link.receive_datagram(0.0) if drained < DRAIN_LIMIT else None
-            if newest is not None:
+            if newest is not None and not self._done:  # a vehicle failure read while draining ends it
                 self.on_sample(*newest)
         self.wall_end = time.monotonic()
         return self.metrics.result()
@@ -214,6 +217,10 @@ class ControllerNode:
             self.params[msg.param_id] = msg.param_value
             if msg.param_id.startswith("SIM_CF"):
                 self.fault_windows = conv.channel_fault_windows(self._fault_values())
+            return None
+        if kind == "STATUSTEXT":
+            if msg.severity == mavlink.MAV_SEVERITY_EMERGENCY and self._t0 is not None and not self._done:
+                self.on_vehicle_failure(msg.text)
             return None
         if kind == "LOCAL_POSITION_NED":
             self.position = (msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
@@ -302,6 +309,12 @@ class ControllerNode:
             self.log.rows.append(log_row(t, y, ctl.error, ref, ctl, self.funnels))
         if self._diag_every and k % self._diag_every == 0:
             self.send_diagnostics(ms, t)
+
+    def on_vehicle_failure(self, text: str) -> None:
+        """The vehicle crashed or diverged (its EMERGENCY STATUSTEXT): the flight ends as diverged at
+        the last sample's time."""
+        self.metrics.end(self._t_prev, f"vehicle: {text}")
+        self._done = True
 
     def send_command(self, time_usec: int, cmd: list) -> None:
         """SET_ACTUATOR_CONTROL_TARGET, group 0, echoing the sample's time."""

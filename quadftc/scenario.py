@@ -90,6 +90,8 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
     if (not isinstance(init, list) or len(init) != 12
             or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in init)):
         raise ScenarioError(f"{source}: field 'initial_state' must be 12 finite numbers (x..r, paper frame)")
+    if init[2] < 0.0:
+        raise ScenarioError(f"{source}: field 'initial_state' starts below the ground (z = {init[2]:g} m < 0)")
     return Scenario(name=name, airframe=airframe, trajectory_spec=traj, fault_specs=list(faults),
                     duration=float(duration), seed=seed, initial_state=tuple(float(v) for v in init),
                     description=str(data.get("description", "")))

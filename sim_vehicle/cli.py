@@ -11,6 +11,7 @@ from quadftc.airframe import AirframeError, builtin_airframes, load_airframe
 from quadftc.cliargs import FINITE, NON_NEGATIVE, POSITIVE, output_file
 from quadftc.link.codec import SigningStore, load_key, parse_address
 from quadftc.processes import die_with_parent
+from sim_vehicle.ground import CRASH_SPEED, Ground
 from sim_vehicle.server import FAILSAFE_ACTIONS, VehicleServer
 from sim_vehicle.vehicle import Vehicle
 
@@ -42,11 +43,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log", metavar="FILE.tlog", type=output_file, help="write every frame sent and received to a .tlog")
     p.add_argument("--armed", action="store_true", help="start armed (otherwise arm with MAV_CMD_COMPONENT_ARM_DISARM)")
     p.add_argument("--failsafe", choices=FAILSAFE_ACTIONS, default="land",
-                   help="real time: what to do when commands stop: land (0.9 x hover thrust, level torques), cut "
-                        "(motors off), hold (keep the last command) (default %(default)s)")
+                   help="real time: what to do when commands stop: land (descend at 0.5 m/s, attitude levelled, "
+                        "disarm on touchdown), cut (motors off), hold (keep the last command) (default %(default)s)")
     p.add_argument("--failsafe-timeout", type=POSITIVE, default=0.5, help="seconds without a command before the failsafe")
     p.add_argument("--initial", nargs=3, type=FINITE, default=(0.0, 0.0, 0.0), metavar=("N", "E", "D"),
-                   help="initial position in NED, m (default 0 0 0)")
+                   help="initial position in NED, m, at or above the ground (default 0 0 0: on the ground)")
+    p.add_argument("--ground-altitude", type=FINITE, default=0.0, metavar="M",
+                   help="height of the ground plane above the origin, m (NED down = -M; default %(default)s)")
+    p.add_argument("--crash-speed", type=POSITIVE, default=CRASH_SPEED, metavar="M/S",
+                   help="a touchdown faster than this (vertical speed) is a crash: motors stopped, disarmed "
+                        "(default %(default)s)")
     p.add_argument("--duration", type=POSITIVE, default=None, help="stop after this many simulated seconds")
     p.add_argument("--idle-timeout", type=NON_NEGATIVE, default=IDLE_TIMEOUT, metavar="S",
                    help="lockstep: exit (status 3) when no command came for S s of wall time, so that a vehicle "
@@ -111,7 +117,8 @@ def main(argv=None) -> int:
                 raise ValueError(f"--allow-sysid takes system ids (1 to 255) separated by commas, got '{args.allow_sysid}'")
         airframe = load_airframe(args.airframe)
         n, e, d = args.initial
-        vehicle = Vehicle(airframe, dt=1.0 / args.rate, initial_state=[n, -e, -d] + [0.0] * 9)
+        ground = Ground(args.ground_altitude, args.crash_speed)
+        vehicle = Vehicle(airframe, dt=1.0 / args.rate, initial_state=[n, -e, -d] + [0.0] * 9, ground=ground)
         server = VehicleServer(vehicle, (host, port), outs, args.mode,
                                args.telemetry_rate or min(args.rate, 1000.0), args.armed, args.failsafe,
                                args.failsafe_timeout, args.log, key=key, allow_sysids=allow,

@@ -45,6 +45,7 @@ class Px4ApiServer:
         self.parser = mavlink.MAVLink(None, 0, 0)
         self.parser.robust_parsing = True
         self.bad_controls = 0
+        self.autopilot_armed = hub.armed  #: the SAFETY_ARMED flag of the autopilot's last HIL_ACTUATOR_CONTROLS
         self.steps_answered = 0
         self.ned = [0.0] * 12
 
@@ -74,23 +75,21 @@ class Px4ApiServer:
         flip = -1.0 if sim.body_rates == "flu" else 1.0
         accel = self._specific_force_frd()
         self._send(mavlink.MAVLink_hil_state_quaternion_message(
-            usec, q, n[9], flip * n[10], flip * n[11], int(round(lat * 1e7)), int(round(lon * 1e7)),
-            int(round(alt * 1000.0)), *(_int16(100.0 * n[i]) for i in (3, 4, 5)), 0, 0,
+            usec, q, n[9], flip * n[10], flip * n[11], _int32(lat * 1e7), _int32(lon * 1e7),
+            _int32(alt * 1000.0), *(_int16(100.0 * n[i]) for i in (3, 4, 5)), 0, 0,
             *(_int16(a / 9.80665 * 1000.0) for a in accel)))
         mag = _rotate_ned_to_body(MAG_NED, n[6], n[7], n[8])
         height = -n[2]
-        pressure = 1013.25 * (1.0 - 2.25577e-5 * height) ** 5.25588
+        pressure = 1013.25 * min(max(1.0 - 2.25577e-5 * height, 0.0), 2.0) ** 5.25588  # ISA, held beyond +-44 km
         self._send(mavlink.MAVLink_hil_sensor_message(usec, *accel, n[9], n[10], n[11], *mag, pressure, 0.0, height,
                                                       25.0, SENSOR_FIELDS, 0))
 
     def _specific_force_frd(self) -> tuple[float, float, float]:
-        """What an accelerometer measures, m/s^2, FRD: R^T (a - g) from the model's derivative."""
+        """What an accelerometer measures, m/s^2, FRD: R^T (a - g); +1 g up at rest on the ground."""
         v = self.vehicle
-        u = v.applied
-        d = v.body.derivative(v.state, u[0], u[1], u[2], u[3], v.varpi, v.disturbance)
-        ax, ay, az = d[3], d[4], d[5] + v.airframe.gravity  # paper world frame, z up
-        b = _rotate_ned_to_body((ax, -ay, -az), v.state[6], -v.state[7], -v.state[8])
-        return b
+        ax, ay, az = v.acceleration()
+        az += v.airframe.gravity  # paper world frame, z up
+        return _rotate_ned_to_body((ax, -ay, -az), v.state[6], -v.state[7], -v.state[8])
 
     # -- receiving --------------------------------------------------------------------------------
 
@@ -107,10 +106,10 @@ class Px4ApiServer:
             c = min(max(c, 0.0), 1.0)
             thrusts.append(af.thrust_coefficient * (c * sim.rotor_speed_max) ** 2 if sim.command == "speed" else c * top)
         armed = bool(msg.mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)  # the autopilot arms through its mode
-        if armed != self.hub.armed:
-            self.hub.armed = armed
-            self.hub.send_statustext("armed by the PX4-API autopilot" if armed else "disarmed by the PX4-API autopilot")
-        self.vehicle.set_command(*(motors_to_channels(af, *thrusts) if armed else (0.0, 0.0, 0.0, 0.0)))
+        if armed != self.autopilot_armed:  # its changes only: a crash stays until it disarms and arms again
+            self.autopilot_armed = armed
+            self.hub.set_armed(armed, "armed by the PX4-API autopilot" if armed else "disarmed by the PX4-API autopilot")
+        self.vehicle.set_command(*(motors_to_channels(af, *thrusts) if self.hub.armed else (0.0, 0.0, 0.0, 0.0)))
         return True
 
     def _messages(self, timeout: float) -> list:
@@ -158,6 +157,7 @@ class Px4ApiServer:
                 self.steps_answered += 1
                 for _ in range(hub.steps_per_sample):
                     self.vehicle.step()
+                hub.watch_vehicle()
         except (ConnectionError, OSError) as exc:
             hub.send_statustext(f"px4-sim: {exc}")
         finally:
@@ -169,6 +169,11 @@ class Px4ApiServer:
 
 def _int16(value: float) -> int:
     return int(max(-32768, min(32767, round(value))))
+
+
+def _int32(value: float) -> int:
+    """A field of int32 (lat, lon, alt): saturated, so that no sensor fault makes packing fail."""
+    return int(max(-2147483648, min(2147483647, round(value))))
 
 
 def _rotate_ned_to_body(vec, roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:

@@ -18,6 +18,9 @@
   (wall time at the start) + t / X, and the physics stays exactly that of unpaced lockstep.
 - Real time: step on the wall clock, hold the last command; a watchdog applies the failsafe when
   commands stop. At most RECEIVE_BATCH datagrams are handled between two physics ticks.
+- The vehicle's own events (sim_vehicle.ground, sim_vehicle.vehicle): a touchdown is reported by
+  STATUSTEXT; a crash or a divergence by a STATUSTEXT of severity EMERGENCY, the heartbeat's
+  system_status and the stats, and it disarms the vehicle. Arming again clears them.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ from quadftc.link import conventions as conv
 from quadftc.link.codec import (MAX_DATAGRAM, PROTECTED, DatagramParser, Encoder, HotFrames, SigningStore, mavlink,
                                  signing_state, udp_socket)
 from quadftc.link.tlog import TlogWriter
+from sim_vehicle.failsafe import land_command
 from sim_vehicle.faults import FaultError, parse_faults
 from sim_vehicle.vehicle import Vehicle
 
@@ -58,6 +62,7 @@ RESEND_MAX = 0.2  #: s, the re-send interval doubles up to this while nothing an
 RECEIVE_BATCH = 32  #: datagrams handled per turn of the real-time loop: a flood cannot stall the physics
 PACE_SLACK = 0.05  #: s, paced lockstep: a lag the vehicle catches up; behind by more, it re-anchors the pace
 UNSIGNED_SLOTS = 8  #: of a signed vehicle's MAX_PEERS, the most unsigned peers may hold (the rest: key holders)
+FORCE_DISARM = 21196.0  #: MAV_CMD_COMPONENT_ARM_DISARM param2 that disarms in flight (as PX4)
 TELEMETRY_IDS = (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                  mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
 LPN, ATT, ATQ = (mavlink.MAVLink_local_position_ned_message, mavlink.MAVLink_attitude_message,
@@ -223,6 +228,9 @@ class Counters:
     link_lost_down: int = 0  #: samples a link fault lost
     link_lost_up: int = 0  #: commands a link fault lost
     link_duplicated: int = 0
+    touchdowns: int = 0  #: contacts with the ground of an airborne vehicle (crashes included)
+    crashes: int = 0  #: touchdowns beyond the crash speed or tilt
+    divergences: int = 0  #: times the vehicle's state diverged (and was reset)
 
 
 class VehicleServer:
@@ -289,6 +297,10 @@ class VehicleServer:
         self.latency_hist = [0] * LATENCY_BINS  #: command latency histogram, 10 us bins (fixed memory)
         self.last_command_wall = None
         self.in_failsafe = False
+        self.touchdowns_seen = vehicle.touchdowns
+        self.divergences_seen = vehicle.divergences
+        self.first_crash = None  #: the first crash (sim_vehicle.ground.Touchdown), for the stats
+        self.first_divergence = None  #: (time s, reason) of the first divergence, for the stats
         self.running = True
         self.signing_save_warned = False
         #: the peer whose datagram is being handled pays for every frame sent meanwhile (None: a key
@@ -347,7 +359,10 @@ class VehicleServer:
 
     def heartbeat(self) -> None:
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
-        status = (mavlink.MAV_STATE_CRITICAL if self.in_failsafe else
+        v = self.vehicle
+        status = (mavlink.MAV_STATE_FLIGHT_TERMINATION if v.crashed else
+                  mavlink.MAV_STATE_EMERGENCY if v.diverged else
+                  mavlink.MAV_STATE_CRITICAL if self.in_failsafe else
                   mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY)
         msg = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC, base,
                                                 0 if self.mode == "lockstep" else 1, status, 3)
@@ -448,6 +463,7 @@ class VehicleServer:
                 if self.armed:
                     v.set_command(*u)
             v.step()
+        self.watch_vehicle()
         self.publish_sample()
         self.last_step_wall = self.last_publish_wall
 
@@ -473,10 +489,55 @@ class VehicleServer:
             self.flight_start = self.pace_anchor  # the pace and the real-time factor count from here
         return tick / self.speed
 
+    def watch_vehicle(self) -> None:
+        """Report what the last steps did to the vehicle (a touchdown, a crash, a divergence) and
+        disarm it after a crash, a divergence, or the land failsafe's touchdown. The vehicle's own
+        news: charged to no peer's reply budget, whichever command made it step."""
+        payer, self.payer = self.payer, None
+        try:
+            self._report_vehicle()
+        finally:
+            self.payer = payer
+
+    def _report_vehicle(self) -> None:
+        v = self.vehicle
+        if v.divergences != self.divergences_seen:
+            self.divergences_seen = v.divergences
+            self.counters.divergences += 1
+            self.first_divergence = self.first_divergence or (v.divergence_time, v.divergence_reason)
+            self._emergency(f"diverged at {v.divergence_time:.2f} s: {v.divergence_reason}",
+                            "reset at rest, disarmed: arm to fly again")
+        if v.touchdowns != self.touchdowns_seen:
+            self.touchdowns_seen = v.touchdowns
+            touchdown = v.last_touchdown
+            self.counters.touchdowns += 1
+            if touchdown.crashed:
+                self.counters.crashes += 1
+                self.first_crash = self.first_crash or touchdown
+                self._emergency(f"crashed: touchdown {touchdown.speed:.2f} m/s at {touchdown.t:.2f} s",
+                                "motors stopped, disarmed: arm to fly again")
+            else:
+                self.send_statustext(f"touchdown at {touchdown.speed:.2f} m/s")
+        if self.in_failsafe and self.failsafe == "land" and v.landed and self.armed:
+            self.set_armed(False, "failsafe land: on the ground, disarmed")
+
+    def _emergency(self, what: str, then: str) -> None:
+        self.send_statustext(what, mavlink.MAV_SEVERITY_EMERGENCY)
+        self.set_armed(False, then)
+
+    def set_armed(self, arm: bool, text: str) -> None:
+        """Arm or disarm, saying ``text``; arming clears a crash or a divergence, disarming a failsafe."""
+        self.armed = arm
+        if arm:
+            self.vehicle.restart()
+        else:
+            self.in_failsafe = False
+        self.send_statustext(text)
+        self.heartbeat()
+
     def apply_failsafe(self) -> None:
-        af = self.vehicle.airframe
         if self.failsafe == "land":
-            self.vehicle.set_command(0.9 * af.hover_thrust, 0.0, 0.0, 0.0)
+            self.vehicle.set_command(*land_command(self.vehicle))
         elif self.failsafe == "cut":
             self.vehicle.set_command(0.0, 0.0, 0.0, 0.0)
 
@@ -768,9 +829,14 @@ class VehicleServer:
         arm = msg.param1 == 1.0
         if not arm and msg.param1 != 0.0:
             return mavlink.MAV_RESULT_DENIED
-        if arm != self.armed:
-            self.armed = arm
-            self.send_statustext("armed" if arm else "disarmed")
+        if not arm and self.armed and not self.vehicle.landed and msg.param2 != FORCE_DISARM:
+            self.send_statustext("disarm refused: not landed (param2 21196 forces)", mavlink.MAV_SEVERITY_WARNING,
+                                 address)
+            return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+        if arm and self.vehicle.halted:
+            self.set_armed(True, "armed: crash or divergence cleared")
+        elif arm != self.armed:
+            self.set_armed(arm, "armed" if arm else "disarmed")
         return mavlink.MAV_RESULT_ACCEPTED
 
     def cmd_message_interval(self, msg, address) -> int:
@@ -967,14 +1033,22 @@ class VehicleServer:
         if self.signing is not None:
             out.update(signed_ok=self.signing.goodsig_count, replays=self.signing.badsig_count,
                        refused_unsigned=self.signing.reject_count)
-        out["sim_time"] = self.vehicle.t
+        v = self.vehicle
+        out["sim_time"] = v.t
         if self.speed is not None:
             out["speed"] = self.speed
         if self.flight_start is not None and self.last_step_wall is not None:
             wall, t = self.flight_start
             if self.last_step_wall > wall:  # simulated seconds per wall second while stepping
-                out["real_time_factor"] = round((self.vehicle.t - t) / (self.last_step_wall - wall), 4)
+                out["real_time_factor"] = round((v.t - t) / (self.last_step_wall - wall), 4)
         out["peers"] = len(self.peers)
+        out["landed"] = v.landed
+        out["touchdown_speed"] = v.last_touchdown.speed if v.last_touchdown else None
+        out["crashed"] = self.first_crash is not None
+        out["crash_time"] = self.first_crash.t if self.first_crash else None
+        out["crash_speed"] = self.first_crash.speed if self.first_crash else None
+        out["diverged"] = self.first_divergence is not None
+        out["divergence_time"], out["divergence_reason"] = self.first_divergence or (None, "")
         total = sum(self.latency_hist)
         if total:
             for name, q in (("latency_ms_p50", 0.5), ("latency_ms_p99", 0.99), ("latency_ms_max", 1.0)):

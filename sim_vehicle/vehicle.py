@@ -2,8 +2,15 @@
 
 Order of application in one step (see docs/faults.md): command U -> channel limits -> channel
 faults (eq. 3) -> mixer (eq. 2, inverse) -> motor faults -> motor limits -> mixer -> dynamics
-(eq. 1) with disturbances d. Sensor faults act on what :meth:`Vehicle.measure` reports, never on
-the truth.
+(eq. 1) with disturbances d -> divergence check -> ground contact (sim_vehicle.ground). Sensor
+faults act on what :meth:`Vehicle.measure` reports, never on the truth.
+
+A vehicle *halts* (motors stopped: no thrust, no torque, whatever it is commanded and whatever the
+channel and motor faults add) when it crashes into the ground or diverges, until
+:meth:`Vehicle.restart`. It diverges when a state is not finite or the sum of the absolute
+positions, velocities and rates (m, m/s, rad/s) exceeds :data:`DIVERGENCE_LIMIT`; it is then put
+back at rest at its starting point (on the ground below it, if there is one), so that its state,
+and so its telemetry (angles wrapped), always stays finite and bounded.
 """
 
 from __future__ import annotations
@@ -11,25 +18,43 @@ from __future__ import annotations
 import math
 
 from quadftc.airframe import Airframe, channels_to_motors, motors_to_channels, rotor_speed_residual
-from sim_vehicle.dynamics import RigidBody
+from sim_vehicle.dynamics import STATE_NAMES, RigidBody
 from sim_vehicle.faults import FaultSet
+from sim_vehicle.ground import Ground, Touchdown
 
 DEFAULT_RATE_HZ = 1000.0
+DIVERGENCE_LIMIT = 1e6  #: bound on the sum of |x, y, z, vx, vy, vz, p, q, r| (m, m/s, rad/s); far beyond any
+#: flight, far below float32's 3.4e38. The angles are left out: a spinning vehicle may turn for ever.
 
 
 class Vehicle:
-    """A quadrotor in the paper frame; ``state`` is the 12-float truth (see sim_vehicle.dynamics)."""
+    """A quadrotor in the paper frame; ``state`` is the 12-float truth (see sim_vehicle.dynamics).
+
+    ``ground`` is the plane it rests on (default: at z = 0); None flies it in free space.
+    """
 
     def __init__(self, airframe: Airframe, faults: FaultSet | None = None, dt: float = 1.0 / DEFAULT_RATE_HZ,
-                 initial_state=None):
+                 initial_state=None, ground: Ground | None = Ground()):
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
         self.airframe = airframe
         self.faults = faults if faults is not None else FaultSet()
         self.dt = dt
         self.body = RigidBody(airframe)
+        self.ground = ground
         self.t = 0.0
         self.state = [0.0] * 12 if initial_state is None else [float(v) for v in initial_state]
+        if ground is not None and self.state[2] < ground.height:
+            raise ValueError(f"the vehicle starts below the ground (z = {self.state[2]:g} m < {ground.height:g} m)")
+        self.start_state = tuple(self.state)  #: where a diverged vehicle is put back
+        self.landed = ground is not None and self.state[2] <= ground.height  #: resting on the ground
+        self.touchdowns = 0  #: touchdowns so far
+        self.last_touchdown: Touchdown | None = None
+        self.crashed = False  #: the last touchdown was a crash (motors stopped until restart)
+        self.diverged = False  #: the state diverged (motors stopped until restart)
+        self.divergences = 0  #: divergences so far
+        self.divergence_time = math.nan  #: s, of the last divergence
+        self.divergence_reason = ""
         self.command = [airframe.hover_thrust, 0.0, 0.0, 0.0]  #: last command U1..U4 as received
         self.applied = [0.0] * 4  #: U1..U4 acting on the body in the last step
         self.motor_thrust = [0.0] * 4  #: rotor thrusts T_1..T_4 in the last step, N
@@ -46,8 +71,20 @@ class Vehicle:
         c[0], c[1], c[2], c[3] = u1, u2, u3, u4
         return True
 
+    @property
+    def halted(self) -> bool:
+        """True while the motors are stopped by a crash or a divergence."""
+        return self.crashed or self.diverged
+
+    def restart(self) -> None:
+        """Clear a crash or a divergence: the motors obey commands again."""
+        self.crashed = self.diverged = False
+
     def step(self) -> None:
         """Advance the truth by one step ``dt`` under the held command and the active faults."""
+        if self.halted:
+            self._step_halted()
+            return
         af, t = self.airframe, self.t
         c = self.command
         u = self.applied
@@ -65,15 +102,61 @@ class Vehicle:
                 thr[i] = min(max(thr[i], 0.0), top)
         u[0], u[1], u[2], u[3] = motors_to_channels(af, thr[0], thr[1], thr[2], thr[3])
         self.varpi = rotor_speed_residual(af, thr[0], thr[1], thr[2], thr[3])
-        self.faults.disturbances(t, self.disturbance)
-        self.body.rk4_step(self.state, self.dt, u[0], u[1], u[2], u[3], self.varpi, self.disturbance)
+        self._integrate()
+
+    def _step_halted(self) -> None:
+        u, thr = self.applied, self.motor_thrust
+        u[0] = u[1] = u[2] = u[3] = thr[0] = thr[1] = thr[2] = thr[3] = 0.0
+        self.saturated[0] = self.saturated[1] = self.saturated[2] = self.saturated[3] = False
+        self.varpi = 0.0
+        self._integrate()
+
+    def _integrate(self) -> None:
+        """Eq. (1) over one step under ``applied``, then the divergence check and the ground."""
+        u, s = self.applied, self.state
+        x, y, psi = s[0], s[1], s[8]
+        self.faults.disturbances(self.t, self.disturbance)
+        self.body.rk4_step(s, self.dt, u[0], u[1], u[2], u[3], self.varpi, self.disturbance)
         self.steps += 1
         self.t = self.steps * self.dt
+        if not sum(map(abs, s)) - abs(s[6]) - abs(s[7]) - abs(s[8]) <= DIVERGENCE_LIMIT:  # false for NaN, inf too
+            self._diverge()
+            return
+        ground = self.ground
+        if ground is None or s[2] > ground.height:
+            self.landed = False
+            return
+        if self.landed:  # still on the ground: the gear neither slides nor spins
+            s[0], s[1], s[8] = x, y, psi
+        else:
+            touchdown = self.last_touchdown = ground.touchdown(self.t, s)
+            self.touchdowns += 1
+            self.crashed = self.crashed or touchdown.crashed
+            self.landed = True
+        ground.hold(s)
+
+    def _diverge(self) -> None:
+        s = self.state
+        worst = max(range(12), key=lambda i: math.inf if not math.isfinite(s[i]) else 0.0 if 6 <= i <= 8 else abs(s[i]))
+        self.diverged = True
+        self.divergences += 1
+        self.divergence_time = self.t
+        self.divergence_reason = f"{STATE_NAMES[worst]} = {s[worst]:.3g}"
+        s[:] = self.start_state
+        s[3:6] = s[9:12] = (0.0, 0.0, 0.0)
+        self.landed = self.ground is not None
+        if self.landed:
+            self.ground.hold(s)
+
+    def acceleration(self) -> tuple[float, float, float]:
+        """Linear acceleration of the truth now, m/s^2 (paper world frame, z up): zero while landed
+        (the ground carries the weight), else eq. (1) at the current state under the last step's inputs."""
+        if self.landed:
+            return (0.0, 0.0, 0.0)
+        u = self.applied
+        d = self.body.derivative(self.state, u[0], u[1], u[2], u[3], self.varpi, self.disturbance)
+        return (d[3], d[4], d[5])
 
     def measure(self, out: list) -> bool:
         """Fill the 12-list ``out`` with what the sensors report now; False if the sample is lost."""
         return self.faults.measure(self.t, self.state, out)
-
-    def is_finite(self) -> bool:
-        """True while every state is a finite number."""
-        return all(math.isfinite(v) for v in self.state)

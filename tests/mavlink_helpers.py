@@ -60,6 +60,25 @@ def drive_lockstep(link, controls, samples: int):
     return last
 
 
+def wait_for(link, predicate, what, timeout):
+    """The first message from ``link`` for which ``predicate`` holds (heartbeats sent meanwhile)."""
+    deadline = time.monotonic() + timeout
+    next_beat = 0.0
+    while time.monotonic() < deadline:
+        if time.monotonic() > next_beat:
+            link.heartbeat()
+            next_beat = time.monotonic() + 1.0
+        for msg in link.receive(0.1):
+            if predicate(msg):
+                return msg
+    raise AssertionError(f"no {what} within {timeout} s")
+
+
+def wait_text(link, needle, timeout):
+    """The first STATUSTEXT containing ``needle``."""
+    return wait_for(link, lambda m: m.get_type() == "STATUSTEXT" and needle in m.text, f"STATUSTEXT {needle!r}", timeout)
+
+
 def connected_ground_link(vehicle: VehicleProcess):
     link = ground_link(vehicle.address)
     link.wait_heartbeat(10.0)

@@ -272,15 +272,17 @@ def test_allocation_needs_per_motor_limits(paper_airframe):
         cascade(paper_airframe, (0.0,) * 6, allocate_rotors=True)
 
 
-def test_nlesoppftc_climbs_on_paper_motors_only_with_allocation():
-    """case1-motors, first 6 s: with rotor-level allocation the climb from 5 m below the reference
-    is done (|e_z| < 5 cm at 6 s, as on the `paper` airframe); with the channels clipped on their
-    own the vehicle falls instead (torque demands take the rotors to their clip, and thrust)."""
+def test_nlesoppftc_climbs_on_paper_motors_sooner_with_allocation():
+    """case1-motors, first 8 s, from the ground: with rotor-level allocation the climb from 5 m
+    below the reference is done by 8 s (|e_z| < 5 cm, as on the `paper` airframe); with the
+    channels clipped on their own the torque demands take the rotors to their clip, and thrust
+    with them, so the vehicle leaves the ground later and is still 0.3 m below."""
     scenario = load_scenario("case1-motors")
-    on = fly(scenario, "nlesoppftc", "tuned", True, duration=6.0, gains={"safeguards": {"allocate_rotors": True}})
-    off = fly(scenario, "nlesoppftc", "tuned", True, duration=6.0)
-    assert abs(on.log.column("e_z")[-1]) < 0.05 and min(on.log.column("z")) > -0.5
-    assert min(off.log.column("z")) < -5.0
+    on = fly(scenario, "nlesoppftc", "tuned", True, duration=8.0, gains={"safeguards": {"allocate_rotors": True}})
+    off = fly(scenario, "nlesoppftc", "tuned", True, duration=8.0)
+    assert abs(on.log.column("e_z")[-1]) < 0.05
+    assert off.log.column("e_z")[-1] < -0.2
+    assert min(on.log.column("z")) >= 0.0 and min(off.log.column("z")) >= 0.0  # neither goes through the ground
 
 
 # -- rotor loss ------------------------------------------------------------------------------------

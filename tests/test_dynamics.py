@@ -38,7 +38,7 @@ def test_free_fall_matches_g_with_linear_drag(paper_airframe):
 
 def test_terminal_velocity_from_drag(paper_airframe):
     af = dataclasses.replace(paper_airframe, drag_translational=(0.6, 0.6, 0.6))
-    v = Vehicle(af, dt=0.005, initial_state=[0.0, 0.0, 0.0] + [0.0] * 9)
+    v = Vehicle(af, dt=0.005, initial_state=[0.0, 0.0, 0.0] + [0.0] * 9, ground=None)  # free space
     v.set_command(0.0, 0.0, 0.0, 0.0)
     for _ in range(int(40 / 0.005)):
         v.step()
@@ -96,7 +96,7 @@ def test_nan_command_is_refused_and_the_last_one_held(paper_airframe):
 def test_channel_fault_scales_thrust_as_eq3(paper_airframe):
     af = paper_airframe
     faults = FaultSet([ChannelFault("thrust", tau=0.25, bias=1.0)])
-    v = Vehicle(af, faults)
+    v = Vehicle(af, faults, initial_state=[0.0, 0.0, 10.0] + [0.0] * 9)  # in the air: 8.5 N is below the weight
     v.set_command(10.0, 0.0, 0.0, 0.0)
     v.step()
     assert v.applied[0] == pytest.approx(10.0 * 0.75 + 1.0)

@@ -278,7 +278,7 @@ PX4_CASES = [((120.0, -80.0, -15.0), ATTITUDES[4]), ((-300.0, 400.0, -60.0), ATT
 def _served_messages(airframe, paper_state, thrust):
     """What sim_vehicle's PX4-API server sends for the vehicle in ``paper_state`` holding ``thrust``."""
     server = object.__new__(px4_server.Px4ApiServer)  # no sockets: only the conversion is under test
-    server.vehicle = Vehicle(airframe, initial_state=paper_state)
+    server.vehicle = Vehicle(airframe, initial_state=paper_state, ground=None)  # one case lies below z = 0
     server.vehicle.applied[:] = [thrust, 0.0, 0.0, 0.0]
     server.hub = SimpleNamespace(measurement=[0.0] * 12, tlog=None)
     server.ned = [0.0] * 12

@@ -13,28 +13,15 @@ import time
 
 import pytest
 
-from mavlink_helpers import VehicleProcess, connected_ground_link, drive_lockstep, run_fly, wait_sample
+from mavlink_helpers import connected_ground_link, drive_lockstep, run_fly, wait_for, wait_sample, wait_text
 from quadftc.flight import fly as fly_inprocess
+from quadftc.frames import euler_to_quaternion
 from quadftc.link import conventions as conv
 from quadftc.link.codec import Encoder, mavlink
 from quadftc.link.conventions import params_for_faults
-from quadftc.scenario import load_scenario
+from quadftc.scenario import load_scenario, scenario_from_dict
 
 HOVER = 1.2 * 9.8 / 16.0  # hover thrust of the paper airframe as a fraction of QF_THR_MAX
-
-
-@pytest.fixture
-def vehicle():
-    procs = []
-
-    def start(*extra, **kw):
-        v = VehicleProcess(*extra, **kw)
-        procs.append(v)
-        return v
-
-    yield start
-    for v in procs:
-        v.stop()
 
 
 # --- sign conventions end to end ----------------------------------------------------------------------
@@ -46,7 +33,7 @@ def vehicle():
     ([0.0, 0.0, 0.01, HOVER], "yaw", +1),         # positive yaw torque: yaw increases
 ])
 def test_sign_conventions(vehicle, controls, field, direction):
-    v = vehicle("--armed")
+    v = vehicle("--armed", "--initial", "0", "0", "-10")  # in the air: on the ground the gear holds it level
     link = connected_ground_link(v)
     first = wait_sample(link)
     pos, att = drive_lockstep(link, controls, 300)
@@ -55,6 +42,52 @@ def test_sign_conventions(vehicle, controls, field, direction):
     assert att.time_boot_ms >= 250
     assert direction * (end - start) > 1e-4
     link.close()
+
+
+@pytest.mark.parametrize("controls,field", [([0.0, 0.0, 0.01, HOVER], "yaw"), ([0.002, 0.0, 0.0, HOVER], "roll")])
+def test_attitude_telemetry_is_wrapped_to_pi(vehicle, controls, field):
+    """A steady torque turns the vehicle past pi (100 m up, off the ground): ATTITUDE stays in
+    [-pi, pi] and jumps by 2 pi where the angle crosses it; the quaternion agrees."""
+    v = vehicle("--armed", "--initial", "0", "0", "-100")
+    link = connected_ground_link(v)
+    angles, quaternions = [], {}
+    last = -1
+    while len(angles) < 2500:
+        msgs = link.receive(1.0)
+        for msg in msgs:
+            if msg.get_type() == "ATTITUDE_QUATERNION":
+                quaternions[msg.time_boot_ms] = (msg.q1, msg.q2, msg.q3, msg.q4)
+            elif msg.get_type() == "ATTITUDE" and msg.time_boot_ms > last:
+                last = msg.time_boot_ms
+                angles.append((msg.time_boot_ms, msg.roll, msg.pitch, msg.yaw))
+                link.send(mavlink.MAVLink_set_actuator_control_target_message(
+                    msg.time_boot_ms * 1000, 0, 1, 1, list(controls) + [0.0] * 4))
+    link.close()
+    k = {"roll": 1, "yaw": 3}[field]
+    assert all(-math.pi <= a[i] <= math.pi for a in angles for i in (1, 2, 3))
+    turned = sum(math.remainder(b[k] - a[k], 2 * math.pi) for a, b in zip(angles, angles[1:]))
+    assert turned > 1.5 * math.pi  # it went round through +-pi
+    assert any(abs(b[k] - a[k]) > 6.0 for a, b in zip(angles, angles[1:]))  # the wrap
+    ms, roll, pitch, yaw = angles[-1]
+    assert abs(sum(a * b for a, b in zip(quaternions[ms], euler_to_quaternion(roll, pitch, yaw)))) == pytest.approx(1.0)
+
+
+def test_a_yaw_that_crosses_pi_flies_the_same_over_udp(vehicle, tmp_path):
+    """Yaw from 3.0 to -3.0 rad the short way, through pi: in process the truth's yaw is continuous
+    (3.28 rad at the end), over MAVLink it is reported wrapped (-3.0); the controller's wrapped
+    yaw error makes the two flights the same."""
+    step = {"start": [0.0, 0.0, 1.0, 3.0], "target": [0.0, 0.0, 1.0, -3.0], "at": 3.0}
+    scenario = scenario_from_dict({"name": "yaw-through-pi", "trajectory": {"name": "step", **step}, "duration": 6.0})
+    local = fly_inprocess(scenario, "nlesoppftc")
+    assert max(local.log.column("psi")) > math.pi + 0.1
+    out = tmp_path / "fly.json"
+    result = run_fly(vehicle(), "--trajectory", "step", "--trajectory-params", json.dumps(step), "--duration", "6",
+                     "--json", str(out), "--quiet")
+    assert result.returncode == 0, result.stderr
+    over_udp = json.loads(out.read_text())["controllers"]["nlesoppftc"]
+    for group in ("itae", "rmse", "energy"):
+        for key, value in local.metrics[group].items():
+            assert over_udp[group][key] == pytest.approx(value, rel=2e-3, abs=1e-6), (group, key)
 
 
 # --- lockstep over UDP == in process -----------------------------------------------------------------
@@ -136,7 +169,7 @@ def test_parameter_protocol_round_trips(vehicle):
 
 
 def test_fault_parameters_change_the_plant(vehicle):
-    v = vehicle("--armed")
+    v = vehicle("--armed", "--initial", "0", "0", "-10")  # in the air, so that it can fall and tilt
     link = connected_ground_link(v)
     link.set_params({"SIM_CF1_EN": 1.0, "SIM_CF1_TAU": 0.5})  # half the thrust
     first = wait_sample(link)
@@ -150,7 +183,7 @@ def test_fault_parameters_change_the_plant(vehicle):
 # --- MAV_CMD_INJECT_FAILURE and other commands -----------------------------------------------------------
 
 def test_inject_failure_is_acked_and_changes_the_plant(vehicle):
-    v = vehicle("--armed")
+    v = vehicle("--armed", "--initial", "0", "0", "-10")  # in the air, so that it can fall and tilt
     link = connected_ground_link(v)
     result = link.command(mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SYSTEM_MOTOR, mavlink.FAILURE_TYPE_OFF, 1)
     assert result == mavlink.MAV_RESULT_ACCEPTED
@@ -229,26 +262,9 @@ def test_garbage_and_nan_do_not_stop_either_process(vehicle, tmp_path):
 
 # --- watchdog --------------------------------------------------------------------------------------------------
 
-def _wait_for(link, predicate, what, timeout):
-    deadline = time.monotonic() + timeout
-    next_beat = 0.0
-    while time.monotonic() < deadline:
-        if time.monotonic() > next_beat:
-            link.heartbeat()
-            next_beat = time.monotonic() + 1.0
-        for msg in link.receive(0.1):
-            if predicate(msg):
-                return msg
-    raise AssertionError(f"no {what} within {timeout} s")
-
-
-def _wait_text(link, needle, timeout):
-    return _wait_for(link, lambda m: m.get_type() == "STATUSTEXT" and needle in m.text, f"STATUSTEXT {needle!r}", timeout)
-
-
 def _wait_diagnostics(link, timeout):
     """The controller's DEBUG_FLOAT_ARRAY, routed by the vehicle: proof that it is flying."""
-    return _wait_for(link, lambda m: m.get_type() == "DEBUG_FLOAT_ARRAY" and m.name == conv.DIAG_NAME,
+    return wait_for(link, lambda m: m.get_type() == "DEBUG_FLOAT_ARRAY" and m.name == conv.DIAG_NAME,
                      "controller diagnostics", timeout)
 
 
@@ -256,19 +272,20 @@ def test_watchdog_failsafe_and_a_restarted_controller_takes_over(vehicle):
     v = vehicle("--mode", "realtime", "--armed", "--telemetry-rate", "250", "--failsafe-timeout", "0.3")
     watcher = connected_ground_link(v)
     cmd = [sys.executable, "-m", "quadftc", "fly", "--connect", v.address, "--trajectory", "hover",
-           "--duration", "600", "--quiet"]
+           "--trajectory-params", '{"z": 5.0}', "--duration", "600", "--quiet"]
     first = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     second = None
     try:
         _wait_diagnostics(watcher, 20)
-        time.sleep(0.5)
+        # 3 m up: the land failsafe takes 6 s to come down, time enough for the second controller
+        wait_for(watcher, lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.z < -3.0, "a climb to 3 m", 20)
         first.kill()
         first.wait(timeout=10)
-        _wait_text(watcher, "failsafe", 5)
-        beat = _wait_for(watcher, lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, "heartbeat", 3)
+        wait_text(watcher, "failsafe", 5)
+        beat = wait_for(watcher, lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, "heartbeat", 3)
         assert beat.system_status == mavlink.MAV_STATE_CRITICAL
         second = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        _wait_text(watcher, "commands resumed", 20)
+        wait_text(watcher, "commands resumed", 20)
         _wait_diagnostics(watcher, 5)
     finally:
         for p in (first, second):

@@ -14,11 +14,12 @@ import pytest
 
 from mavlink_helpers import VehicleProcess
 from quadftc.link import conventions as conv
+from quadftc.link.codec import mavlink
 from textual.widgets import Label
 
 from quadftc.tui.app import (OFF_START, QuadftcTui, fault_state, fault_summary, saturation_time, toggle_changes,
                              write_recent_csv)
-from quadftc.tui.model import group_of, group_title, parse_assignments, parse_failure
+from quadftc.tui.model import VehicleMonitor, group_of, group_title, parse_assignments, parse_failure
 from quadftc.tui.plot import LABEL_WIDTH, LinePlot
 
 SIZE = (160, 48)
@@ -41,6 +42,18 @@ def test_parse_assignments():
     for bad in ("SIM_CF1_TAU", "SIM_CF1_TAU=abc", "SIM_CF1_TAU=nan", ""):
         with pytest.raises(ValueError):
             parse_assignments(bad)
+
+
+def test_the_vehicle_status_names_a_crash_and_a_divergence():
+    monitor = VehicleMonitor("udpout:127.0.0.1:9")  # not started: its heartbeat handler alone
+    try:
+        for state, shown in ((mavlink.MAV_STATE_ACTIVE, "active"), (mavlink.MAV_STATE_CRITICAL, "FAILSAFE"),
+                             (mavlink.MAV_STATE_FLIGHT_TERMINATION, "CRASHED"), (mavlink.MAV_STATE_EMERGENCY, "DIVERGED")):
+            monitor._on_heartbeat(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR,
+                                                                    mavlink.MAV_AUTOPILOT_GENERIC, 0, 0, state, 3))
+            assert monitor.status == shown
+    finally:
+        monitor.link.close()
 
 
 def _params(**changes):

@@ -32,6 +32,10 @@ RECEIVE_BUFFER = 1 << 20  #: bytes asked for the socket's receive buffer (the ke
 TELEMETRY_INTERVAL_US = 20_000  #: ask the vehicle for 50 samples per simulated second, for us only
 HISTORY = 1500  #: points kept per series
 #: messages believed only from the vehicle itself (its system, component 1)
+#: the vehicle's heartbeat system_status as the bottom line shows it
+VEHICLE_STATUS = {mavlink.MAV_STATE_STANDBY: "standby", mavlink.MAV_STATE_ACTIVE: "active",
+                  mavlink.MAV_STATE_CRITICAL: "FAILSAFE", mavlink.MAV_STATE_EMERGENCY: "DIVERGED",
+                  mavlink.MAV_STATE_FLIGHT_TERMINATION: "CRASHED"}
 VEHICLE_MESSAGES = frozenset({"HEARTBEAT", "PARAM_VALUE", "COMMAND_ACK", "STATUSTEXT", "LOCAL_POSITION_NED", "ATTITUDE"})
 CHANNELS = ("x", "y", "z", "phi", "theta", "psi")
 SERIES = ("t", "north", "east", "down", "roll", "pitch", "yaw")
@@ -366,8 +370,7 @@ class VehicleMonitor:
         if self.connected and armed != self.armed:
             self.event("armed" if armed else "disarmed")
         self.armed = armed
-        self.status = {mavlink.MAV_STATE_STANDBY: "standby", mavlink.MAV_STATE_ACTIVE: "active",
-                       mavlink.MAV_STATE_CRITICAL: "FAILSAFE"}.get(msg.system_status, str(msg.system_status))
+        self.status = VEHICLE_STATUS.get(msg.system_status, str(msg.system_status))
         if not self.connected:
             self.connected = True
             self._last_seq = None
