@@ -187,9 +187,9 @@ def _exit_on_one(x: int) -> int:
 def test_a_lost_worker_stops_the_campaign_instead_of_hanging_it():
     with pytest.raises(CampaignError, match="a worker process was lost"), LocalExecutor(2) as executor:
         done = []
-        for value in executor.map(_exit_on_one, [0, 1, 2], patience=3.0):
+        for value in executor.map(_exit_on_one, [0, 1, 2], patience=600.0):  # the loss is noticed, not waited out
             done.append(value)
-    assert sorted(done) == [0, 2]
+    assert 1 not in done and set(done) <= {0, 2}
 
 
 def test_a_changed_run_is_not_mixed_with_its_old_results(small, tmp_path):

@@ -185,13 +185,11 @@ def test_killing_a_campaign_worker_leaves_no_vehicle_or_controller(tmp_path):
         assert len(runs) == 2
         subprocess.run(["kill", "-9", str(worker)], check=True)
         assert not still_running(runs)  # the lockstep vehicle was orphaned for ever before
-        assert campaign.poll() is None
-        campaign.terminate()  # SIGTERM: it stops as on Ctrl-C
-        _, err = campaign.communicate(timeout=60)
+        _, err = campaign.communicate(timeout=120)  # the lost worker stops the campaign, with one line
     finally:
         if campaign.poll() is None:
             campaign.kill()
-    assert campaign.returncode == 143 and "interrupted" in err, err
+    assert campaign.returncode == 2 and "a worker process was lost" in err and "Traceback" not in err, err
     assert not still_running(children)
 
 

@@ -1,15 +1,16 @@
 """Where runs execute: a process pool on this machine, or a Dask distributed cluster.
 
 An executor is a context manager with ``map(fn, items, patience)``, which yields ``fn(item)`` in
-the order the items finish, and gives up (CampaignError) when ``patience`` seconds pass without
-any: a worker process was lost. Leaving the ``with`` block on an exception (Ctrl-C, SIGTERM) stops the
-runs in flight; each run stops its own vehicle and controller processes in ``finally`` blocks
+the order the items finish, and gives up (CampaignError) as soon as a worker process is lost, or
+when ``patience`` seconds pass without any run finishing (a run hangs). Leaving the ``with`` block
+on an exception (Ctrl-C, SIGTERM) stops the runs in flight; each run stops its own vehicle and controller processes in ``finally`` blocks
 (quadftc.campaign.runner.fly_run). Both executors fly the same lockstep processes, so they give
 the same results for the same runs.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import importlib.util
 import logging
 import multiprocessing
@@ -21,7 +22,12 @@ from quadftc.processes import die_with_parent
 
 
 class LocalExecutor:
-    """A pool of ``workers`` processes on this machine (default: one per core)."""
+    """A pool of ``workers`` processes on this machine (default: one per core).
+
+    A concurrent.futures process pool, not multiprocessing.Pool: a worker that dies (killed, out of
+    memory) breaks the pool at once (BrokenProcessPool), where multiprocessing.Pool forgets its task
+    and, replacing the worker while being terminated, can leave ``terminate()`` waiting for ever.
+    """
 
     def __init__(self, workers: int | None = None):
         self.workers = workers or os.cpu_count() or 1
@@ -31,26 +37,33 @@ class LocalExecutor:
         items = list(items)
         if not items:
             return
-        context = multiprocessing.get_context("spawn")  # no fork of a process with threads (tqdm, dask)
-        self.pool = context.Pool(min(self.workers, len(items)), initializer=_worker_init, initargs=(os.getpid(),))
-        results = self.pool.imap_unordered(fn, items, chunksize=1)
-        for _ in items:
-            try:
-                yield results.next(timeout=patience)
-            except multiprocessing.TimeoutError:  # a pool forgets the task of a worker that died
-                raise CampaignError(f"no run finished in {patience:g} s: a worker process was lost; the finished "
-                                    "runs are kept, run the campaign again to fly the rest") from None
+        self.pool = concurrent.futures.ProcessPoolExecutor(
+            min(self.workers, len(items)), mp_context=multiprocessing.get_context("spawn"),  # no fork of threads
+            initializer=_worker_init, initargs=(os.getpid(),))
+        pending = {self.pool.submit(_call, fn, item) for item in items}
+        while pending:
+            done, pending = concurrent.futures.wait(pending, timeout=patience,
+                                                    return_when=concurrent.futures.FIRST_COMPLETED)
+            if not done:
+                raise CampaignError(f"no run finished in {patience:g} s: a run hangs; the finished runs are kept, "
+                                    "run the campaign again to fly the rest")
+            for future in done:
+                try:
+                    yield future.result()
+                except concurrent.futures.process.BrokenProcessPool:
+                    raise CampaignError("a worker process was lost; the finished runs are kept, run the campaign "
+                                        "again to fly the rest") from None
 
     def __enter__(self):
         return self
 
     def __exit__(self, kind, value, traceback):
-        if self.pool is not None:
-            if kind is None:
-                self.pool.close()
-            else:
-                self.pool.terminate()  # SIGTERM: each worker stops its run's processes (_worker_init)
-            self.pool.join()
+        if self.pool is None:
+            return
+        if kind is not None:  # SIGTERM to the workers: each stops its run's processes (_worker_init)
+            for worker in multiprocessing.active_children():
+                worker.terminate()
+        self.pool.shutdown(wait=True, cancel_futures=kind is not None)
 
 
 def _worker_init(parent: int) -> None:
@@ -65,6 +78,16 @@ def _worker_init(parent: int) -> None:
 
 def _exit_on_signal(signum, frame):
     raise SystemExit(128 + signum)
+
+
+def _call(fn, item):
+    """``fn(item)`` in a pool process. The pool would return a SystemExit raised by a signal as the
+    task's result and keep the worker alive (waiting for a parent that may be dead): once the run's
+    ``finally`` blocks have stopped its processes, the worker exits instead."""
+    try:
+        return fn(item)
+    except SystemExit as exc:
+        os._exit(exc.code if isinstance(exc.code, int) else 1)
 
 
 class DaskExecutor:
