@@ -27,7 +27,8 @@ def _reproduce(args) -> int:
         return 2
     runs, diverged = [], False
     for config, informed in ALL_RUNS if args.all else ((args.config, not args.blind),):
-        results = run_case(case, controllers, config, informed, args.duration)
+        results = run_case(case, controllers, config, informed, args.duration,
+                           progress=lambda text: print(text, file=sys.stderr, flush=True))
         mode = "fault-informed" if informed else "blind"
         print(f"case {case} ({CASES[case]}), configuration '{config}', {mode}")
         print(format_table(case, {name: r.metrics for name, r in results.items()}), flush=True)

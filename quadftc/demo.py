@@ -112,6 +112,8 @@ def run_demo(out: Path, config: str = "tuned", informed: bool = True, duration: 
     try:
         for controller in CONTROLLERS:
             t = time.monotonic()
+            print(f"{controller}: flying {scenario} over MAVLink (sim-vehicle and quadftc fly in lockstep) ...",
+                  flush=True)
             try:
                 results[controller] = fly_one(controller, scenario, out, config, informed, duration, timeout)
                 print(f"{controller}: flown over MAVLink in {time.monotonic() - t:.1f} s", flush=True)

@@ -33,10 +33,16 @@ ALL_RUNS = (("tuned", True), ("tuned", False), ("paper", True), ("paper", False)
 
 
 def run_case(case: str, controllers=tuple(CONTROLLERS), config: str = "tuned", informed: bool = True,
-             duration: float | None = None) -> dict[str, FlightResult]:
-    """Fly one case for each controller in process."""
+             duration: float | None = None, progress=None) -> dict[str, FlightResult]:
+    """Fly one case for each controller in process; ``progress(text)``, if given, is told of each
+    flight before it starts (a flight takes seconds of computing)."""
     scenario = load_scenario(CASES[case])
-    return {name: fly(scenario, name, config, informed, duration) for name in controllers}
+    results = {}
+    for name in controllers:
+        if progress is not None:
+            progress(f"flying case {case}: {name}, '{config}', {'fault-informed' if informed else 'blind'} ...")
+        results[name] = fly(scenario, name, config, informed, duration)
+    return results
 
 
 def to_json(case: str, results: dict[str, FlightResult], config: str, informed: bool) -> dict:

@@ -68,7 +68,10 @@ def test_reproduce_writes_the_json_form(tmp_path, capsys):
         assert set(m["funnel_inside_fraction"]) == set(CHANNELS)
         assert m["diverged"] is False
         assert m["duration"] == pytest.approx(2.0, abs=2e-3)
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    assert captured.err.splitlines() == ["flying case 3: nlesoppftc, 'tuned', fault-informed ...",  # progress
+                                         "flying case 3: smcftc, 'tuned', fault-informed ..."]
+    out = captured.out
     assert "itae z" in out and "paper nlesoppftc" in out
 
 

@@ -319,6 +319,9 @@ def test_demo_writes_tlogs_that_mavlogdump_reads(tmp_path):
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     assert "itae z" in result.stdout and "nlesoppftc" in result.stdout and "smcftc" in result.stdout
+    lines = result.stdout.splitlines()  # progress: each flight is announced before it flies
+    assert lines.index("smcftc: flying case3 over MAVLink (sim-vehicle and quadftc fly in lockstep) ...") > \
+        next(k for k, line in enumerate(lines) if line.startswith("nlesoppftc: flown over MAVLink in"))
     doc = json.loads((out / "demo.json").read_text())
     assert set(doc["controllers"]) == {"nlesoppftc", "smcftc"}
     for name in ("nlesoppftc", "smcftc"):
