@@ -1,4 +1,5 @@
-"""Regenerate our numbers in the docs from the golden file (tests/data/golden_case3.json).
+"""Regenerate our numbers in the docs from the golden file (tests/data/golden_case3.json), and
+the vehicle's parameter table of docs/mavlink.md from the code.
 
 The golden file is what ``quadftc reproduce --case 3 --all --json`` writes: case 3, both
 controllers, tuned and paper gains, informed and blind. Two kinds of marker in the Markdown:
@@ -33,7 +34,7 @@ from quadftc.reproduce import TABLE3
 
 HERE = Path(__file__).resolve().parent
 GOLDEN = HERE.parent / "tests" / "data" / "golden_case3.json"
-DOCS = (HERE / "reproduction.md", HERE / "running.md")
+DOCS = (HERE / "reproduction.md", HERE / "running.md", HERE / "mavlink.md")
 
 BLOCK = re.compile(r"(<!-- BEGIN generated: (?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- END generated: (?P=name) -->)",
                    re.S)
@@ -179,8 +180,15 @@ def json_example(runs) -> str:
     return "\n".join(lines) + "\n"
 
 
+def params_table(runs) -> str:
+    """The vehicle's parameters, as ``sim-vehicle --list-params`` prints them (not from the golden file)."""
+    from sim_vehicle.cli import params_table as table
+
+    return table() + "\n"
+
+
 BLOCKS = {"case3-itae": itae_table, "case3-energy": energy_table, "case3-funnels-rmse": funnel_rmse_table,
-          "json-example": json_example}
+          "json-example": json_example, "vehicle-params": params_table}
 
 
 def render(text: str, runs: dict[str, dict]) -> str:

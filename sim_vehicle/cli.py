@@ -83,7 +83,8 @@ def params_table() -> str:
     rows = ["| name | default | range | meaning |", "|---|---|---|---|"]
     for spec in PARAMS:
         rng = "read-only" if spec.readonly else f"{spec.lo:g} .. {spec.hi:g}" + (" (integer)" if spec.integer else "")
-        rows.append(f"| `{spec.name}` | {spec.default:g} | {rng} | {spec.doc} |")
+        default = "airframe" if spec.readonly else f"{spec.default:g}"  # QF_*: the vehicle's airframe sets them
+        rows.append(f"| `{spec.name}` | {default} | {rng} | {spec.doc} |")
     return "\n".join(rows)
 
 
