@@ -10,7 +10,8 @@ import argparse
 import statistics
 import time
 
-from quadftc.flight import build_controller
+from quadftc.control.contract import ChannelFaults
+from quadftc.control.registry import build_controller
 from quadftc.scenario import load_scenario
 from sim_vehicle.vehicle import Vehicle
 
@@ -30,7 +31,7 @@ def main() -> None:
         vehicle = Vehicle(af, scenario.faults())
         ctl = build_controller(name, af, "tuned", informed=True)
         traj = scenario.trajectory()
-        y, ref, tau, bias = [0.0] * 12, [0.0] * 12, [0.0] * 4, [0.0] * 4
+        y, ref, faults = [0.0] * 12, [0.0] * 12, ChannelFaults.healthy()
         vehicle.measure(y)
         traj.sample(0.0, ref)
         ctl.reset(0.0, y, ref)
@@ -41,9 +42,9 @@ def main() -> None:
             t = vehicle.t
             vehicle.measure(y)
             traj.sample(t, ref)
-            vehicle.faults.channel_status(t, tau, bias)
+            vehicle.faults.channel_status(t, faults.tau, faults.bias)
             a = clock()
-            cmd = ctl.step(t, y, ref, tau, bias)
+            cmd = ctl.step(t, y, ref, faults)
             b = clock()
             vehicle.set_command(cmd[0], cmd[1], cmd[2], cmd[3])
             vehicle.step()

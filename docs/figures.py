@@ -1,7 +1,7 @@
 """Regenerate the figures of docs/reproduction.md (docs/img/*.png).
 
 Flies the paper's case 3 in process (quadftc.flight.fly, 1 kHz, log at 100 Hz) and plots the
-FlightLog columns (quadftc.flight.LOG_COLUMNS). Needs matplotlib (Agg backend, no display).
+FlightLog columns (quadftc.loop.FlightLog: the loop's, then the controller's diagnostics). Needs matplotlib (Agg backend, no display).
 
     python docs/figures.py [--out docs/img] [--config tuned|paper]
 
@@ -26,7 +26,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from quadftc.flight import LOG_COLUMNS, fly  # noqa: E402
+from quadftc.flight import fly  # noqa: E402
 from quadftc.scenario import load_scenario  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
@@ -42,7 +42,7 @@ FAULT_ONSET = 8.0
 
 
 def col(result, name: str) -> list[float]:
-    assert name in LOG_COLUMNS, name
+    assert name in result.log.columns, name
     return result.log.column(name)
 
 

@@ -35,7 +35,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from figures import HERE, REF, col, onset, save  # noqa: E402
 from quadftc.airframe import channels_to_motors, load_airframe  # noqa: E402
-from quadftc.flight import build_controller, fly  # noqa: E402
+from quadftc.control.contract import ChannelFaults  # noqa: E402
+from quadftc.control.registry import build_controller  # noqa: E402
+from quadftc.flight import fly  # noqa: E402
 from quadftc.scenario import load_scenario  # noqa: E402
 from sim_vehicle.faults import MotorFault  # noqa: E402
 from sim_vehicle.vehicle import Vehicle  # noqa: E402
@@ -148,7 +150,7 @@ def fly_rotor_loss(scenario_name: str, told_after: float | None, give_up_torques
     ctl = build_controller("nlesoppftc", af, "tuned", True, ALLOCATE)
     tell = ctl.set_rotor_max if give_up_torques else ctl.allocator.set_rotor_max
     trajectory = scenario.trajectory()
-    y, ref, tau, bias = [0.0] * 12, [0.0] * 12, [0.0] * 4, [0.0] * 4
+    y, ref, faults = [0.0] * 12, [0.0] * 12, ChannelFaults.healthy()
     vehicle.measure(y)
     trajectory.sample(0.0, ref)
     ctl.reset(0.0, y, ref)
@@ -162,8 +164,8 @@ def fly_rotor_loss(scenario_name: str, told_after: float | None, give_up_torques
             told = True
         vehicle.measure(y)
         trajectory.sample(t, ref)
-        vehicle.faults.channel_status(t, tau, bias)
-        vehicle.set_command(*ctl.step(t, y, ref, tau, bias))
+        vehicle.faults.channel_status(t, faults.tau, faults.bias)
+        vehicle.set_command(*ctl.step(t, y, ref, faults))
         vehicle.step()
         s = vehicle.state
         if k % 10 == 0:

@@ -9,20 +9,20 @@ import time
 
 from quadftc.airframe import AirframeError
 from quadftc.cliargs import NON_NEGATIVE, POSITIVE, output_file, output_folder
-from quadftc.flight import CONTROLLERS
 from quadftc.reference import TRAJECTORIES
 from quadftc.scenario import ScenarioError
 
 
 def _reproduce(args) -> int:
-    from quadftc.reproduce import ALL_RUNS, CASES, all_runs_json, format_table, run_case, to_json, write_json_atomic
+    from quadftc.reproduce import (ALL_RUNS, CASES, PAPER_CONTROLLERS, all_runs_json, format_table, run_case, to_json,
+                                   write_json_atomic)
 
-    controllers = tuple(CONTROLLERS) if args.controller == "both" else (args.controller,)
+    controllers = tuple(dict.fromkeys(args.controller)) if args.controller else PAPER_CONTROLLERS
     case = "2-noise" if (args.case == "2" and args.noise) else args.case
     if args.noise and args.case != "2":
         print("quadftc reproduce: --noise applies to case 2 only", file=sys.stderr)
         return 2
-    if args.all and (args.config != "tuned" or args.blind):
+    if args.all and (args.config is not None or args.blind):
         print("quadftc reproduce: --all flies every configuration and mode; drop --config and --blind", file=sys.stderr)
         return 2
     runs, diverged = [], False
@@ -30,6 +30,7 @@ def _reproduce(args) -> int:
         results = run_case(case, controllers, config, informed, args.duration,
                            progress=lambda text: print(text, file=sys.stderr, flush=True))
         mode = "fault-informed" if informed else "blind"
+        config = "/".join(dict.fromkeys(r.config for r in results.values()))
         print(f"case {case} ({CASES[case]}), configuration '{config}', {mode}")
         print(format_table(case, {name: r.metrics for name, r in results.items()}), flush=True)
         runs.append(to_json(case, results, config, informed))
@@ -43,7 +44,7 @@ def _reproduce(args) -> int:
 
 def _fly(args) -> int:
     from quadftc.airframe import load_airframe
-    from quadftc.flight import build_controller
+    from quadftc.control.registry import build_controller, configs
     from quadftc.link.mavlink import LinkError, VehicleLink
     from quadftc.node import ControllerNode
     from quadftc.reference import make_trajectory
@@ -55,8 +56,10 @@ def _fly(args) -> int:
     from quadftc.processes import exit_status
 
     airframe = load_airframe(args.airframe)
-    controller = build_controller(args.controller, airframe, args.config, informed=not args.blind,
+    config = configs(args.controller)[0] if args.config is None else args.config
+    controller = build_controller(args.controller, airframe, config, informed=not args.blind,
                                   gains=_gains_arg(args.gains) if args.gains else None)
+    funnels = _funnels_arg(args.funnels)
     schedule = parse_schedule(_json_arg(args.schedule, "--schedule")) if args.schedule else None
     trajectory = make_trajectory(args.trajectory, **(_json_arg(args.trajectory_params, "--trajectory-params")
                                                      if args.trajectory_params else {}))
@@ -65,11 +68,11 @@ def _fly(args) -> int:
             if schedule:
                 raise ValueError("--schedule needs the quadftc MAVLink link (the PX4 simulator API has no fault protocol)")
             link = Px4SimLink(args.connect, airframe, connect_timeout=args.timeout)
-            node = Px4SimNode(link, controller, trajectory, args.duration, args.config,
+            node = Px4SimNode(link, controller, trajectory, args.duration, airframe, funnels,
                               log_rate=100.0 if args.csv else 0.0)
         else:
             link = VehicleLink(args.connect, key=load_key(args.signing_key) if args.signing_key else None)
-            node = ControllerNode(link, controller, trajectory, args.duration, args.config,
+            node = ControllerNode(link, controller, trajectory, args.duration, airframe, funnels,
                                   diag_rate=args.diag_rate, schedule=schedule,
                                   log_rate=100.0 if args.csv else 0.0)  # keep rows only for the CSV
     except SimulatorLost as exc:
@@ -98,7 +101,7 @@ def _fly(args) -> int:
     metrics = node.metrics.result()
     mode = "fault-informed" if not args.blind else "blind"
     if not args.quiet and not stopped:
-        print(f"{args.controller} ({args.config}, {mode}) flew {metrics['duration']:.3f} s of simulated time")
+        print(f"{args.controller} ({config}, {mode}) flew {metrics['duration']:.3f} s of simulated time")
         print(format_table("", {args.controller: metrics}))
     wall = max(node.wall_end - node.wall_start, 1e-9)
     stats = {"samples": node.samples, "bad_samples": node.bad_samples, "implausible_samples": node.implausible_samples,
@@ -112,7 +115,7 @@ def _fly(args) -> int:
     else:
         stats.update(bad_frames=link.bad_frames, unknown_ids=link.parser.unknown, foreign_datagrams=link.foreign)
     print(f"stats: {json.dumps(stats, sort_keys=True)}", flush=True)
-    document = {"case": args.trajectory, "config": args.config, "informed": not args.blind, "complete": not stopped,
+    document = {"case": args.trajectory, "config": config, "informed": not args.blind, "complete": not stopped,
                 "incomplete_reason": stopped, "controllers": {args.controller: metrics}, "events": node.executed}
     if args.json:
         write_json_atomic(args.json, document)
@@ -161,6 +164,17 @@ def _gains_arg(text: str) -> dict:
     return _json_arg(text, "--gains")
 
 
+def _funnels_arg(text: str | None):
+    """--funnels: a shipped yardstick's name, a TOML path, or an inline JSON table (quadftc.metrics)."""
+    from quadftc.metrics import load_yardstick, yardstick_from_dict
+
+    if text is None:
+        return load_yardstick()
+    if text.lstrip().startswith("{"):
+        return yardstick_from_dict(_json_arg(text, "--funnels"), "--funnels")
+    return load_yardstick(text)
+
+
 def _json_arg(text: str, option: str):
     """A JSON document given inline or as @FILE / a path to a .json file."""
     from pathlib import Path
@@ -180,13 +194,34 @@ def _json_arg(text: str, option: str):
 def _demo(args) -> int:
     from pathlib import Path
 
-    from quadftc.demo import run_demo
+    from quadftc.demo import CONTROLLERS as DEMO_CONTROLLERS, run_demo
 
     if args.tui:
         from quadftc.demo import run_demo_tui
 
-        return run_demo_tui(Path(args.out), args.config, not args.blind, args.duration)
-    return run_demo(Path(args.out), args.config, not args.blind, args.duration)
+        return run_demo_tui(Path(args.out), args.config, not args.blind, args.duration, controller=(args.controller or DEMO_CONTROLLERS)[0])
+    return run_demo(Path(args.out), args.config, not args.blind, args.duration,
+                    controllers=tuple(dict.fromkeys(args.controller)) if args.controller else DEMO_CONTROLLERS)
+
+
+CONTROLLER_HELP = ("a controller: a built-in name (nlesoppftc, smcftc), an installed plug-in's name (entry point group "
+                   "quadftc.controllers) or package.module:Class (docs/controllers.md)")
+
+
+def _controller_name(text: str) -> str:
+    """A controller name that resolves (quadftc.control.registry), or a usage error."""
+    from quadftc.control.registry import resolve
+
+    try:
+        resolve(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def _add_controller(p, default: str) -> None:
+    p.add_argument("--controller", action="append", type=_controller_name, metavar="NAME",
+                   help=f"{CONTROLLER_HELP}; repeat for several (default {default})")
 
 
 def _add_mode(p) -> None:
@@ -207,10 +242,10 @@ def build_parser() -> argparse.ArgumentParser:
                                      "faults) in one process and print the metrics beside the paper's tables.")
     rep.add_argument("--case", choices=("1", "2", "3"), default="3", help="paper case (default 3)")
     rep.add_argument("--noise", action="store_true", help="case 2 with Gaussian noise on the attitude measurements")
-    rep.add_argument("--controller", choices=("both", *CONTROLLERS), default="both",
-                     help="controller to fly (default both)")
-    rep.add_argument("--config", choices=("tuned", "paper"), default="tuned",
-                     help="gain set: 'paper' as printed, 'tuned' for the paper's input limits (default)")
+    _add_controller(rep, "the paper's two, nlesoppftc and smcftc")
+    rep.add_argument("--config", default=None, help="named configuration (gain set) of each controller: for the paper's "
+                     "controllers 'paper' as printed, 'tuned' for the paper's input limits (default: each controller's own, "
+                     "tuned for these)")
     _add_mode(rep)
     rep.add_argument("--duration", type=POSITIVE, default=None, help="seconds to fly (default: the case's 20 s)")
     rep.add_argument("--all", action="store_true",
@@ -227,8 +262,12 @@ def build_parser() -> argparse.ArgumentParser:
                           "PX4 simulator API simulator (HIL_* over TCP; RotorPy, jMAVSim, Gazebo, sim-vehicle --px4-sim)")
     fly.add_argument("--connect", default="udpout:127.0.0.1:14560", metavar="ADDRESS",
                      help="the vehicle: udpout:HOST:PORT (mavlink) or tcp:HOST:PORT (px4-sim) (default %(default)s)")
-    fly.add_argument("--controller", choices=tuple(CONTROLLERS), default="nlesoppftc")
-    fly.add_argument("--config", choices=("tuned", "paper"), default="tuned", help="gain set (default tuned)")
+    fly.add_argument("--controller", default="nlesoppftc", type=_controller_name, metavar="NAME",
+                     help=f"{CONTROLLER_HELP} (default %(default)s)")
+    fly.add_argument("--config", default=None, help="named configuration of the controller (default: its own; "
+                     "nlesoppftc and smcftc: tuned)")
+    fly.add_argument("--funnels", metavar="NAME|PATH|JSON", help="the prescribed funnels that judge the flight's errors "
+                     "(funnel containment): a shipped yardstick (tuned, paper), a TOML file or inline JSON (default tuned)")
     _add_mode(fly)
     fly.add_argument("--trajectory", default="paper", choices=tuple(TRAJECTORIES),
                      help="the reference to fly (quadftc/reference.py; default paper)")
@@ -257,7 +296,8 @@ def build_parser() -> argparse.ArgumentParser:
                                       "fly the paper's case 3 in lockstep with the faults injected over MAVLink at "
                                       "t = 8 s, for both controllers; print the metrics; write tlogs, CSV and JSON.")
     demo.add_argument("--out", default="demo-out", type=output_folder, help="output folder (default %(default)s)")
-    demo.add_argument("--config", choices=("tuned", "paper"), default="tuned", help="gain set (default tuned)")
+    _add_controller(demo, "nlesoppftc and smcftc; --tui flies the first")
+    demo.add_argument("--config", default=None, help="named configuration of each controller (default: its own)")
     _add_mode(demo)
     demo.add_argument("--duration", type=POSITIVE, default=None, help="simulated seconds (default 20)")
     demo.add_argument("--tui", action="store_true",

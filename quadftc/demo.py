@@ -10,6 +10,7 @@ vehicle, the flight CSV and JSON of each controller, and ``demo.json`` with all 
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import tempfile
@@ -19,10 +20,15 @@ from pathlib import Path
 from quadftc.link.conventions import params_for_faults
 from quadftc.link.mavlink import ground_link
 from quadftc.processes import child_env, on_termination
-from quadftc.reproduce import format_table, write_json_atomic
+from quadftc.reproduce import PAPER_CONTROLLERS, format_table, write_json_atomic
 from quadftc.scenario import load_scenario
 
-CONTROLLERS = ("nlesoppftc", "smcftc")
+CONTROLLERS = PAPER_CONTROLLERS  #: flown by default
+
+
+def file_stem(controller: str) -> str:
+    """A controller name as a file name (``package.module:Class`` has characters a file name should not)."""
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", controller)
 
 
 class ProcessError(RuntimeError):
@@ -74,33 +80,41 @@ def run_child(cmd: list[str], timeout: float, what: str) -> subprocess.Completed
     return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
 
-def fly_one(controller: str, scenario_name: str, out: Path, config: str, informed: bool, duration: float | None,
+def fly_arguments(controller: str, config: str | None, informed: bool, scenario) -> list[str]:
+    """The ``quadftc fly`` options that fly ``controller`` through ``scenario`` (its trajectory,
+    airframe and funnel yardstick)."""
+    return ["--controller", controller, *(["--config", config] if config else []),
+            "--informed" if informed else "--blind", "--trajectory", scenario.trajectory_spec["name"],
+            "--airframe", scenario.airframe.name, "--funnels", json.dumps(scenario.funnels.to_dict())]
+
+
+def fly_one(controller: str, scenario_name: str, out: Path, config: str | None, informed: bool, duration: float | None,
             timeout: float) -> dict:
     """One demo flight; returns its metrics (raises ProcessError if a process failed)."""
     scenario = load_scenario(scenario_name)
-    vehicle, port = start_vehicle(scenario.airframe.name, out / f"{controller}.tlog")
+    stem = file_stem(controller)
+    vehicle, port = start_vehicle(scenario.airframe.name, out / f"{stem}.tlog")
     try:
         link = ground_link(f"udpout:127.0.0.1:{port}")
         link.wait_heartbeat(10.0)
         link.set_params(params_for_faults(scenario.fault_specs))
         link.close()
-        json_path = out / f"{controller}.json"
+        json_path = out / f"{stem}.json"
         cmd = [sys.executable, "-m", "quadftc", "fly", "--connect", f"udpout:127.0.0.1:{port}",
-               "--controller", controller, "--config", config, "--informed" if informed else "--blind",
-               "--trajectory", scenario.trajectory_spec["name"], "--airframe", scenario.airframe.name,
+               *fly_arguments(controller, config, informed, scenario),
                "--duration", str(duration or scenario.duration), "--json", str(json_path),
-               "--csv", str(out / f"{controller}.csv"), "--quiet"]
+               "--csv", str(out / f"{stem}.csv"), "--quiet"]
         flight = run_child(cmd, timeout, f"quadftc fly ({controller})")
         if flight.returncode not in (0, 1) or not json_path.exists():
             raise ProcessError(f"quadftc fly ({controller}) failed: {flight.stderr.strip() or flight.stdout.strip()}")
         return json.loads(json_path.read_text())["controllers"][controller]
     finally:
         stats = stop_process(vehicle)
-        (out / f"{controller}.vehicle-stats.txt").write_text(stats)
+        (out / f"{stem}.vehicle-stats.txt").write_text(stats)
 
 
-def run_demo(out: Path, config: str = "tuned", informed: bool = True, duration: float | None = None,
-             scenario: str = "case3", timeout: float = 120.0) -> int:
+def run_demo(out: Path, config: str | None = None, informed: bool = True, duration: float | None = None,
+             scenario: str = "case3", timeout: float = 120.0, controllers=CONTROLLERS) -> int:
     out.mkdir(parents=True, exist_ok=True)
     results, failures = {}, []
     started = time.monotonic()
@@ -110,7 +124,7 @@ def run_demo(out: Path, config: str = "tuned", informed: bool = True, duration: 
                                              "complete": complete, "controllers": results})
 
     try:
-        for controller in CONTROLLERS:
+        for controller in controllers:
             t = time.monotonic()
             print(f"{controller}: flying {scenario} over MAVLink (sim-vehicle and quadftc fly in lockstep) ...",
                   flush=True)
@@ -122,14 +136,14 @@ def run_demo(out: Path, config: str = "tuned", informed: bool = True, duration: 
                 print(f"{controller}: FAILED: {exc}", flush=True)
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the flight in progress wrote its partial files
         write_summary(complete=False)
-        print(f"demo interrupted: {len(results)} of {len(CONTROLLERS)} flights finished; outputs in {out}/ "
+        print(f"demo interrupted: {len(results)} of {len(controllers)} flights finished; outputs in {out}/ "
               "(demo.json and the interrupted flight's JSON say \"complete\": false)", file=sys.stderr)
         raise
     if results:
         mode = "fault-informed" if informed else "blind"
-        print(f"\n{scenario} over MAVLink (lockstep), configuration '{config}', {mode}")
+        print(f"\n{scenario} over MAVLink (lockstep), configuration '{config or 'default'}', {mode}")
         print(format_table("3" if scenario == "case3" else "", results))
-        write_summary(complete=len(results) == len(CONTROLLERS))
+        write_summary(complete=len(results) == len(controllers))
     print(f"\noutputs in {out}/ (tlogs, CSV, JSON); {time.monotonic() - started:.1f} s in all")
     diverged = [n for n, m in results.items() if m["diverged"]]
     for name in diverged:
@@ -140,10 +154,10 @@ def run_demo(out: Path, config: str = "tuned", informed: bool = True, duration: 
     return 0
 
 
-def run_demo_tui(out: Path, config: str = "tuned", informed: bool = True, duration: float | None = None,
-                 scenario: str = "case3", watch=None) -> int:
-    """The demo at the wall clock's pace with the TUI attached: NLESOPPFTC flies case 3 (faults at
-    t = 8 s) while the TUI shows it; quitting the TUI stops the controller and the vehicle.
+def run_demo_tui(out: Path, config: str | None = None, informed: bool = True, duration: float | None = None,
+                 scenario: str = "case3", watch=None, controller: str = "nlesoppftc") -> int:
+    """The demo at the wall clock's pace with the TUI attached: ``controller`` flies case 3 (faults
+    at t = 8 s) while the TUI shows it; quitting the TUI stops the controller and the vehicle.
     ``watch``, given the vehicle's address, runs the TUI (default: in this terminal;
     docs/tui_screenshot.py drives it).
 
@@ -160,9 +174,8 @@ def run_demo_tui(out: Path, config: str = "tuned", informed: bool = True, durati
         link.wait_heartbeat(10.0)
         link.set_params(params_for_faults(case.fault_specs))
         link.close()
-        flight = subprocess.Popen([sys.executable, "-m", "quadftc", "fly", "--connect", address, "--controller",
-                                   "nlesoppftc", "--config", config, "--informed" if informed else "--blind",
-                                   "--trajectory", case.trajectory_spec["name"], "--airframe", case.airframe.name,
+        flight = subprocess.Popen([sys.executable, "-m", "quadftc", "fly", "--connect", address,
+                                   *fly_arguments(controller, config, informed, case),
                                    "--duration", str(duration or case.duration), "--json",
                                    str(out / "tui-demo.json"), "--quiet"],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=child_env())
@@ -174,8 +187,8 @@ def run_demo_tui(out: Path, config: str = "tuned", informed: bool = True, durati
     result = out / "tui-demo.json"
     flight = json.loads(result.read_text()) if result.exists() else {"complete": False}
     if flight["complete"]:
-        metrics = flight["controllers"]["nlesoppftc"]
-        print(format_table("3" if scenario == "case3" else "", {"nlesoppftc": metrics}))
+        metrics = flight["controllers"][controller]
+        print(format_table("3" if scenario == "case3" else "", {controller: metrics}))
         return 1 if metrics["diverged"] else 0
     print("the flight did not finish before the TUI was closed" + (f" (what it flew: {result})" if result.exists() else ""))
     return 0

@@ -11,17 +11,116 @@ Accumulated online, one :meth:`FlightMetrics.record` per control step (rectangle
 - divergence: a non-finite value, a position error beyond ``max_position_error`` (m) or a tilt
   beyond ``max_tilt`` (rad), or a failure of the vehicle (:meth:`FlightMetrics.end`: a crash into
   the ground, a diverged state); the time it was first seen is kept and recording stops.
+
+The errors are the metrics' own (:func:`tracking_errors`, from a state and the reference), and the
+prescribed funnels are a :class:`Yardstick` of the scenario, never a controller's: every
+controller is judged by the same ones.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from dataclasses import dataclass
+from pathlib import Path
 
 from quadftc.airframe import Airframe
+from quadftc.control.cascade import wrap_angle
+from quadftc.control.contract import AXES
 from quadftc.control.funnel import Funnel
+from quadftc.datafiles import read_toml, shipped
 
-ERROR_CHANNELS = ("x", "y", "z", "phi", "theta", "psi")
+ERROR_CHANNELS = AXES
 INPUT_CHANNELS = ("U1", "U2", "U3", "U4")
+YARDSTICK_DIR = "data/funnels"
+DEFAULT_YARDSTICK = "tuned"
+
+
+def tracking_errors(state, ref, attitude_target, out: list) -> None:
+    """The six tracking errors (x, y, z, phi, theta, psi) of a paper-frame 12-state against the
+    reference (m) and the controller's attitude target phi_d, theta_d, psi_d (rad; the yaw error
+    wrapped to [-pi, pi)), as the paper defines them."""
+    for i in range(3):
+        out[i] = state[i] - ref[i]
+    out[3] = state[6] - attitude_target[0]
+    out[4] = state[7] - attitude_target[1]
+    out[5] = wrap_angle(state[8] - attitude_target[2])
+
+
+class YardstickError(ValueError):
+    """A bad funnel yardstick; the message names the file and the field."""
+
+
+@dataclass(frozen=True)
+class FunnelSpec:
+    """One prescribed funnel rho(t) = (rho0 - rho_inf) exp(-rate t) + rho_inf (quadftc.control.funnel):
+    rho0, rho_inf in the axis' unit (m, rad), rate in 1/s, m_factor M of eq. (9)."""
+
+    rho0: float
+    rho_inf: float
+    rate: float
+    m_factor: float = 1.0
+
+
+@dataclass(frozen=True)
+class Yardstick:
+    """The six prescribed funnels (x, y, z, phi, theta, psi) of funnel containment, anchored on the
+    initial errors with ``init_fill`` (a mouth too narrow for e(0) is widened to put it there)."""
+
+    name: str
+    funnels: tuple[FunnelSpec, ...]
+    init_fill: float = 0.9
+    description: str = ""
+
+    def to_dict(self) -> dict:
+        """The document form (:func:`yardstick_from_dict` reads it back)."""
+        return {"name": self.name, "description": self.description, "init_fill": self.init_fill,
+                **{axis: dataclasses.asdict(f) for axis, f in zip(AXES, self.funnels)}}
+
+    def build(self) -> list[Funnel]:
+        """Fresh funnels for one flight (a funnel keeps its anchoring)."""
+        return [Funnel(f.rho0, f.rho_inf, f.rate, f.m_factor, init_fill=self.init_fill) for f in self.funnels]
+
+
+def yardstick_from_dict(data: dict, source: str = "<funnels>") -> Yardstick:
+    """Validate a yardstick document: ``init_fill``, ``description`` and a table per axis."""
+    unknown = set(data) - {"name", "description", "init_fill", *AXES}
+    if unknown:
+        raise YardstickError(f"{source}: unknown field(s) {sorted(unknown)}")
+    specs = []
+    for axis in AXES:
+        table = data.get(axis)
+        if not isinstance(table, dict) or set(table) - {"rho0", "rho_inf", "rate", "m_factor"}:
+            raise YardstickError(f"{source}: field '{axis}' must be a table of rho0, rho_inf, rate (and m_factor)")
+        try:
+            spec = FunnelSpec(**{k: _positive(v, f"{source}: {axis}.{k}") for k, v in table.items()})
+            Funnel(spec.rho0, spec.rho_inf, spec.rate, spec.m_factor)
+        except TypeError:
+            raise YardstickError(f"{source}: field '{axis}' needs rho0, rho_inf and rate") from None
+        except ValueError as exc:
+            raise YardstickError(f"{source}: field '{axis}': {exc}") from None
+        specs.append(spec)
+    fill = data.get("init_fill", 0.9)
+    if isinstance(fill, bool) or not isinstance(fill, (int, float)) or not 0 < fill < 1:
+        raise YardstickError(f"{source}: field 'init_fill' must lie in (0, 1), got {fill!r}")
+    name = data.get("name", Path(source).stem)
+    return Yardstick(str(name), tuple(specs), float(fill), str(data.get("description", "")))
+
+
+def _positive(value, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (0 < value < math.inf):
+        raise YardstickError(f"{where}: expected a positive number, got {value!r}")
+    return float(value)
+
+
+def builtin_yardsticks() -> list[str]:
+    return shipped(YARDSTICK_DIR)
+
+
+def load_yardstick(name_or_path: str | Path = DEFAULT_YARDSTICK) -> Yardstick:
+    """A shipped yardstick by name (``tuned``, ``paper``) or a TOML file by path."""
+    data, source = read_toml(name_or_path, YARDSTICK_DIR, "funnel yardstick", YardstickError)
+    return yardstick_from_dict({"name": Path(str(name_or_path)).stem, **data}, source)
 
 
 class FlightMetrics:

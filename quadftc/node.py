@@ -18,7 +18,10 @@ Two rules make the loop survive its transport, in both modes:
 
 Fault-informed mode learns the channel fault status from the vehicle's SIM_CF* parameters (the
 full list at start, then every PARAM_VALUE broadcast), the MAVLink form of Fig. 2's dashed arrow.
-Diagnostics go out as DEBUG_FLOAT_ARRAY (quadftc.link.conventions.DIAG_FIELDS) at ``diag_rate``.
+Diagnostics go out as DEBUG_FLOAT_ARRAY at ``diag_rate``: the loop's fields
+(quadftc.link.conventions.DIAG_LOOP_FIELDS), then the controller's ``diagnostics()``; the names of
+the latter are announced by STATUSTEXT (conventions.layout_text) before the first array and then
+every LAYOUT_EVERY arrays, so that a viewer that joins late learns them.
 A STATUSTEXT of severity EMERGENCY from the vehicle (it crashed or diverged) ends the flight as
 diverged.
 
@@ -34,14 +37,15 @@ from __future__ import annotations
 import math
 import time
 
-from quadftc.control.cascade import CascadeController
-from quadftc.flight import FlightLog, log_row, prescribed_funnels
+from quadftc.airframe import Airframe
+from quadftc.control.contract import Controller
 from quadftc.frames import ned_to_paper
 from quadftc.link import conventions as conv
 from quadftc.link.codec import HotFrames, mavlink
 from quadftc.link.mavlink import LinkError, VehicleLink
 from quadftc.link.px4sim import SimulatorLost
-from quadftc.metrics import FlightMetrics
+from quadftc.loop import ControlLoop
+from quadftc.metrics import Yardstick, load_yardstick
 from quadftc.reference import Trajectory
 
 
@@ -54,6 +58,7 @@ COMMAND = mavlink.MAVLink_set_actuator_control_target_message
 #: wall clock. A later sample is no vehicle's step (a forgery, or a broken clock): counted, ignored.
 MAX_SAMPLE_GAP_MS = 1000
 DRAIN_LIMIT = 256  #: datagrams read before answering the newest sample among them (a flood cannot stall us)
+LAYOUT_EVERY = 50  #: diagnostics arrays between two announcements of their layout
 
 
 def parse_schedule(document) -> list[dict]:
@@ -93,16 +98,23 @@ def parse_schedule(document) -> list[dict]:
 
 
 class ControllerNode:
-    """Fly ``controller`` on the vehicle behind ``link`` for ``duration`` simulated seconds."""
+    """Fly ``controller`` on the vehicle behind ``link`` for ``duration`` simulated seconds.
 
-    def __init__(self, link: VehicleLink, controller: CascadeController, trajectory: Trajectory, duration: float,
-                 config: str = "tuned", diag_rate: float = 20.0, log_rate: float = 100.0, sample_timeout: float = 5.0,
-                 schedule: list[dict] | None = None):
+    ``airframe`` is the vehicle's (its limits judge saturation, its mixer turns a rotor-output
+    controller's thrusts into channels); ``funnels`` the yardstick of funnel containment (None:
+    the shipped default)."""
+
+    def __init__(self, link: VehicleLink, controller: Controller, trajectory: Trajectory, duration: float,
+                 airframe: Airframe, funnels: Yardstick | None = None, diag_rate: float = 20.0, log_rate: float = 100.0,
+                 sample_timeout: float = 5.0, schedule: list[dict] | None = None):
         self.link, self.ctl, self.trajectory, self.duration = link, controller, trajectory, duration
         self.diag_rate, self.log_rate, self.sample_timeout = diag_rate, log_rate, sample_timeout
-        self.funnels = prescribed_funnels(config)
-        self.metrics = FlightMetrics(controller.airframe, self.funnels)
-        self.log = FlightLog()
+        self.loop = ControlLoop(controller, trajectory, airframe, funnels or load_yardstick())
+        self.metrics, self.log = self.loop.metrics, self.loop.log
+        self.layout_id, layout = conv.layout_text(f"{controller.name} {'fault-informed' if controller.informed else 'blind'}",
+                                                  controller.layout.encode())
+        self.layout_chunks = conv.statustext_chunks(layout)
+        self.diagnostics_sent = 0
         self.params: dict[str, float] = {}
         self.limits = (1.0, 1.0, 1.0, 1.0)
         self.fault_windows = [None] * 4
@@ -143,7 +155,6 @@ class ControllerNode:
 
     def _start_run(self) -> None:
         """Fresh buffers (allocated once, reused every sample) and clocks for a flight."""
-        self._y, self._ref, self._tau, self._bias = [0.0] * 12, [0.0] * 12, [0.0] * 4, [0.0] * 4
         self._ned, self._controls = [0.0] * 12, [0.0] * 8
         self._t0 = self._t_prev = None
         self._done = False
@@ -266,14 +277,13 @@ class ControllerNode:
     def on_state(self, time_usec: int, ned: list) -> None:
         """The state at ``time_usec`` (vehicle clock) as 12 NED/FRD values: control and answer."""
         self._last_sample_wall = time.monotonic()
-        y, ref, ctl = self._y, self._ref, self.ctl
+        loop = self.loop
         ms = time_usec // 1000
         if not math.isfinite(sum(ned)):
             self.bad_samples += 1
             return
-        ned_to_paper(ned, y)
+        ned_to_paper(ned, loop.state)
         t = time_usec / 1e6
-        self.trajectory.sample(t, ref)
         if self._t0 is None:
             self._t0 = self._t_prev = t
             self.wall_start = time.monotonic()
@@ -281,32 +291,30 @@ class ControllerNode:
             self.first_period = period
             self._log_every = max(1, int(round(1.0 / (self.log_rate * period)))) if self.log_rate > 0 else 0
             self._diag_every = max(1, int(round(1.0 / (self.diag_rate * period)))) if self.diag_rate > 0 else 0
-            ctl.reset(t, y, ref)
-            self.metrics.start(t, ctl.error)
+            loop.start(t)
         if t >= self._t0 + self.duration - 1e-9:
             self._done = True
             return
         while self.schedule and self.schedule[0]["t"] <= t + 1e-9:
             self.run_event(self.schedule.pop(0), t)
-        tau, bias = self._tau, self._bias
+        tau, bias = loop.faults.tau, loop.faults.bias
         for i, window in enumerate(self.fault_windows):
             if window is None:
                 tau[i] = bias[i] = 0.0
             else:
                 tau[i] = min(max(window[0](t), 0.0), 1.0)
                 bias[i] = window[1](t)
-        cmd = ctl.step(t, y, ref, tau, bias)
-        self.send_command(time_usec, cmd)
+        self.send_command(time_usec, loop.control(t))
         # off the critical path: the vehicle is stepping while we book-keep
         dt = t - self._t_prev if t > self._t_prev else self.first_period
         self._t_prev = t
         k = self.samples
         self.samples += 1
-        if not self.metrics.record(t, dt, ctl.error, cmd, (y[6], y[7])):
+        if not loop.account(t, dt):
             self._done = True
             return
         if self._log_every and k % self._log_every == 0:
-            self.log.rows.append(log_row(t, y, ctl.error, ref, ctl, self.funnels))
+            loop.log_row(t)
         if self._diag_every and k % self._diag_every == 0:
             self.send_diagnostics(ms, t)
 
@@ -356,12 +364,16 @@ class ControllerNode:
             raise LinkError(f"the vehicle refused the schedule event at t = {event['t']:g} s ({what}): {result}")
 
     def send_diagnostics(self, ms: int, t: float) -> None:
-        ctl = self.ctl
-        rho = [f.prescribed(t) for f in self.funnels]
-        data = [*ctl.error, *rho, *(law.s for law in ctl.laws), *ctl.d_hat, *ctl.attitude_target, *ctl.command]
-        data += [0.0] * (58 - len(data))
-        array_id = conv.DIAG_ARRAY_IDS.get((ctl.name, ctl.informed), 0)
-        self.link.send(mavlink.MAVLink_debug_float_array_message(ms * 1000, conv.DIAG_NAME.encode(), array_id, data))
+        """One DEBUG_FLOAT_ARRAY of the step just accounted; the layout's STATUSTEXT first, every
+        LAYOUT_EVERY arrays."""
+        link = self.link
+        if self.diagnostics_sent % LAYOUT_EVERY == 0:
+            for seq, text in enumerate(self.layout_chunks):
+                link.send(mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_DEBUG, text.encode(), self.layout_id, seq))
+        self.diagnostics_sent += 1
+        data = self.loop.diagnostics_array(t)
+        data += [0.0] * (conv.DIAG_FLOATS - len(data))
+        link.send(mavlink.MAVLink_debug_float_array_message(ms * 1000, conv.DIAG_NAME.encode(), self.layout_id, data))
 
     def finish(self) -> None:
         """Disarm (best effort) and close the link."""
@@ -386,9 +398,9 @@ class Px4SimNode(ControllerNode):
     STATE_SILENCE = ("HIL_STATE_QUATERNION for the step the simulator waits on (it must send one each step "
                      "at the interval asked for)")
 
-    def __init__(self, link, controller: CascadeController, trajectory: Trajectory, duration: float,
-                 config: str = "tuned", log_rate: float = 100.0, sample_timeout: float = 5.0):
-        super().__init__(link, controller, trajectory, duration, config, diag_rate=0.0, log_rate=log_rate,
+    def __init__(self, link, controller: Controller, trajectory: Trajectory, duration: float, airframe: Airframe,
+                 funnels: Yardstick | None = None, log_rate: float = 100.0, sample_timeout: float = 5.0):
+        super().__init__(link, controller, trajectory, duration, airframe, funnels, diag_rate=0.0, log_rate=log_rate,
                          sample_timeout=sample_timeout)
         self.first_usec = None  #: simulator time_usec of the first step answered (t = 0 of the flight)
         self.answered_usec = -1  #: simulator time_usec of the last step answered

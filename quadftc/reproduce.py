@@ -8,7 +8,8 @@ import os
 import tempfile
 from pathlib import Path
 
-from quadftc.flight import CONTROLLERS, FlightResult, fly
+from quadftc.control.registry import configs
+from quadftc.flight import FlightResult, fly
 from quadftc.scenario import load_scenario
 
 CASES = {"1": "case1", "2": "case2", "2-noise": "case2-noise", "3": "case3"}
@@ -32,16 +33,28 @@ TABLE2 = {
 ALL_RUNS = (("tuned", True), ("tuned", False), ("paper", True), ("paper", False))
 
 
-def run_case(case: str, controllers=tuple(CONTROLLERS), config: str = "tuned", informed: bool = True,
+#: the paper's controllers, the default of ``quadftc reproduce``
+PAPER_CONTROLLERS = ("nlesoppftc", "smcftc")
+
+
+def yardstick_for(config: str | None) -> str | None:
+    """The funnels that judge a reproduction with gain set ``config``: the paper's printed funnels
+    for the paper's gains, the scenario's (tuned) otherwise; the same for every controller."""
+    return "paper" if config == "paper" else None
+
+
+def run_case(case: str, controllers=PAPER_CONTROLLERS, config: str | None = None, informed: bool = True,
              duration: float | None = None, progress=None) -> dict[str, FlightResult]:
-    """Fly one case for each controller in process; ``progress(text)``, if given, is told of each
-    flight before it starts (a flight takes seconds of computing)."""
+    """Fly one case for each controller (registry names) in process, in configuration ``config``
+    (None: each controller's default); ``progress(text)``, if given, is told of each flight before
+    it starts (a flight takes seconds of computing)."""
     scenario = load_scenario(CASES[case])
     results = {}
     for name in controllers:
         if progress is not None:
-            progress(f"flying case {case}: {name}, '{config}', {'fault-informed' if informed else 'blind'} ...")
-        results[name] = fly(scenario, name, config, informed, duration)
+            shown = config or configs(name)[0]
+            progress(f"flying case {case}: {name}, '{shown}', {'fault-informed' if informed else 'blind'} ...")
+        results[name] = fly(scenario, name, config, informed, duration, funnels=yardstick_for(config))
     return results
 
 

@@ -9,6 +9,8 @@ The paper's cases ship as ``quadftc/data/scenarios/case1.toml`` ... ``case3.toml
     trajectory = "paper"            # or a table: {name = "circle", radius = 2.0, omega = 0.5}
     duration = 20.0                 # s
     seed = 1
+    funnels = "tuned"               # the yardstick of funnel containment (quadftc.metrics): a
+                                    # shipped name, a path, or a table {x = {rho0, rho_inf, rate}, ...}
     [[faults]]                      # any number, see docs/faults.md
     kind = "channel" ...
 """
@@ -21,11 +23,12 @@ from pathlib import Path
 
 from quadftc.datafiles import read_toml, shipped
 from quadftc.airframe import Airframe, AirframeError, load_airframe
+from quadftc.metrics import Yardstick, YardstickError, load_yardstick, yardstick_from_dict
 from quadftc.reference import Trajectory, make_trajectory
 from sim_vehicle.faults import FaultError, FaultSet, parse_faults
 
 SCENARIO_DIR = "data/scenarios"
-FIELDS = {"name", "description", "airframe", "trajectory", "duration", "seed", "faults", "initial_state"}
+FIELDS = {"name", "description", "airframe", "trajectory", "duration", "seed", "faults", "initial_state", "funnels"}
 
 
 class ScenarioError(ValueError):
@@ -42,6 +45,8 @@ class Scenario:
     seed: int = 1
     initial_state: tuple = (0.0,) * 12  #: paper-frame state at t = 0 (sim_vehicle.dynamics)
     description: str = ""
+    #: the prescribed funnels that judge every controller's errors (funnel containment)
+    funnels: Yardstick = field(default_factory=load_yardstick)
 
     def trajectory(self) -> Trajectory:
         spec = dict(self.trajectory_spec)
@@ -92,9 +97,20 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
         raise ScenarioError(f"{source}: field 'initial_state' must be 12 finite numbers (x..r, paper frame)")
     if init[2] < 0.0:
         raise ScenarioError(f"{source}: field 'initial_state' starts below the ground (z = {init[2]:g} m < 0)")
+    funnels = data.get("funnels", "tuned")
+    try:
+        if isinstance(funnels, dict):
+            yardstick = yardstick_from_dict({"name": f"{name} funnels", **funnels}, f"{source}: funnels")
+        elif isinstance(funnels, str):
+            yardstick = load_yardstick(funnels)
+        else:
+            raise YardstickError(f"{source}: field 'funnels' must be a yardstick name, a path or a table of six funnels")
+    except YardstickError as exc:
+        raise ScenarioError(str(exc) if isinstance(funnels, dict) or not isinstance(funnels, str)
+                            else f"{source}: field 'funnels': {exc}") from None
     return Scenario(name=name, airframe=airframe, trajectory_spec=traj, fault_specs=list(faults),
                     duration=float(duration), seed=seed, initial_state=tuple(float(v) for v in init),
-                    description=str(data.get("description", "")))
+                    description=str(data.get("description", "")), funnels=yardstick)
 
 
 def builtin_scenarios() -> list[str]:

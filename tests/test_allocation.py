@@ -15,7 +15,9 @@ from scipy.optimize import linprog
 from quadftc.airframe import channels_to_motors, load_airframe, motors_to_channels
 from quadftc.control.allocation import AllocationError, RotorAllocator
 from quadftc.control.cascade import CascadeController, Safeguards
-from quadftc.flight import build_controller, fly
+from quadftc.control.contract import ChannelFaults
+from quadftc.control.registry import build_controller
+from quadftc.flight import fly
 from quadftc.scenario import load_scenario
 from sim_vehicle.vehicle import Vehicle
 from test_cascade_steps import FixedDemand, documented_default
@@ -261,7 +263,7 @@ def test_cascade_allocates_what_the_vehicle_feels_before_inverting_the_fault(mot
     ctl = cascade(motors, (0.0, 0.0, 0.0, 30.0, 0.0, 0.0), informed=True, allocate_rotors=True)
     tau, bias = [0.0, 0.5, 0.0, 0.0], [0.0, 0.01, 0.0, 0.0]
     ctl.reset(0.0, y, ref)
-    cmd = ctl.step(0.0, y, ref, tau, bias)
+    cmd = ctl.step(0.0, y, ref, ChannelFaults(tau, bias))
     felt = [cmd[0], cmd[1] * 0.5 + 0.01, cmd[2], cmd[3]]
     assert felt == pytest.approx(ctl.effective, abs=1e-12)
     assert list(channels_to_motors(motors, *felt)) == pytest.approx(ctl.rotor_thrust, abs=1e-9)

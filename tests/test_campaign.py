@@ -22,8 +22,9 @@ from quadftc.campaign.executors import LocalExecutor
 from quadftc.campaign.report import write_report
 from quadftc.campaign.runner import ResultStore, RunOutcome
 from quadftc.campaign.spec import CampaignError, campaign_from_dict
-from quadftc.flight import LOG_COLUMNS
+from quadftc.control.cascade import LAYOUT
 from quadftc.flight import fly as fly_inprocess
+from quadftc.loop import LOOP_LOG_COLUMNS
 from quadftc.metrics import ERROR_CHANNELS, INPUT_CHANNELS
 from quadftc.scenario import scenario_from_dict
 
@@ -125,7 +126,7 @@ def test_each_run_keeps_its_tlog_and_time_series(small):
     assert sorted(p.name for p in folder.iterdir()) == ["flight.json", "series.csv", "vehicle.tlog"]
     with open(folder / "series.csv", newline="") as fh:
         rows = list(csv.reader(fh))
-    assert tuple(rows[0]) == LOG_COLUMNS and len(rows) == 201  # 2 s at 100 Hz
+    assert tuple(rows[0]) == LOOP_LOG_COLUMNS + LAYOUT.fields and len(rows) == 201  # 2 s at 100 Hz
     log = mavutil.mavlink_connection(str(folder / "vehicle.tlog"))
     seen = set()
     while (msg := log.recv_match(type=["ATTITUDE", "SET_ACTUATOR_CONTROL_TARGET", "PARAM_SET"])) is not None:

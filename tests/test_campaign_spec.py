@@ -154,7 +154,13 @@ RUN = """
 @pytest.mark.parametrize("text,message", [
     ('name = "x"\nsweeeps = []', "sweeeps: unknown field"),
     ('name = "x"', "nothing to fly"),
-    (RUN + 'controller = "pid"', "runs[0].controller: unknown 'pid'; expected one of nlesoppftc, smcftc"),
+    (RUN + 'controller = "pid"', "runs[0].controller: unknown controller 'pid'; known: nlesoppftc, smcftc (or "
+     "package.module:Class)"),
+    (RUN + 'controller = "nosuchpackage.control:PID"', "runs[0].controller: controller 'nosuchpackage.control:PID': "
+     "cannot import nosuchpackage.control"),
+    (RUN + 'config = "fast"', "runs[0].config: unknown 'fast'; expected one of tuned, paper"),
+    (RUN + 'funnels = "narrow"', "runs[0].funnels: unknown funnel yardstick 'narrow'; shipped: paper, tuned"),
+    (RUN + 'funnels = {x = {rho0 = 1.0}}', "runs[0].funnels: funnels: field 'x' needs rho0, rho_inf and rate"),
     (RUN + 'informed = "yes"', "runs[0].informed: expected true or false"),
     ('name = "x"\n[[runs]]\nname = "r"\nduration = -1', "runs[0].duration: must be a positive number of seconds"),
     (RUN + 'trajectory = {name = "circle"}', "runs[0].trajectory: unknown {'name': 'circle'}"),
@@ -211,8 +217,8 @@ def test_the_command_line_refuses_an_invalid_file_in_one_line(tmp_path):
     result = subprocess.run([sys.executable, "-m", "quadftc.campaign", "run", str(path), "--out", str(tmp_path / "o")],
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2
-    assert result.stderr.strip() == (f"quadftc campaign: {path}: runs[0].controller: unknown 'pid'; "
-                                     "expected one of nlesoppftc, smcftc")
+    assert result.stderr.strip() == (f"quadftc campaign: {path}: runs[0].controller: unknown controller 'pid'; "
+                                     "known: nlesoppftc, smcftc (or package.module:Class)")
     assert not (tmp_path / "o").exists()  # nothing started
 
 

@@ -16,6 +16,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from quadftc.control.cascade import CascadeController, CommandFilter, Safeguards
+from quadftc.control.contract import ChannelFaults
 from sim_vehicle.faults import ChannelFault, FaultSet
 from sim_vehicle.vehicle import Vehicle
 
@@ -140,7 +141,8 @@ def _one_step(airframe, informed, tau, bias, **safeguards):
     ctl = cascade(airframe, demands=DEMANDS, informed=informed, **safeguards)
     y = measurement(attitude=(0.1, -0.05, 0.3))
     ctl.reset(0.0, y, reference(psi=0.3))
-    return list(ctl.step(DT, y, reference(psi=0.3), tau, bias)), ctl
+    faults = None if tau is None else ChannelFaults(list(tau), list(bias))
+    return list(ctl.step(DT, y, reference(psi=0.3), faults)), ctl
 
 
 def test_informed_mode_divides_by_one_minus_tau_after_removing_the_bias(paper_airframe):

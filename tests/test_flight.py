@@ -6,7 +6,7 @@ import math
 import pytest
 
 from quadftc.cli import main
-from quadftc.flight import LOG_COLUMNS, fly
+from quadftc.flight import fly
 from quadftc.scenario import ScenarioError, load_scenario, scenario_from_dict
 
 CHANNELS = ("x", "y", "z", "phi", "theta", "psi")
@@ -24,11 +24,11 @@ def test_case1_stays_inside_its_funnels_after_the_transient():
     rows = [r for r in result.log.rows if r[0] >= 5.0]
     assert len(rows) > 1000
     for ch in CHANNELS:
-        e, rho = LOG_COLUMNS.index(f"e_{ch}"), LOG_COLUMNS.index(f"rho_{ch}")
+        e, rho = result.log.columns.index(f"e_{ch}"), result.log.columns.index(f"rho_{ch}")
         assert all(abs(r[e]) < r[rho] for r in rows), ch
     # and the tracking is tight by the end
     last = rows[-1]
-    assert abs(last[LOG_COLUMNS.index("e_x")]) < 0.05 and abs(last[LOG_COLUMNS.index("e_z")]) < 0.1
+    assert abs(last[result.log.columns.index("e_x")]) < 0.05 and abs(last[result.log.columns.index("e_z")]) < 0.1
 
 
 @pytest.mark.parametrize("controller", ["nlesoppftc", "smcftc"])

@@ -28,7 +28,7 @@ import pytest
 
 from px4_tap import Px4Tap
 from quadftc.airframe import load_airframe
-from quadftc.flight import LOG_COLUMNS, build_controller
+from quadftc.control.registry import build_controller
 from quadftc.link.codec import Encoder, mavlink
 from quadftc.link.mavlink import LinkError
 from quadftc.link.px4sim import Px4SimLink
@@ -108,13 +108,13 @@ def _fly_scripted(sim: ScriptedSimulator, duration: float = 0.2, **link_options)
     af = load_airframe("jmavsim")
     link = Px4SimLink(f"tcp:127.0.0.1:{sim.port}", af, **link_options)
     node = Px4SimNode(link, build_controller("nlesoppftc", af, "tuned"), make_trajectory("takeoff-circle"), duration,
-                      log_rate=1000.0, sample_timeout=2.0)
+                      af, log_rate=1000.0, sample_timeout=2.0)
     try:
         node.run()
     finally:
         node.finish()
         sim.join(timeout=30)
-    return node, link, [dict(zip(LOG_COLUMNS, row)) for row in node.log.rows]
+    return node, link, [dict(zip(node.log.columns, row)) for row in node.log.rows]
 
 
 @pytest.mark.parametrize("state_first", [False, True], ids=["jmavsim-order", "rotorpy-order"])

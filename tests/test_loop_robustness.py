@@ -16,7 +16,7 @@ import pytest
 
 from mavlink_helpers import VehicleProcess, connected_ground_link, run_fly
 from quadftc.airframe import load_airframe
-from quadftc.flight import build_controller
+from quadftc.control.registry import build_controller
 from quadftc.link import conventions as conv
 from quadftc.link.codec import DatagramParser, Encoder, HotFrames, mavlink
 from quadftc.link.conventions import params_for_faults
@@ -101,7 +101,7 @@ class FakeVehicle:
         airframe = load_airframe("paper")
         link = VehicleLink(f"udpout:127.0.0.1:{self.sock.getsockname()[1]}")
         self.node = ControllerNode(link, build_controller("nlesoppftc", airframe), make_trajectory("hover"),
-                                   duration=0.5, diag_rate=0.0, log_rate=0.0)
+                                   duration=0.5, airframe=airframe, diag_rate=0.0, log_rate=0.0)
         self.node.params = {"QF_TLM_HZ": 1000.0}
         self.node.limits = (airframe.thrust_max, *airframe.torque_max)
 

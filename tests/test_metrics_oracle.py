@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from quadftc.control.funnel import Funnel
-from quadftc.flight import LOG_COLUMNS, fly, prescribed_funnels
+from quadftc.flight import fly
 from quadftc.metrics import ERROR_CHANNELS, INPUT_CHANNELS, FlightMetrics
 from quadftc.scenario import load_scenario
 
@@ -179,7 +179,7 @@ def logged_flight(request, tmp_path_factory):
     result.log.write_csv(path)
     with open(path, newline="") as fh:
         header = next(csv.reader(fh))
-    assert tuple(header) == LOG_COLUMNS
+    assert tuple(header) == result.log.columns
     table = np.loadtxt(path, delimiter=",", skiprows=1)
     return scenario, result, {name: table[:, i] for i, name in enumerate(header)}
 
@@ -226,10 +226,10 @@ def test_flight_metrics_agree_with_numpy_on_the_csv(logged_flight):
 def test_funnel_containment_agrees_with_the_closed_form_funnel_on_the_csv(logged_flight):
     """rho(t) of eq. (10) from the configuration and the initialisation rule (e(0) at or beyond
     init_fill of the mouth widens rho0 to |e(0)| / init_fill), recomputed here, not read back."""
-    _, result, col = logged_flight
+    scenario, result, col = logged_flight
     t = col["t"]
     dt = float(np.median(np.diff(t)))
-    for name, funnel in zip(ERROR_CHANNELS, prescribed_funnels("tuned")):
+    for name, funnel in zip(ERROR_CHANNELS, scenario.funnels.build()):
         e = col[f"e_{name}"]
         e0, m = e[0], funnel.m_factor
         lower, upper = (m, 1.0) if e0 >= 0 else (1.0, m)

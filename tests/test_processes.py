@@ -15,7 +15,8 @@ import pytest
 
 from mavlink_helpers import connected_ground_link, drive_lockstep
 from process_helpers import descendants, running, still_running, wait_for
-from quadftc.flight import LOG_COLUMNS
+from quadftc.control.cascade import LAYOUT
+from quadftc.loop import LOOP_LOG_COLUMNS
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 
@@ -47,7 +48,7 @@ def _partial(json_path, csv_path, reason: str) -> dict:
     metrics = document["controllers"]["nlesoppftc"]
     assert 0.25 < metrics["duration"] < 600 and not metrics["diverged"]
     lines = csv_path.read_text().splitlines()
-    assert lines[0].split(",") == list(LOG_COLUMNS) and lines[-1].startswith("# incomplete: ") and reason in lines[-1]
+    assert lines[0].split(",") == [*LOOP_LOG_COLUMNS, *LAYOUT.fields] and lines[-1].startswith("# incomplete: ") and reason in lines[-1]
     assert len(lines) > 25  # 100 Hz rows for the 0.25 s and more flown
     return metrics
 

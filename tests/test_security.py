@@ -17,7 +17,7 @@ import pytest
 
 from mavlink_helpers import VehicleProcess, connected_ground_link, run_fly
 from quadftc.link.codec import MAX_DATAGRAM, DatagramParser, Encoder, SigningStore, load_key, mavlink, signing_state
-from quadftc.flight import build_controller
+from quadftc.control.registry import build_controller
 from quadftc.link.mavlink import VehicleLink, ground_link
 from quadftc.node import ControllerNode
 from quadftc.reference import make_trajectory
@@ -275,7 +275,7 @@ def test_the_controller_ignores_a_sample_no_vehicle_step_can_make(paper_airframe
     vehicle.settimeout(5.0)
     link = VehicleLink(f"udpout:127.0.0.1:{vehicle.getsockname()[1]}")
     node = ControllerNode(link, build_controller("nlesoppftc", paper_airframe, "tuned", informed=True),
-                          make_trajectory("hover"), duration=0.3, diag_rate=0.0, log_rate=0.0)
+                          make_trajectory("hover"), duration=0.3, airframe=paper_airframe, diag_rate=0.0, log_rate=0.0)
     node.params = {"QF_TLM_HZ": 1000.0}
     flight = threading.Thread(target=node.run)
     flight.start()

@@ -78,7 +78,7 @@ class RunResult:
         return math.nan if value is None else float(value)
 
     def series(self) -> dict[str, list[float]] | None:
-        """The time series (LOG_COLUMNS, 100 Hz) or None; of a flight that stopped early, what it flew."""
+        """The time series (quadftc.loop.FlightLog columns, 100 Hz) or None; of a flight that stopped early, what it flew."""
         path = self.folder / "series.csv"
         if not path.exists():
             return None
@@ -347,8 +347,9 @@ def _errors(plt, group, runs):
 
 
 def _observer(plt, group, runs):
-    """D_hat - d of the runs with an observer; the y ranges leave out the first 20 % (at most 1 s)."""
-    observed = [(r, s) for r, s in runs if any(v for ch in ERROR_CHANNELS for v in s[f"dhat_{ch}"])]
+    """D_hat - d of the runs with an observer (a controller whose diagnostics hold a D_hat, as the
+    cascade's do); the y ranges leave out the first 20 % (at most 1 s)."""
+    observed = [(r, s) for r, s in runs if any(v for ch in ERROR_CHANNELS for v in s.get(f"dhat_{ch}", ()))]
     if not observed:
         return None
     errors = {}

@@ -5,7 +5,7 @@ A run flies in a temporary folder of whichever machine executes it and comes bac
 campaign's, writes the results folder::
 
     DIR/campaign.json        the expanded campaign (every run's spec), rewritten by each `run`
-    DIR/runs/NAME/           a run's files: vehicle.tlog, series.csv (quadftc.flight.LOG_COLUMNS),
+    DIR/runs/NAME/           a run's files: vehicle.tlog, series.csv (quadftc.loop.FlightLog columns),
                              flight.json (the metrics and the schedule as `quadftc fly` wrote them)
     DIR/runs/NAME.json       a run's record, written last and atomically: a run is finished
                              exactly when this file exists
@@ -82,6 +82,7 @@ def _fly(run: RunSpec, tmp: Path, timeout: float) -> dict:
              "--controller", run.controller, "--config", run.config, "--informed" if run.informed else "--blind",
              "--trajectory", run.trajectory, "--airframe", run.airframe, "--duration", repr(run.duration),
              "--gains", f"@{tmp / 'gains.json'}", "--schedule", f"@{tmp / 'schedule.json'}",
+             "--funnels", run.funnels if isinstance(run.funnels, str) else json.dumps(run.funnels),
              "--json", str(tmp / "flight.json"), "--csv", str(tmp / "series.csv"), "--quiet"],
             timeout, "quadftc fly")
     finally:

@@ -34,10 +34,10 @@ from pathlib import Path
 
 from quadftc.airframe import Airframe, AirframeError, load_airframe
 from quadftc.datafiles import read_toml
-from quadftc.flight import CONTROLLERS, build_controller
+from quadftc.control.registry import build_controller, configs
 from quadftc.link import conventions as conv
 from quadftc.link.codec import mavlink
-from quadftc.metrics import ERROR_CHANNELS, INPUT_CHANNELS
+from quadftc.metrics import ERROR_CHANNELS, INPUT_CHANNELS, YardstickError, load_yardstick, yardstick_from_dict
 from quadftc.node import parse_schedule
 from quadftc.reference import TRAJECTORIES
 from quadftc.scenario import SCENARIO_DIR, ScenarioError, scenario_from_dict
@@ -50,10 +50,10 @@ NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 CAMPAIGN_FIELDS = ("name", "description", "defaults", "runs", "sweeps")
 SWEEP_FIELDS = ("name", "template", "axes", "combine", "metrics")
 RUN_FIELDS = ("name", "group", "scenario", "controller", "config", "gains", "informed", "airframe", "trajectory",
-              "duration", "seed", "faults", "events")
-#: what a run is when nothing says otherwise
-BUILTIN = {"controller": "nlesoppftc", "config": "tuned", "gains": {}, "informed": True, "airframe": "paper",
-           "trajectory": "paper", "duration": 20.0, "seed": 1, "faults": [], "events": []}
+              "duration", "seed", "faults", "events", "funnels")
+#: what a run is when nothing says otherwise (config None: the controller's default configuration)
+BUILTIN = {"controller": "nlesoppftc", "config": None, "gains": {}, "informed": True, "airframe": "paper",
+           "trajectory": "paper", "duration": 20.0, "seed": 1, "faults": [], "events": [], "funnels": "tuned"}
 #: metrics a sweep can be plotted against (keys of the metrics JSON, docs/running.md)
 METRIC_NAMES = (tuple(f"{g}.{c}" for g in ("itae", "rmse", "funnel_inside_fraction") for c in ERROR_CHANNELS)
                 + tuple(f"{g}.{u}" for g in ("energy", "saturation_time") for u in INPUT_CHANNELS))
@@ -84,9 +84,9 @@ class RunSpec:
 
     name: str
     group: str  #: report group (with the controller): explicit, else the sweep, scenario or run name
-    controller: str  #: nlesoppftc or smcftc
-    config: str  #: named gain set (tuned, paper)
-    gains: dict  #: overrides of the configuration's fields (quadftc.flight.override)
+    controller: str  #: a controller name (quadftc.control.registry): nlesoppftc, smcftc, a plug-in, module:Class
+    config: str  #: named configuration of that controller (nlesoppftc: tuned, paper)
+    gains: dict  #: overrides of the configuration's fields (quadftc.control.registry.override)
     informed: bool  #: the controller is told the channel fault status (paper Fig. 2)
     airframe: str  #: shipped name or absolute path, given to both processes
     trajectory: str  #: reference name (quadftc.reference)
@@ -95,10 +95,12 @@ class RunSpec:
     schedule: list  #: events {t, set: {SIM_*: value}} or {t, inject: {unit, type, instance}}, t in s, by time
     scenario: str = ""  #: name of the scenario the run is based on, if any
     sweep: dict | None = None  #: for a run of a sweep: {name, index, values: {axis: value}}
+    #: the yardstick of funnel containment (quadftc.metrics): a shipped name, an absolute path or a table
+    funnels: str | dict = "tuned"
 
     #: the fields a flight depends on: a finished run is reused only if they are unchanged
     FLIGHT_FIELDS = ("controller", "config", "gains", "informed", "airframe", "trajectory", "duration", "seed",
-                     "schedule")
+                     "schedule", "funnels")
 
     def flight(self) -> dict:
         return {k: getattr(self, k) for k in self.FLIGHT_FIELDS}
@@ -277,9 +279,12 @@ class _Builder:
                 raise CampaignError(f"scenario: {src} gives trajectory parameters; quadftc fly takes a name only")
             airframe = data.get("airframe", "paper")
             airframe = str(Path(airframe).resolve()) if airframe.endswith(".toml") else airframe
+            funnels = data.get("funnels", "tuned")
+            if isinstance(funnels, str) and funnels.endswith(".toml"):
+                funnels = str((Path(src).parent / funnels).resolve())
             self._scenarios[ref] = (scenario.name, {
                 "airframe": airframe, "trajectory": scenario.trajectory_spec["name"],
-                "duration": scenario.duration, "faults": scenario.fault_specs})
+                "duration": scenario.duration, "faults": scenario.fault_specs, "funnels": funnels})
         return self._scenarios[ref]
 
     def file(self, ref: str) -> str:
@@ -301,8 +306,12 @@ class _Builder:
     def spec(self, t: dict, scenario: str, sweep: dict | None) -> RunSpec:
         """Validate a merged run table."""
         name = _name(t["name"], "name")
-        controller = _choice(t["controller"], "controller", tuple(CONTROLLERS))
-        config = _choice(t["config"], "config", tuple(CONTROLLERS[controller].CONFIGS))
+        controller = _string(t["controller"], "controller")
+        try:
+            known = configs(controller)
+        except ValueError as exc:
+            raise CampaignError(f"controller: {exc}") from None
+        config = known[0] if t["config"] is None else _choice(t["config"], "config", known)
         gains = _table(t["gains"], "gains")
         informed = t["informed"]
         if not isinstance(informed, bool):
@@ -324,7 +333,20 @@ class _Builder:
         group = _name(t.get("group", scenario or name), "group")
         schedule = _Schedule(duration).build(t["faults"], t["events"])
         return RunSpec(name, group, controller, config, gains, informed, airframe, trajectory, duration, seed,
-                       schedule, scenario, sweep)
+                       schedule, scenario, sweep, self.funnels(t["funnels"]))
+
+    def funnels(self, ref) -> str | dict:
+        """A yardstick as ``quadftc fly --funnels`` takes it, checked: a shipped name, a .toml path
+        made absolute, or a table."""
+        try:
+            if isinstance(ref, dict):
+                yardstick_from_dict(ref, "funnels")
+                return ref
+            ref = self.file(_string(ref, "funnels"))
+            load_yardstick(ref)
+            return ref
+        except YardstickError as exc:
+            raise CampaignError(f"funnels: {exc}") from None
 
 
 # --- the fault schedule ---------------------------------------------------------------------------------

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 from quadftc.airframe import Airframe, channels_to_motors, rotor_speed_residual
 from quadftc.control.allocation import RotorAllocator
+from quadftc.control.contract import AXES, ChannelFaults, Diagnostics, DiagnosticsLayout, Panel
 
 PI = math.pi
 TWO_PI = 2.0 * math.pi
@@ -50,14 +51,11 @@ class Safeguards:
     allocate_rotors: bool = False
 
 
-def tracking_errors(state, ref, attitude_target, out: list) -> None:
-    """The six tracking errors (x, y, z, phi, theta, psi) of a paper-frame 12-state against the
-    reference and the attitude targets (phi_d, theta_d, psi_d), the controller's definitions."""
-    for i in range(3):
-        out[i] = state[i] - ref[i]
-    out[3] = state[6] - attitude_target[0]
-    out[4] = state[7] - attitude_target[1]
-    out[5] = wrap_angle(state[8] - attitude_target[2])
+#: the diagnostics of every cascade (quadftc.control.contract): D_hat and s per axis
+LAYOUT = DiagnosticsLayout((
+    Panel("observer D_hat", tuple(f"dhat_{a}" for a in AXES), "m/s^2 or rad/s^2", per_axis=True, truth="disturbance"),
+    Panel("sliding variable s", tuple(f"s_{a}" for a in AXES), per_axis=True),
+))
 
 
 class CommandFilter:
@@ -82,7 +80,12 @@ class CascadeController:
 
     ``laws`` and ``observers`` are ordered x, y, z, phi, theta, psi; an observer may be None
     (no disturbance estimate on that channel). ``informed`` selects fault-informed mode.
+    A :class:`quadftc.control.contract.Controller` with channel output; its diagnostics are
+    D_hat and each law's s (:data:`LAYOUT`).
     """
+
+    output = "channels"
+    layout = LAYOUT
 
     def __init__(self, name: str, airframe: Airframe, laws, observers, safeguards: Safeguards,
                  informed: bool = True):
@@ -115,6 +118,7 @@ class CascadeController:
         self._known = [0.0] * 6  #: model acceleration per observer channel (reused every step)
         self._rates = [0.0] * 6  #: measured rate per observer channel
         self.t_prev = None
+        self._diagnostics = Diagnostics(LAYOUT)
 
     def set_rotor_max(self, index: int, thrust_max: float) -> None:
         """Tell the controller the upper thrust bound of rotor ``index`` (0..3), N; 0: lost.
@@ -145,16 +149,16 @@ class CascadeController:
                 obs.reset(rate)
         self.filters[0].reset(0.0)
         self.filters[1].reset(0.0)
+        self.attitude_target[:] = (0.0, 0.0, ref[9])
         self.d_hat[:] = [0.0] * 6
         af = self.airframe
         self.command[:] = [af.hover_thrust, 0.0, 0.0, 0.0]
         self.effective[:] = self.command
 
-    def step(self, t: float, y, ref, tau=None, bias=None) -> list:
+    def step(self, t: float, y, ref, faults: ChannelFaults | None = None) -> list:
         """Compute the command for time t (s); returns the 4-list U1..U4 (N, N m).
 
-        ``tau``/``bias`` are the channel fault status (4 values each, thrust, roll, pitch, yaw),
-        used only in informed mode. Call :meth:`reset` first.
+        ``faults`` is the channel fault status, used only in informed mode. Call :meth:`reset` first.
         """
         af, safe = self.airframe, self.safe
         dt = t - self.t_prev if self.t_prev is not None else 0.0
@@ -162,9 +166,10 @@ class CascadeController:
             dt = 0.0
         self.t_prev = t
         status_tau, status_bias = self.tau, self.bias
+        told = self.informed and faults is not None
         for i in range(4):
-            status_tau[i] = tau[i] if (self.informed and tau is not None) else 0.0
-            status_bias[i] = bias[i] if (self.informed and bias is not None) else 0.0
+            status_tau[i] = faults.tau[i] if told else 0.0
+            status_bias[i] = faults.bias[i] if told else 0.0
 
         phi, theta, psi = y[6], y[7], y[8]
         p, q, r = y[9], y[10], y[11]
@@ -244,3 +249,11 @@ class CascadeController:
         for i in range(4):
             eff[i] = cmd[i] * (1.0 - status_tau[i]) + status_bias[i]
         return cmd
+
+    def diagnostics(self) -> Diagnostics:
+        """D_hat (m/s^2, rad/s^2) and s of each axis at the last step (:data:`LAYOUT`)."""
+        values, d_hat, laws = self._diagnostics.values, self.d_hat, self.laws
+        for i in range(6):
+            values[i] = d_hat[i]
+            values[6 + i] = laws[i].s
+        return self._diagnostics

@@ -15,6 +15,7 @@ from quadftc.airframe import Airframe
 from quadftc.control.cascade import CascadeController, Safeguards
 from quadftc.control.funnel import Funnel
 from quadftc.control.observer import NLESO
+from quadftc.control.registry import Configurable
 from quadftc.control.sliding import TerminalPPCLaw
 
 CHANNELS = ("x", "y", "z", "phi", "theta", "psi")
@@ -89,3 +90,7 @@ def build(airframe: Airframe, config: NLESOPPFTCConfig = TUNED, informed: bool =
         beta1, beta2 = config.beta_position if i < 3 else config.beta_attitude
         observers.append(NLESO(beta1, beta2, config.fal_alpha, config.fal_h) if config.observers else None)
     return CascadeController("nlesoppftc", airframe, laws, observers, config.safeguards, informed)
+
+
+#: the registry's factory (quadftc.control.registry): configurations "tuned" (default) and "paper"
+CONTROLLER = Configurable("nlesoppftc", CONFIGS, build, default="tuned")

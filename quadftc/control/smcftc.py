@@ -14,6 +14,7 @@ from quadftc.airframe import Airframe
 from quadftc.control.cascade import CascadeController, Safeguards
 from quadftc.control.nlesoppftc import CHANNELS
 from quadftc.control.observer import NLESO
+from quadftc.control.registry import Configurable
 from quadftc.control.sliding import LinearSlidingLaw
 
 
@@ -56,3 +57,7 @@ def build(airframe: Airframe, config: SMCFTCConfig = DEFAULT, informed: bool = T
         beta1, beta2 = config.beta_position if i < 3 else config.beta_attitude
         observers.append(NLESO(beta1, beta2, config.fal_alpha, config.fal_h) if config.observers else None)
     return CascadeController("smcftc", airframe, laws, observers, config.safeguards, informed)
+
+
+#: the registry's factory (quadftc.control.registry): "tuned" and "paper" are both :data:`DEFAULT`
+CONTROLLER = Configurable("smcftc", CONFIGS, build, default="tuned")

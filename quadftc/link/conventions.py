@@ -5,8 +5,10 @@
 - Parameters (names of at most 16 characters): the airframe limits (read-only, ``QF_*``) and every
   fault of the vehicle (``SIM_*``, ArduPilot style). Fault parameters are in the MAVLink frames
   (NED/FRD, SI units); the vehicle converts them to the paper frame with quadftc.frames.
-- Diagnostics: the controller publishes its internals as DEBUG_FLOAT_ARRAY ``QFTC`` with the
-  layout :data:`DIAG_FIELDS` (paper frame).
+- Diagnostics: the controller node publishes DEBUG_FLOAT_ARRAY ``QFTC``: the loop's
+  :data:`DIAG_LOOP_FIELDS` (paper frame), then the controller's own diagnostics. Their names are
+  announced in a STATUSTEXT (:func:`layout_text`), and ``array_id`` names that announcement, so a
+  viewer shows whatever controller flies (docs/mavlink.md, "Diagnostics").
 
 Fault parameter groups (``n`` = 1..4, ``SIG`` = X Y Z VX VY VZ ROLL PTCH YAW P Q R,
 ``AX`` = X Y Z ROLL PTCH YAW). A *waveform group* ``NAME`` is the five parameters
@@ -40,6 +42,7 @@ SIM_LINK_*              link faults (sim_vehicle.server.LinkFault): loss, burst,
 from __future__ import annotations
 
 import math
+import zlib
 from dataclasses import dataclass
 
 from quadftc.frames import AXIS_SIGN, CHANNEL_SIGN, SIGNAL_SIGN
@@ -56,16 +59,43 @@ WAVE_SUFFIXES = ("", "_A", "_W", "_P", "_R")
 BIG = 1e6
 
 DIAG_NAME = "QFTC"
-#: DEBUG_FLOAT_ARRAY.array_id of the diagnostics: which controller flies, and how
-DIAG_ARRAY_IDS = {("nlesoppftc", True): 1, ("nlesoppftc", False): 2, ("smcftc", True): 3, ("smcftc", False): 4}
-DIAG_ARRAY_NAMES = {v: f"{name} {'fault-informed' if informed else 'blind'}" for (name, informed), v in DIAG_ARRAY_IDS.items()}
-DIAG_FIELDS = (
+#: the loop's part of every diagnostics array, first: tracking errors, the yardstick's funnels, the
+#: controller's attitude target (rad) and the command U1..U4 (N, N m)
+DIAG_LOOP_FIELDS = (
     "e_x", "e_y", "e_z", "e_phi", "e_theta", "e_psi",
     "rho_x", "rho_y", "rho_z", "rho_phi", "rho_theta", "rho_psi",
-    "s_x", "s_y", "s_z", "s_phi", "s_theta", "s_psi",
-    "dhat_x", "dhat_y", "dhat_z", "dhat_phi", "dhat_theta", "dhat_psi",
     "phi_d", "theta_d", "psi_d", "U1", "U2", "U3", "U4",
 )
+DIAG_FLOATS = 58  #: DEBUG_FLOAT_ARRAY.data
+LAYOUT_PREFIX = "QFTC layout "
+STATUSTEXT_CHARS = 50  #: STATUSTEXT.text: a longer text goes in chunks (id, chunk_seq)
+
+
+def layout_text(label: str, panels: str) -> tuple[int, str]:
+    """The announcement of a diagnostics layout, ``QFTC layout ID LABEL; PANELS`` (``panels`` as
+    quadftc.control.contract.DiagnosticsLayout.encode), and ID, the array_id of the arrays that
+    follow it: 1..65535, a checksum of label and panels (the same layout, the same id)."""
+    label = label.replace(";", ",")
+    array_id = zlib.crc32(f"{label};{panels}".encode()) % 65535 + 1
+    return array_id, f"{LAYOUT_PREFIX}{array_id} {label}; {panels}"
+
+
+def parse_layout_text(text: str) -> tuple[int, str, str]:
+    """(array_id, label, panels) of a :func:`layout_text`; ValueError for anything else."""
+    if not text.startswith(LAYOUT_PREFIX):
+        raise ValueError("not a diagnostics layout")
+    head, sep, panels = text[len(LAYOUT_PREFIX):].partition("; ")
+    ident, _, label = head.partition(" ")
+    if not sep or not ident.isdigit() or layout_text(label, panels)[0] != int(ident):
+        raise ValueError(f"a damaged diagnostics layout: {text[:60]!r}")
+    return int(ident), label, panels
+
+
+def statustext_chunks(text: str) -> list[str]:
+    """``text`` cut into STATUSTEXT chunks; the last is shorter than STATUSTEXT_CHARS (possibly
+    empty), which marks the end of the sequence."""
+    data = text.encode()
+    return [data[i:i + STATUSTEXT_CHARS].decode(errors="replace") for i in range(0, len(data) + 1, STATUSTEXT_CHARS)]
 
 
 @dataclass(frozen=True)

@@ -49,15 +49,16 @@ HELP = f"""\
            (a waveform: NAME, NAME_A, NAME_W, NAME_P, NAME_R)
   [b]i[/b]        inject a failure (MAV_CMD_INJECT_FAILURE):
            {literal(INJECT_SYNTAX)}
-  [b]c[/b]        next channel (x, y, z, phi, theta, psi) for the error and observer plots
+  [b]c[/b]        next channel (x, y, z, phi, theta, psi) for the error and controller plots
+  [b]p[/b]        next panel of the controller's diagnostics (it announces them)
   [b]s[/b]        save a screenshot (SVG) and the recent data (CSV) in the current folder
   [b]r[/b]        ask the vehicle for its parameters again
   [b]?[/b]        this help        [b]q[/b]  quit
 
 A change shows 'pending' until the vehicle answers: 'confirmed', 'refused (...)' or
 'lost'; refusals and their reasons go to the event log.
-Position and attitude are in NED/FRD; errors, funnels and observer estimates are the
-controller's (paper frame, z up), from its DEBUG_FLOAT_ARRAY diagnostics.
+Position and attitude are in NED/FRD; errors, funnels and the controller's panels are
+in the paper frame (z up), from its node's DEBUG_FLOAT_ARRAY diagnostics.
 
 Press any key to close."""
 
@@ -112,6 +113,7 @@ class QuadftcTui(App):
         Binding("e", "edit", "edit fault"),
         Binding("i", "inject", "inject failure"),
         Binding("c", "channel", "channel"),
+        Binding("p", "panel", "panel"),
         Binding("s", "save", "screenshot+CSV"),
         Binding("r", "refresh", "reload params"),
         Binding("question_mark", "help", "help", key_display="?"),
@@ -124,6 +126,7 @@ class QuadftcTui(App):
         self.rate = rate
         self.save_dir = Path(save_dir)
         self.channel = 0
+        self.panel = 0  #: which panel of the controller's layout the controller plot shows
         self.snap: Snapshot | None = None
         self.rows: list[str] = []
         self.cells: dict[str, tuple] = {}  #: last texts shown per fault row
@@ -218,7 +221,7 @@ class QuadftcTui(App):
 
     def draw_plots(self, s: Snapshot) -> None:
         t, d = s.series, s.diag
-        stamp = (t["t"][-1] if t["t"] else None, d["td"][-1] if d["td"] else None, self.channel)
+        stamp = (t["t"][-1] if t["t"] else None, d["td"][-1] if d["td"] else None, self.channel, self.panel)
         if stamp == self.drawn_at:
             return  # nothing new to show
         self.drawn_at = stamp
@@ -236,8 +239,8 @@ class QuadftcTui(App):
         rho = d[f"rho_{ch}"]
         self._plot("err", f"e_{ch} in its funnel +-rho (paper frame)", d["td"], lo,
                    [(d[f"e_{ch}"], f"e_{ch}"), (rho, "+rho"), ([-v for v in rho], "-rho")])
-        self._plot("obs", f"observer D_hat_{ch} vs injected d_{ch}", d["td"], lo,
-                   [(d[f"dhat_{ch}"], "D_hat"), (d[f"d_{ch}"], "d injected")])
+        title, lines = controller_panel(s.layout, self.panel, self.channel, d)
+        self._plot("obs", title, d["td"], lo, lines)
         limits = [s.params.get(n, 0.0) for n in ("QF_THR_MAX", "QF_TRQ_ROLL", "QF_TRQ_PITCH", "QF_TRQ_YAW")]
         norm = [[u / lim for u in d[f"U{j + 1}"]] if lim > 0 else [] for j, lim in enumerate(limits)]
         sat = [saturation_time(d["td"], series) for series in norm]
@@ -319,6 +322,11 @@ class QuadftcTui(App):
 
     def action_channel(self) -> None:
         self.channel = (self.channel + 1) % len(CHANNELS)
+        self.redraw()
+
+    def action_panel(self) -> None:
+        panels = self.snap.layout.panels if self.snap is not None else ()
+        self.panel = (self.panel + 1) % max(len(panels), 1)
         self.redraw()
 
     def action_refresh(self) -> None:
@@ -425,6 +433,23 @@ def toggle_changes(group: str, params: dict, now: float) -> dict[str, float]:
     return {group: 0.0 if get(group, 0.0) else 1.0}  # a parameter of another vehicle: 0 <-> 1
 
 
+def controller_panel(layout, panel: int, channel: int, diag: dict) -> tuple[str, list]:
+    """Title and lines of the controller plot: panel ``panel`` of the controller's announced
+    ``layout``, on axis ``channel`` if its fields are per axis, with the injected disturbance if
+    the panel estimates it."""
+    if not layout.panels:
+        return "controller diagnostics: none announced (yet)", []
+    p = layout.panels[panel % len(layout.panels)]
+    unit = f" ({p.unit})" if p.unit else ""
+    if not p.per_axis:
+        return f"{p.title}{unit}", [(diag[name], name) for name in p.fields]
+    ch = CHANNELS[channel]
+    lines = [(diag[p.fields[channel]], p.fields[channel])]
+    if p.truth == "disturbance":
+        lines.append((diag[f"d_{ch}"], f"d_{ch} injected"))
+    return f"{p.title} {ch}{unit}", lines
+
+
 def saturation_time(times: list, normalised: list, level: float = 0.999) -> float:
     """Seconds with |U / limit| at or beyond ``level`` in the diagnostics' history."""
     total = 0.0
@@ -441,5 +466,6 @@ def write_recent_csv(s: Snapshot, path: Path) -> None:
         writer.writerow(SERIES)
         writer.writerows(zip(*(s.series[k] for k in SERIES)))
         writer.writerow([])
-        writer.writerow(DIAG_SERIES)
-        writer.writerows(zip(*(s.diag[k] for k in DIAG_SERIES)))
+        columns = (*DIAG_SERIES, *s.layout.fields)
+        writer.writerow(columns)
+        writer.writerows(zip(*(s.diag[k] for k in columns)))

@@ -18,6 +18,7 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 
+from quadftc.control.contract import DiagnosticsLayout
 from quadftc.frames import ned_to_paper, paper_to_ned
 from quadftc.link import conventions as conv
 from quadftc.link.codec import mavlink
@@ -39,7 +40,10 @@ VEHICLE_STATUS = {mavlink.MAV_STATE_STANDBY: "standby", mavlink.MAV_STATE_ACTIVE
 VEHICLE_MESSAGES = frozenset({"HEARTBEAT", "PARAM_VALUE", "COMMAND_ACK", "STATUSTEXT", "LOCAL_POSITION_NED", "ATTITUDE"})
 CHANNELS = ("x", "y", "z", "phi", "theta", "psi")
 SERIES = ("t", "north", "east", "down", "roll", "pitch", "yaw")
-DIAG_SERIES = ("td", *conv.DIAG_FIELDS, "d_x", "d_y", "d_z", "d_phi", "d_theta", "d_psi")
+#: the diagnostics every controller node sends (the loop's), and the injected disturbances; the
+#: controller's own series follow, named by its layout (Snapshot.layout)
+DIAG_SERIES = ("td", *conv.DIAG_LOOP_FIELDS, "d_x", "d_y", "d_z", "d_phi", "d_theta", "d_psi")
+LAYOUT_CHUNKS = 32  #: STATUSTEXT chunks of one announcement at most (50 characters each)
 FAILURE_UNITS = {"gyro": 0, "accel": 1, "mag": 2, "baro": 3, "gps": 4, "flow": 5, "vio": 6, "distance": 7,
                  "airspeed": 8, "battery": 100, "motor": 101, "servo": 102, "avoidance": 103, "rc": 104, "mavlink": 105}
 FAILURE_TYPES = {"ok": 0, "off": 1, "stuck": 2, "garbage": 3, "wrong": 4, "slow": 5, "delayed": 6, "intermittent": 7}
@@ -83,9 +87,10 @@ class Snapshot:
     controller: str
     params: dict
     series: dict
-    diag: dict
+    diag: dict  #: DIAG_SERIES and the controller's fields (``layout``)
     changes: dict
     events: list = field(default_factory=list)
+    layout: DiagnosticsLayout = DiagnosticsLayout()  #: the controller's diagnostics (empty until announced)
 
 
 def group_of(name: str) -> str:
@@ -169,6 +174,10 @@ class VehicleMonitor:
         self.events: deque = deque(maxlen=500)
         self.new_events: list[str] = []
         self.controller = "none seen"
+        self.layout = DiagnosticsLayout()  #: the layout of the arrays being received
+        self._layout_id = 0  #: their array_id
+        self._layouts: dict[int, tuple[str, DiagnosticsLayout]] = {}  #: announced: array_id -> (label, layout)
+        self._chunks: dict[tuple, dict[int, str]] = {}  #: STATUSTEXT chunks by (sender, id)
         self.lost = 0
         self._last_seq = None
         self._rate_count, self._rate_start, self.rate = 0, time.monotonic(), 0.0
@@ -226,7 +235,7 @@ class VehicleMonitor:
                 controller=self.controller, params=dict(self.params),
                 series={k: list(v) for k, v in self.series.items()},
                 diag={k: list(v) for k, v in self.diag.items()},
-                changes={k: Change(**vars(c)) for k, c in self.changes.items()}, events=events)
+                changes={k: Change(**vars(c)) for k, c in self.changes.items()}, events=events, layout=self.layout)
 
     # -- the thread -------------------------------------------------------------------------------
 
@@ -357,6 +366,9 @@ class VehicleMonitor:
             if self._last_seq is not None:
                 self.lost += (seq - self._last_seq - 1) % 256
             self._last_seq = seq
+        elif kind == "STATUSTEXT":  # another peer's text: only a diagnostics layout is taken from it
+            self._on_layout_chunk(msg)
+            return
         elif kind in VEHICLE_MESSAGES:
             return
         handler = getattr(self, f"_on_{kind.lower()}", None)
@@ -436,15 +448,48 @@ class VehicleMonitor:
         for key, value in zip(SERIES, (t, pos.x, pos.y, pos.z, att.roll, att.pitch, att.yaw)):
             self.series[key].append(value)
 
+    def _on_layout_chunk(self, msg) -> None:
+        """A STATUSTEXT chunk from a peer; a complete diagnostics layout (conventions.layout_text)
+        is kept under its array_id. Anything else, or a damaged layout, is ignored."""
+        key = (msg.get_srcSystem(), msg.get_srcComponent(), msg.id)
+        text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+        if msg.chunk_seq == 0:
+            self._chunks.pop(key, None)
+            if not text.startswith(conv.LAYOUT_PREFIX):
+                return
+        chunks = self._chunks.setdefault(key, {})
+        if len(chunks) >= LAYOUT_CHUNKS or len(self._chunks) > LAYOUT_CHUNKS:
+            self._chunks.clear()
+            return
+        chunks[msg.chunk_seq] = text
+        if len(text) >= conv.STATUSTEXT_CHARS:
+            return  # not the last chunk
+        del self._chunks[key]
+        if set(chunks) != set(range(len(chunks))):
+            return  # a chunk was lost: wait for the next announcement
+        try:
+            array_id, label, panels = conv.parse_layout_text("".join(chunks[i] for i in range(len(chunks))))
+            layout = DiagnosticsLayout.decode(panels)
+        except ValueError:
+            return
+        if array_id not in self._layouts:
+            self._layouts[array_id] = (label, layout)
+            if len(self._layouts) > LAYOUT_CHUNKS:  # one per controller seen: a flood is forgotten
+                self._layouts.pop(next(iter(self._layouts)))
+
     def _on_debug_float_array(self, msg) -> None:
         if msg.name != conv.DIAG_NAME:
             return
-        self.controller = conv.DIAG_ARRAY_NAMES.get(msg.array_id, f"unknown (array {msg.array_id})")
+        if msg.array_id != self._layout_id or self.layout.fields == () and msg.array_id in self._layouts:
+            self._use_layout(msg.array_id)
         t = msg.time_usec / 1e6
         data = msg.data
         self.diag["td"].append(t)
-        for i, key in enumerate(conv.DIAG_FIELDS):
+        n = len(conv.DIAG_LOOP_FIELDS)
+        for i, key in enumerate(conv.DIAG_LOOP_FIELDS):
             self.diag[key].append(data[i])
+        for i, key in enumerate(self.layout.fields):
+            self.diag[key].append(data[n + i])
         for i, window in enumerate(self._disturbances):
             self.diag[f"d_{CHANNELS[i]}"].append(window(t) if window is not None else 0.0)
         for i, ch in enumerate(CHANNELS):
@@ -452,6 +497,22 @@ class VehicleMonitor:
             if outside and not self._outside[i]:
                 self.event(f"funnel exit: e_{ch} = {data[i]:.3g} beyond rho = {data[6 + i]:.3g}")
             self._outside[i] = outside
+
+    def _use_layout(self, array_id: int) -> None:
+        """The arrays now carry layout ``array_id``: a new controller (or its layout announced at
+        last). Its series start empty; until announced, only the loop's fields are shown."""
+        label, layout = self._layouts.get(array_id, (f"array {array_id}, its layout not yet announced", DiagnosticsLayout()))
+        if label != self.controller or layout != self.layout:
+            for name in self.layout.fields:
+                self.diag.pop(name, None)
+            for series in self.diag.values():
+                series.clear()
+            self.layout = layout
+            for name in layout.fields:
+                self.diag[name] = deque(maxlen=HISTORY)
+            if array_id in self._layouts:
+                self.event(f"controller: {label}")
+        self.controller, self._layout_id = label, array_id
 
     def _values(self) -> dict[str, float]:
         values = conv.default_values()
