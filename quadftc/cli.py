@@ -28,12 +28,12 @@ def _reproduce(args) -> int:
     runs, diverged = [], False
     for config, informed in ALL_RUNS if args.all else ((args.config, not args.blind),):
         results = run_case(case, controllers, config, informed, args.duration,
-                           progress=lambda text: print(text, file=sys.stderr, flush=True))
+                           progress=lambda text: print(text, file=sys.stderr, flush=True), model_error=args.model_error)
         mode = "fault-informed" if informed else "blind"
         config = "/".join(dict.fromkeys(r.config for r in results.values()))
         print(f"case {case} ({CASES[case]}), configuration '{config}', {mode}")
         print(format_table(case, {name: r.metrics for name, r in results.items()}), flush=True)
-        runs.append(to_json(case, results, config, informed))
+        runs.append(to_json(case, results, config, informed) | ({"model_error": args.model_error} if args.model_error else {}))
         diverged = diverged or any(r.metrics["diverged"] for r in results.values())
         if args.json:  # after every run, so that an interrupted --all leaves the runs flown so far
             write_json_atomic(args.json, all_runs_json(case, runs) if args.all else runs[0])
@@ -44,6 +44,7 @@ def _reproduce(args) -> int:
 
 def _fly(args) -> int:
     from quadftc.airframe import load_airframe
+    from quadftc.common.model import perturbed
     from quadftc.control.registry import build_controller, configs
     from quadftc.link.mavlink import LinkError, VehicleLink
     from quadftc.node import ControllerNode
@@ -57,7 +58,8 @@ def _fly(args) -> int:
 
     airframe = load_airframe(args.airframe)
     config = configs(args.controller)[0] if args.config is None else args.config
-    controller = build_controller(args.controller, airframe, config, informed=not args.blind,
+    controller = build_controller(args.controller, perturbed(airframe, **(args.model_error or {})), config,
+                                  informed=not args.blind,
                                   gains=_gains_arg(args.gains) if args.gains else None)
     funnels = _funnels_arg(args.funnels)
     schedule = parse_schedule(_json_arg(args.schedule, "--schedule")) if args.schedule else None
@@ -115,7 +117,8 @@ def _fly(args) -> int:
     else:
         stats.update(bad_frames=link.bad_frames, unknown_ids=link.parser.unknown, foreign_datagrams=link.foreign)
     print(f"stats: {json.dumps(stats, sort_keys=True)}", flush=True)
-    document = {"case": args.trajectory, "config": config, "informed": not args.blind, "complete": not stopped,
+    document = {"case": args.trajectory, "config": config, "informed": not args.blind,
+                **({"model_error": args.model_error} if args.model_error else {}), "complete": not stopped,
                 "incomplete_reason": stopped, "controllers": {args.controller: metrics}, "events": node.executed}
     if args.json:
         write_json_atomic(args.json, document)
@@ -199,9 +202,11 @@ def _demo(args) -> int:
     if args.tui:
         from quadftc.demo import run_demo_tui
 
-        return run_demo_tui(Path(args.out), args.config, not args.blind, args.duration, controller=(args.controller or DEMO_CONTROLLERS)[0])
+        return run_demo_tui(Path(args.out), args.config, not args.blind, args.duration,
+                            controller=(args.controller or DEMO_CONTROLLERS)[0], model_error=args.model_error)
     return run_demo(Path(args.out), args.config, not args.blind, args.duration,
-                    controllers=tuple(dict.fromkeys(args.controller)) if args.controller else DEMO_CONTROLLERS)
+                    controllers=tuple(dict.fromkeys(args.controller)) if args.controller else DEMO_CONTROLLERS,
+                    model_error=args.model_error)
 
 
 CONTROLLER_HELP = ("a controller: a built-in name (nlesoppftc, smcftc), an installed plug-in's name (entry point group "
@@ -222,6 +227,21 @@ def _controller_name(text: str) -> str:
 def _add_controller(p, default: str) -> None:
     p.add_argument("--controller", action="append", type=_controller_name, metavar="NAME",
                    help=f"{CONTROLLER_HELP}; repeat for several (default {default})")
+
+
+def _model_error(text: str) -> dict[str, float]:
+    from quadftc.common.model import parse_model_error
+
+    try:
+        return parse_model_error(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _add_model_error(p) -> None:
+    p.add_argument("--model-error", type=_model_error, metavar="mass=F,inertia=F,drag=F", default=None,
+                   help="the controller's model of the airframe has its mass, inertia and drag coefficients scaled "
+                        "by these factors (any of the three; the vehicle keeps its own): a model-mismatch study")
 
 
 def _add_mode(p) -> None:
@@ -247,6 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
                      "controllers 'paper' as printed, 'tuned' for the paper's input limits (default: each controller's own, "
                      "tuned for these)")
     _add_mode(rep)
+    _add_model_error(rep)
     rep.add_argument("--duration", type=POSITIVE, default=None, help="seconds to fly (default: the case's 20 s)")
     rep.add_argument("--all", action="store_true",
                      help="fly every configuration in every mode (tuned and paper, informed and blind), one table each")
@@ -269,6 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--funnels", metavar="NAME|PATH|JSON", help="the prescribed funnels that judge the flight's errors "
                      "(funnel containment): a shipped yardstick (tuned, paper), a TOML file or inline JSON (default tuned)")
     _add_mode(fly)
+    _add_model_error(fly)
     fly.add_argument("--trajectory", default="paper", choices=tuple(TRAJECTORIES),
                      help="the reference to fly (quadftc/reference.py; default paper)")
     fly.add_argument("--trajectory-params", metavar="JSON",
@@ -299,6 +321,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_controller(demo, "nlesoppftc and smcftc; --tui flies the first")
     demo.add_argument("--config", default=None, help="named configuration of each controller (default: its own)")
     _add_mode(demo)
+    _add_model_error(demo)
     demo.add_argument("--duration", type=POSITIVE, default=None, help="simulated seconds (default 20)")
     demo.add_argument("--tui", action="store_true",
                       help="fly NLESOPPFTC at the wall clock's pace (lockstep, sim-vehicle --speed 1) with the TUI "

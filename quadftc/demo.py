@@ -17,6 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from quadftc.common.model import model_error_text
 from quadftc.link.conventions import params_for_faults
 from quadftc.link.mavlink import ground_link
 from quadftc.processes import child_env, on_termination
@@ -80,16 +81,17 @@ def run_child(cmd: list[str], timeout: float, what: str) -> subprocess.Completed
     return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
 
-def fly_arguments(controller: str, config: str | None, informed: bool, scenario) -> list[str]:
+def fly_arguments(controller: str, config: str | None, informed: bool, scenario, model_error: dict | None = None) -> list[str]:
     """The ``quadftc fly`` options that fly ``controller`` through ``scenario`` (its trajectory,
-    airframe and funnel yardstick)."""
+    airframe and funnel yardstick), its model of the airframe scaled by ``model_error``."""
     return ["--controller", controller, *(["--config", config] if config else []),
             "--informed" if informed else "--blind", "--trajectory", scenario.trajectory_spec["name"],
-            "--airframe", scenario.airframe.name, "--funnels", json.dumps(scenario.funnels.to_dict())]
+            "--airframe", scenario.airframe.name, "--funnels", json.dumps(scenario.funnels.to_dict()),
+            *(["--model-error", model_error_text(model_error)] if model_error else [])]
 
 
 def fly_one(controller: str, scenario_name: str, out: Path, config: str | None, informed: bool, duration: float | None,
-            timeout: float) -> dict:
+            timeout: float, model_error: dict | None = None) -> dict:
     """One demo flight; returns its metrics (raises ProcessError if a process failed)."""
     scenario = load_scenario(scenario_name)
     stem = file_stem(controller)
@@ -101,7 +103,7 @@ def fly_one(controller: str, scenario_name: str, out: Path, config: str | None, 
         link.close()
         json_path = out / f"{stem}.json"
         cmd = [sys.executable, "-m", "quadftc", "fly", "--connect", f"udpout:127.0.0.1:{port}",
-               *fly_arguments(controller, config, informed, scenario),
+               *fly_arguments(controller, config, informed, scenario, model_error),
                "--duration", str(duration or scenario.duration), "--json", str(json_path),
                "--csv", str(out / f"{stem}.csv"), "--quiet"]
         flight = run_child(cmd, timeout, f"quadftc fly ({controller})")
@@ -114,7 +116,7 @@ def fly_one(controller: str, scenario_name: str, out: Path, config: str | None, 
 
 
 def run_demo(out: Path, config: str | None = None, informed: bool = True, duration: float | None = None,
-             scenario: str = "case3", timeout: float = 120.0, controllers=CONTROLLERS) -> int:
+             scenario: str = "case3", timeout: float = 120.0, controllers=CONTROLLERS, model_error: dict | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     results, failures = {}, []
     started = time.monotonic()
@@ -129,7 +131,7 @@ def run_demo(out: Path, config: str | None = None, informed: bool = True, durati
             print(f"{controller}: flying {scenario} over MAVLink (sim-vehicle and quadftc fly in lockstep) ...",
                   flush=True)
             try:
-                results[controller] = fly_one(controller, scenario, out, config, informed, duration, timeout)
+                results[controller] = fly_one(controller, scenario, out, config, informed, duration, timeout, model_error)
                 print(f"{controller}: flown over MAVLink in {time.monotonic() - t:.1f} s", flush=True)
             except (ProcessError, OSError, RuntimeError) as exc:
                 failures.append(f"{controller}: {exc}")
@@ -155,7 +157,7 @@ def run_demo(out: Path, config: str | None = None, informed: bool = True, durati
 
 
 def run_demo_tui(out: Path, config: str | None = None, informed: bool = True, duration: float | None = None,
-                 scenario: str = "case3", watch=None, controller: str = "nlesoppftc") -> int:
+                 scenario: str = "case3", watch=None, controller: str = "nlesoppftc", model_error: dict | None = None) -> int:
     """The demo at the wall clock's pace with the TUI attached: ``controller`` flies case 3 (faults
     at t = 8 s) while the TUI shows it; quitting the TUI stops the controller and the vehicle.
     ``watch``, given the vehicle's address, runs the TUI (default: in this terminal;
@@ -175,7 +177,7 @@ def run_demo_tui(out: Path, config: str | None = None, informed: bool = True, du
         link.set_params(params_for_faults(case.fault_specs))
         link.close()
         flight = subprocess.Popen([sys.executable, "-m", "quadftc", "fly", "--connect", address,
-                                   *fly_arguments(controller, config, informed, case),
+                                   *fly_arguments(controller, config, informed, case, model_error),
                                    "--duration", str(duration or case.duration), "--json",
                                    str(out / "tui-demo.json"), "--quiet"],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=child_env())

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from quadftc.common.model import perturbed
 from quadftc.control.registry import build_controller, configs
 from quadftc.loop import ControlLoop, FlightLog
 from quadftc.metrics import Yardstick, load_yardstick
@@ -39,16 +40,19 @@ def vehicle_failure(vehicle: Vehicle) -> str:
 
 def fly(scenario: Scenario, controller: str = "nlesoppftc", config: str | None = None, informed: bool = True,
         duration: float | None = None, rate_hz: float = 1000.0, control_divider: int = 1,
-        log_rate_hz: float = 100.0, gains: dict | None = None, funnels: str | Yardstick | None = None) -> FlightResult:
+        log_rate_hz: float = 100.0, gains: dict | None = None, funnels: str | Yardstick | None = None,
+        model_error: dict | None = None) -> FlightResult:
     """Fly ``scenario`` in process with controller ``controller`` (a name, quadftc.control.registry)
     in configuration ``config`` (None: the controller's default); the vehicle steps at ``rate_hz``,
     the controller every ``control_divider`` steps. ``funnels``: the yardstick of funnel
-    containment (None: the scenario's). Divergence, of the metrics or of the vehicle, or a crash
-    into the ground ends the flight early and is reported in the metrics."""
+    containment (None: the scenario's). ``model_error``: factors of mass, inertia and drag of the
+    controller's model of the airframe (quadftc.common.model.perturbed); the vehicle keeps the
+    scenario's. Divergence, of the metrics or of the vehicle, or a crash into the ground ends the
+    flight early and is reported in the metrics."""
     af = scenario.airframe
     config = configs(controller)[0] if config is None else config
     vehicle = Vehicle(af, scenario.faults(), dt=1.0 / rate_hz, initial_state=scenario.initial_state)
-    ctl = build_controller(controller, af, config, informed, gains)
+    ctl = build_controller(controller, perturbed(af, **(model_error or {})), config, informed, gains)
     yardstick = scenario.funnels if funnels is None else funnels if isinstance(funnels, Yardstick) else load_yardstick(funnels)
     loop = ControlLoop(ctl, scenario.trajectory(), af, yardstick)
     vehicle.measure(loop.state)

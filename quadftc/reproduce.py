@@ -44,17 +44,19 @@ def yardstick_for(config: str | None) -> str | None:
 
 
 def run_case(case: str, controllers=PAPER_CONTROLLERS, config: str | None = None, informed: bool = True,
-             duration: float | None = None, progress=None) -> dict[str, FlightResult]:
+             duration: float | None = None, progress=None, model_error: dict | None = None) -> dict[str, FlightResult]:
     """Fly one case for each controller (registry names) in process, in configuration ``config``
-    (None: each controller's default); ``progress(text)``, if given, is told of each flight before
-    it starts (a flight takes seconds of computing)."""
+    (None: each controller's default), with the controllers' model of the airframe scaled by
+    ``model_error`` (quadftc.flight.fly); ``progress(text)``, if given, is told of each flight
+    before it starts (a flight takes seconds of computing)."""
     scenario = load_scenario(CASES[case])
     results = {}
     for name in controllers:
         if progress is not None:
             shown = config or configs(name)[0]
             progress(f"flying case {case}: {name}, '{shown}', {'fault-informed' if informed else 'blind'} ...")
-        results[name] = fly(scenario, name, config, informed, duration, funnels=yardstick_for(config))
+        results[name] = fly(scenario, name, config, informed, duration, funnels=yardstick_for(config),
+                            model_error=model_error)
     return results
 
 

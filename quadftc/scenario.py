@@ -43,7 +43,7 @@ class Scenario:
     fault_specs: list = field(default_factory=list)
     duration: float = 20.0  #: s
     seed: int = 1
-    initial_state: tuple = (0.0,) * 12  #: paper-frame state at t = 0 (sim_vehicle.dynamics)
+    initial_state: tuple = (0.0,) * 12  #: paper-frame state at t = 0 (quadftc.common.model)
     description: str = ""
     #: the prescribed funnels that judge every controller's errors (funnel containment)
     funnels: Yardstick = field(default_factory=load_yardstick)

@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 
 from quadftc.airframe import Airframe, channels_to_motors, motors_to_channels, rotor_speed_residual
-from sim_vehicle.dynamics import STATE_NAMES, RigidBody
+from quadftc.common.model import STATE_NAMES, RigidBody
 from sim_vehicle.faults import FaultSet
 from sim_vehicle.ground import Ground, Touchdown
 
@@ -28,7 +28,7 @@ DIVERGENCE_LIMIT = 1e6  #: bound on the sum of |x, y, z, vx, vy, vz, p, q, r| (m
 
 
 class Vehicle:
-    """A quadrotor in the paper frame; ``state`` is the 12-float truth (see sim_vehicle.dynamics).
+    """A quadrotor in the paper frame; ``state`` is the 12-float truth (see quadftc.common.model).
 
     ``ground`` is the plane it rests on (default: at z = 0); None flies it in free space.
     """

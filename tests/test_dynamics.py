@@ -6,7 +6,7 @@ import math
 import pytest
 
 from quadftc.airframe import channels_to_motors, motors_to_channels
-from sim_vehicle.dynamics import RigidBody
+from quadftc.common.model import RigidBody
 from sim_vehicle.faults import ChannelFault, FaultSet, MotorFault
 from sim_vehicle.vehicle import Vehicle
 

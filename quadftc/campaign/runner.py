@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from quadftc.campaign.spec import METRIC_NAMES, Campaign, CampaignError, RunSpec
+from quadftc.common.model import model_error_text
 from quadftc.demo import ProcessError, run_child, start_vehicle, stop_process
 from quadftc.reproduce import write_json_atomic
 
@@ -83,6 +84,7 @@ def _fly(run: RunSpec, tmp: Path, timeout: float) -> dict:
              "--trajectory", run.trajectory, "--airframe", run.airframe, "--duration", repr(run.duration),
              "--gains", f"@{tmp / 'gains.json'}", "--schedule", f"@{tmp / 'schedule.json'}",
              "--funnels", run.funnels if isinstance(run.funnels, str) else json.dumps(run.funnels),
+             *(["--model-error", model_error_text(run.model_error)] if run.model_error else []),
              "--json", str(tmp / "flight.json"), "--csv", str(tmp / "series.csv"), "--quiet"],
             timeout, "quadftc fly")
     finally:

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from quadftc.airframe import Airframe, AirframeError, load_airframe
+from quadftc.common.model import MODEL_ERRORS
 from quadftc.datafiles import read_toml
 from quadftc.control.registry import build_controller, configs
 from quadftc.link import conventions as conv
@@ -50,10 +51,11 @@ NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 CAMPAIGN_FIELDS = ("name", "description", "defaults", "runs", "sweeps")
 SWEEP_FIELDS = ("name", "template", "axes", "combine", "metrics")
 RUN_FIELDS = ("name", "group", "scenario", "controller", "config", "gains", "informed", "airframe", "trajectory",
-              "duration", "seed", "faults", "events", "funnels")
+              "duration", "seed", "faults", "events", "funnels", "model_error")
 #: what a run is when nothing says otherwise (config None: the controller's default configuration)
 BUILTIN = {"controller": "nlesoppftc", "config": None, "gains": {}, "informed": True, "airframe": "paper",
-           "trajectory": "paper", "duration": 20.0, "seed": 1, "faults": [], "events": [], "funnels": "tuned"}
+           "trajectory": "paper", "duration": 20.0, "seed": 1, "faults": [], "events": [], "funnels": "tuned",
+           "model_error": {}}
 #: metrics a sweep can be plotted against (keys of the metrics JSON, docs/running.md)
 METRIC_NAMES = (tuple(f"{g}.{c}" for g in ("itae", "rmse", "funnel_inside_fraction") for c in ERROR_CHANNELS)
                 + tuple(f"{g}.{u}" for g in ("energy", "saturation_time") for u in INPUT_CHANNELS))
@@ -97,10 +99,12 @@ class RunSpec:
     sweep: dict | None = None  #: for a run of a sweep: {name, index, values: {axis: value}}
     #: the yardstick of funnel containment (quadftc.metrics): a shipped name, an absolute path or a table
     funnels: str | dict = "tuned"
+    #: factors of the controller's model of the airframe: {mass, inertia, drag} (quadftc.common.model)
+    model_error: dict = dataclasses.field(default_factory=dict)
 
     #: the fields a flight depends on: a finished run is reused only if they are unchanged
     FLIGHT_FIELDS = ("controller", "config", "gains", "informed", "airframe", "trajectory", "duration", "seed",
-                     "schedule", "funnels")
+                     "schedule", "funnels", "model_error")
 
     def flight(self) -> dict:
         return {k: getattr(self, k) for k in self.FLIGHT_FIELDS}
@@ -333,7 +337,7 @@ class _Builder:
         group = _name(t.get("group", scenario or name), "group")
         schedule = _Schedule(duration).build(t["faults"], t["events"])
         return RunSpec(name, group, controller, config, gains, informed, airframe, trajectory, duration, seed,
-                       schedule, scenario, sweep, self.funnels(t["funnels"]))
+                       schedule, scenario, sweep, self.funnels(t["funnels"]), _model_error(t["model_error"]))
 
     def funnels(self, ref) -> str | dict:
         """A yardstick as ``quadftc fly --funnels`` takes it, checked: a shipped name, a .toml path
@@ -599,6 +603,18 @@ def _tidy(x: float) -> float:
 
 
 # --- field checks ---------------------------------------------------------------------------------------
+
+def _model_error(value) -> dict:
+    """A run's ``model_error`` table: factors of mass, inertia and drag (quadftc.common.model)."""
+    table = _table(value, "model_error")
+    _known_fields(table, MODEL_ERRORS, "model_error")
+    out = {}
+    for name, factor in table.items():
+        out[name] = _number(factor, f"model_error.{name}")
+        if out[name] <= 0:
+            raise CampaignError(f"model_error.{name}: expected a positive factor, got {out[name]:g}")
+    return out
+
 
 def _known_fields(table: dict, allowed, where: str) -> None:
     unknown = [k for k in table if k not in allowed]

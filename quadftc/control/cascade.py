@@ -23,6 +23,7 @@ import math
 from dataclasses import dataclass
 
 from quadftc.airframe import Airframe, channels_to_motors, rotor_speed_residual
+from quadftc.common.model import RigidBody
 from quadftc.control.allocation import RotorAllocator
 from quadftc.control.contract import AXES, ChannelFaults, Diagnostics, DiagnosticsLayout, Panel
 
@@ -94,12 +95,10 @@ class CascadeController:
         self.name, self.airframe, self.informed = name, airframe, informed
         self.laws, self.observers, self.safe = tuple(laws), tuple(observers), safeguards
         af = airframe
-        ix, iy, iz = af.inertia
         self.inertia = af.inertia
-        self.drag = tuple(k / af.mass for k in af.drag_translational)
-        self.coupling = ((iy - iz) / ix, (iz - ix) / iy, (ix - iy) / iz)
-        self.gyro = (af.rotor_inertia / ix, af.rotor_inertia / iy)
-        self.drag_rot = tuple(af.arm_length * k / i for k, i in zip(af.drag_rotational, af.inertia))
+        #: the controller's model of the vehicle: eq. (1) for its airframe (quadftc.common.model)
+        self.model = RigidBody(af)
+        self.drag = self.model.drag_lin  #: K_i/m, 1/s
         self.filters = (CommandFilter(safeguards.filter_omega, safeguards.filter_zeta),
                         CommandFilter(safeguards.filter_omega, safeguards.filter_zeta))
         #: rotor-level allocation (None: channels are clipped on their own); its
@@ -116,6 +115,7 @@ class CascadeController:
         self.attitude_target = [0.0] * 3  #: filtered phi_d, theta_d and psi_d, rad
         self.virtual = [0.0] * 3  #: virtual controls U1x, U1y, U1z of eq. (5), m/s^2
         self._known = [0.0] * 6  #: model acceleration per observer channel (reused every step)
+        self._terms = [0.0] * 6  #: model acceleration without torques: f_i of eqs. (46)-(48) in [3:6]
         self._rates = [0.0] * 6  #: measured rate per observer channel
         self.t_prev = None
         self._diagnostics = Diagnostics(LAYOUT)
@@ -173,30 +173,21 @@ class CascadeController:
 
         phi, theta, psi = y[6], y[7], y[8]
         p, q, r = y[9], y[10], y[11]
-        cph, sph = math.cos(phi), math.sin(phi)
-        cth, sth = math.cos(theta), math.sin(theta)
+        cph, cth = math.cos(phi), math.cos(theta)
         cps, sps = math.cos(psi), math.sin(psi)
         ix, iy, iz = self.inertia
-        cx, cy, cz = self.coupling
-        gx, gy = self.gyro
-        kp, kq, kr = self.drag_rot
-        kx, ky, kz = self.drag
-        eff = self.effective
+        model, eff = self.model, self.effective
         t1, t2, t3, t4 = channels_to_motors(af, eff[0], eff[1], eff[2], eff[3])
         varpi = rotor_speed_residual(af, t1, t2, t3, t4)
-        f_phi = q * r * cx - gx * q * varpi - kp * p
-        f_theta = p * r * cy + gy * p * varpi - kq * q
-        f_psi = p * q * cz - kr * r
+        terms = self._terms
+        model.accelerations(y, eff[0], 0.0, 0.0, 0.0, varpi, terms)
+        f_phi, f_theta, f_psi = terms[3], terms[4], terms[5]
 
         # 1. observers, on the acceleration the last effective command gives in the model
         obs, d_hat = self.observers, self.d_hat
         if dt > 0.0:
-            a = eff[0] / af.mass
             known, rates = self._known, self._rates
-            known[0] = a * (cph * sth * cps + sph * sps) - kx * y[3]
-            known[1] = a * (cph * sth * sps - sph * cps) - ky * y[4]
-            known[2] = a * cph * cth - af.gravity - kz * y[5]
-            known[3], known[4], known[5] = eff[1] / ix + f_phi, eff[2] / iy + f_theta, eff[3] / iz + f_psi
+            model.accelerations(y, eff[0], eff[1], eff[2], eff[3], varpi, known)
             rates[0], rates[1], rates[2], rates[3], rates[4], rates[5] = y[3], y[4], y[5], p, q, r
             for i in range(6):
                 if obs[i] is not None:
