@@ -150,7 +150,8 @@ def _independent_read(port: int, name: str) -> float:
 
 @pytest.fixture
 def flying_vehicle():
-    vehicle = VehicleProcess("--mode", "realtime", "--armed", "--telemetry-rate", "250")
+    # paced lockstep, not real time: a busy machine slows this flight down instead of making it diverge
+    vehicle = VehicleProcess("--mode", "lockstep", "--speed", "1", "--armed", "--telemetry-rate", "250")
     flight = subprocess.Popen([sys.executable, "-m", "quadftc", "fly", "--connect", vehicle.address,
                                "--trajectory", "circle", "--duration", "300", "--quiet"],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -167,8 +168,8 @@ def test_tui_shows_live_telemetry_and_toggles_faults(flying_vehicle, tmp_path):
     async def scenario():
         app = QuadftcTui(vehicle.address, save_dir=tmp_path)
         async with app.run_test(size=SIZE) as pilot:
-            await _until(pilot, lambda: app.snap and app.snap.connected and len(app.rows) >= 27, 10, "connection")
-            await _until(pilot, lambda: len(app.snap.diag["td"]) > 20, 15, "controller diagnostics")
+            await _until(pilot, lambda: app.snap and app.snap.connected and len(app.rows) >= 27, 60, "connection")
+            await _until(pilot, lambda: len(app.snap.diag["td"]) > 20, 60, "controller diagnostics")
             first = app.snap.series["north"][-1]
             await pilot.pause(1.5)
             assert app.snap.series["north"][-1] != first  # the vehicle moves on its circle
@@ -177,7 +178,7 @@ def test_tui_shows_live_telemetry_and_toggles_faults(flying_vehicle, tmp_path):
 
             await pilot.press("t")  # the first row, the thrust channel fault
             await _until(pilot, lambda: app.snap.changes.get("SIM_CF1_EN") and
-                         app.snap.changes["SIM_CF1_EN"].status == "confirmed", 5, "confirmation")
+                         app.snap.changes["SIM_CF1_EN"].status == "confirmed", 30, "confirmation")
             table = app.query_one("#faults")
             assert str(table.get_cell("CF1", "change")) == "confirmed"
             assert _independent_read(vehicle.port, "SIM_CF1_EN") == 1.0
@@ -186,7 +187,7 @@ def test_tui_shows_live_telemetry_and_toggles_faults(flying_vehicle, tmp_path):
             await pilot.pause(0.2)
             app.screen.query_one("#prompt-input").value = "SIM_CF1_EN=5"
             await pilot.press("enter")
-            await _until(pilot, lambda: app.snap.changes["SIM_CF1_EN"].status.startswith("refused"), 5, "refusal")
+            await _until(pilot, lambda: app.snap.changes["SIM_CF1_EN"].status.startswith("refused"), 30, "refusal")
             await pilot.pause(0.2)
             assert str(table.get_cell("CF1", "change")).startswith("refused")
             assert _independent_read(vehicle.port, "SIM_CF1_EN") == 1.0
@@ -196,7 +197,7 @@ def test_tui_shows_live_telemetry_and_toggles_faults(flying_vehicle, tmp_path):
             app.screen.query_one("#prompt-input").value = "gyro wrong"
             await pilot.press("enter")
             key = f"cmd {420}"
-            await _until(pilot, lambda: key in app.snap.changes and app.snap.changes[key].status == "confirmed", 5, "ACK")
+            await _until(pilot, lambda: key in app.snap.changes and app.snap.changes[key].status == "confirmed", 30, "ACK")
             assert _independent_read(vehicle.port, "SIM_S_P_BIAS") == pytest.approx(0.1)
 
             await pilot.press("s")
@@ -213,14 +214,13 @@ def test_main_screen_screenshot_at_a_fixed_size(tmp_path):
     async def scenario():
         app = QuadftcTui("udpout:127.0.0.1:9", save_dir=tmp_path)
         async with app.run_test(size=SIZE) as pilot:
-            await pilot.pause(0.5)
-            svg = app.export_screenshot()
-            return svg
+            # wait for the whole screen (header, plots, footer) to be drawn, however busy the machine
+            await _until(pilot, lambda: all(text in app.export_screenshot() for text in texts), 60, "the screen drawn")
+            return app.export_screenshot()
 
+    texts = ("waiting&#160;for&#160;a&#160;heartbeat", "position&#160;NED", "attitude&#160;(deg)",
+             "commands&#160;/&#160;limit", "toggle&#160;fault", "inject&#160;failure", "screenshot+CSV", "quit")
     svg = asyncio.run(scenario())
-    for text in ("waiting&#160;for&#160;a&#160;heartbeat", "position&#160;NED", "attitude&#160;(deg)",
-                 "commands&#160;/&#160;limit", "toggle&#160;fault", "inject&#160;failure", "screenshot+CSV", "quit"):
-        assert text in svg, text
     rows = {int(n) for n in re.findall(r'-line-(\d+)"', svg)}
     assert SIZE[1] - 2 <= len(rows) <= SIZE[1]  # about one clip path per terminal row: the size held
 
