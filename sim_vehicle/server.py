@@ -28,45 +28,31 @@ from __future__ import annotations
 import heapq
 import json
 import math
-import random
 import select
 import socket
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
-from quadftc.frames import euler_to_quaternion, paper_to_ned
+from quadftc.common.failures import FailureRefused, failure_params
 from quadftc.link import conventions as conv
-from quadftc.link.codec import (MAX_DATAGRAM, PROTECTED, DatagramParser, Encoder, HotFrames, SigningStore, mavlink,
+from quadftc.link.codec import (MAX_DATAGRAM, PROTECTED, DatagramParser, HotFrames, SigningStore, mavlink,
                                  signing_state, udp_socket)
 from quadftc.link.tlog import TlogWriter
 from sim_vehicle.failsafe import land_command
-from sim_vehicle.faults import FaultError, parse_faults
+from sim_vehicle.linkfault import LinkFault
+from sim_vehicle.parameters import Parameters, enum_param, integer_param
+from sim_vehicle.peers import TELEMETRY_IDS, Peer, Routing
+from sim_vehicle.telemetry import Telemetry
 from sim_vehicle.vehicle import Vehicle
 
 FAILSAFE_ACTIONS = ("land", "cut", "hold")
-PEER_TIMEOUT = 5.0  #: s of silence after which a peer stops receiving telemetry
-PEER_IDLE = 2.0  #: s of silence after which an unsigned peer of a full signed vehicle may be replaced
-FORWARD_RATE = 500.0  #: messages per second one peer may have routed to the others (a flood is not amplified)
-FORWARD_BURST = 1000.0
-#: bytes per second a peer's requests may cost in answers (a whole parameter list is about 8 kB
-#: unsigned, 11 kB signed), and the burst; on a signed vehicle an unsigned peer's telemetry draws
-#: from the same budget, and a key holder has none (it is not limited)
-REPLY_RATE = 10240.0
-REPLY_BURST = 32768.0
-ID_HOLD = 2.0  #: s: the (system, component) a peer uses stays its own until it has been silent this long
 LATENCY_BINS = 20000  #: 10 us bins up to 200 ms (the last bin holds everything slower)
-MAX_PEERS = 32
 RESEND_FIRST = 0.005  #: s, lockstep: first re-send of an unanswered sample (what a lost datagram costs)
 RESEND_MAX = 0.2  #: s, the re-send interval doubles up to this while nothing answers
 RECEIVE_BATCH = 32  #: datagrams handled per turn of the real-time loop: a flood cannot stall the physics
 PACE_SLACK = 0.05  #: s, paced lockstep: a lag the vehicle catches up; behind by more, it re-anchors the pace
-UNSIGNED_SLOTS = 8  #: of a signed vehicle's MAX_PEERS, the most unsigned peers may hold (the rest: key holders)
 FORCE_DISARM = 21196.0  #: MAV_CMD_COMPONENT_ARM_DISARM param2 that disarms in flight (as PX4)
-TELEMETRY_IDS = (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-                 mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
-LPN, ATT, ATQ = (mavlink.MAVLink_local_position_ned_message, mavlink.MAVLink_attitude_message,
-                 mavlink.MAVLink_attitude_quaternion_message)
 COMMAND = mavlink.MAVLink_set_actuator_control_target_message
 #: requests the vehicle answers (PARAM_VALUE, COMMAND_ACK, STATUSTEXT): paid from the sender's budget
 ANSWERED = frozenset({mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
@@ -74,126 +60,7 @@ ANSWERED = frozenset({mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, mavlink.MAVLINK
                       mavlink.MAVLINK_MSG_ID_COMMAND_INT})
 COMMAND_FRAME = {COMMAND.id: COMMAND}
 
-# MAV_CMD_INJECT_FAILURE: which measured signals a sensor unit stands for, and the value each
-# failure type writes into that signal's parameters (per kind of signal: position, velocity,
-# angle, rate).
-SENSOR_UNITS = {
-    mavlink.FAILURE_UNIT_SENSOR_GYRO: ("P", "Q", "R"),
-    mavlink.FAILURE_UNIT_SENSOR_ACCEL: ("ROLL", "PTCH"),
-    mavlink.FAILURE_UNIT_SENSOR_MAG: ("YAW",),
-    mavlink.FAILURE_UNIT_SENSOR_BARO: ("Z",),
-    mavlink.FAILURE_UNIT_SENSOR_GPS: ("X", "Y", "VX", "VY"),
-    mavlink.FAILURE_UNIT_SENSOR_VIO: ("X", "Y", "Z", "VX", "VY", "VZ"),
-}
-_KIND = {"X": 0, "Y": 0, "Z": 0, "VX": 1, "VY": 1, "VZ": 1, "ROLL": 2, "PTCH": 2, "YAW": 2, "P": 3, "Q": 3, "R": 3}
-SENSOR_FAILURES = {  # FAILURE_TYPE -> (parameter suffix, value per kind of signal)
-    mavlink.FAILURE_TYPE_OFF: ("_SCALE", (0.0, 0.0, 0.0, 0.0)),
-    mavlink.FAILURE_TYPE_STUCK: ("_FRZ", (1.0, 1.0, 1.0, 1.0)),
-    mavlink.FAILURE_TYPE_GARBAGE: ("_NOISE", (5.0, 2.0, 0.5, 1.0)),
-    mavlink.FAILURE_TYPE_WRONG: ("_BIAS", (2.0, 0.5, 0.1, 0.1)),
-    mavlink.FAILURE_TYPE_SLOW: ("_DRIFT", (0.1, 0.05, 0.01, 0.005)),
-    mavlink.FAILURE_TYPE_INTERMITTENT: ("_DROP", (0.5, 0.5, 0.5, 0.5)),
-}
-MOTOR_FAILURES = {  # FAILURE_TYPE -> (SIM_MOTn_TYPE, SIM_MOTn_VAL)
-    mavlink.FAILURE_TYPE_OFF: (3.0, 0.0),
-    mavlink.FAILURE_TYPE_STUCK: (2.0, -1.0),
-    mavlink.FAILURE_TYPE_WRONG: (1.0, 0.5),
-}
 MAX_MESSAGE_ID = (1 << 24) - 1  #: MAVLink 2 message ids have 24 bits
-
-
-def integer_param(value: float, low: int, high: int) -> int:
-    """A COMMAND_LONG/INT parameter (a float on the wire) that stands for an integer in [low, high].
-
-    A fraction, NaN or infinity is refused instead of truncated: int(101.5) would inject a real
-    motor failure, int(-0.5) would pick instance 0, every motor. ValueError otherwise: the command
-    is answered DENIED and counted (``bad_values``)."""
-    if not low <= value <= high or value != int(value):  # NaN fails the first comparison
-        raise ValueError(f"{value!r} is not an integer in [{low}, {high}]")
-    return int(value)
-
-
-def enum_param(value: float, enum: str) -> int:
-    """A command parameter that must be a member of the MAVLink enum ``enum`` (not its ENUM_END)."""
-    members = mavlink.enums[enum]
-    code = integer_param(value, 0, max(members) - 1)
-    if code not in members:
-        raise ValueError(f"{code} is not a {enum}")
-    return code
-
-
-class LinkFault:
-    """Lossy-link faults on the vehicle side, both directions (SIM_LINK_* parameters).
-
-    Loss follows a Gilbert-Elliott model: each datagram is lost with probability LOSS on average,
-    in bursts of mean length BURST. A lost sample is not sent (and, in lockstep, not waited for);
-    a lost command is dropped, so the last one holds. Commands take effect DELAY + U(0, JITTER) ms
-    of simulated time after the sample they answer (jitter reorders them); DUP sends a sample
-    twice. All draws come from one generator seeded by SEED, so a lockstep run repeats exactly.
-    """
-
-    def __init__(self):
-        self.configure(conv.default_values())
-
-    def configure(self, params) -> None:
-        self.loss, self.burst = params["SIM_LINK_LOSS"], params["SIM_LINK_BURST"]
-        self.delay, self.jitter = params["SIM_LINK_DELAY"] / 1000.0, params["SIM_LINK_JITTER"] / 1000.0
-        self.dup = params["SIM_LINK_DUP"]
-        self.rng = random.Random(int(params["SIM_LINK_SEED"]))
-        self.bad = {"down": False, "up": False}
-        self.active = bool(self.loss or self.delay or self.jitter or self.dup)
-
-    def lost(self, direction: str) -> bool:
-        """Draw whether the next datagram in ``direction`` ("down" or "up") is lost."""
-        if self.loss <= 0.0:
-            return False
-        # Gilbert-Elliott: leave the bad state with 1/burst; enter it so that the loss rate is `loss`
-        leave = 1.0 / self.burst
-        enter = min(1.0, self.loss * leave / max(1.0 - self.loss, 1e-9))
-        bad = self.bad[direction]
-        self.bad[direction] = (self.rng.random() >= leave) if bad else (self.rng.random() < enter)
-        return self.bad[direction]
-
-    def latency(self) -> float:
-        return self.delay + (self.rng.random() * self.jitter if self.jitter else 0.0)
-
-
-@dataclass
-class TokenBucket:
-    """``rate`` units per second, at most ``burst`` held; :meth:`level` refills it to now."""
-
-    rate: float
-    burst: float
-    tokens: float = math.inf
-    time: float = 0.0
-
-    def level(self, now: float) -> float:
-        """The units available at wall time ``now`` (s, monotonic); take them from ``tokens``."""
-        self.tokens = min(self.burst, self.tokens + (now - self.time) * self.rate)
-        self.time = now
-        return self.tokens
-
-
-@dataclass
-class Peer:
-    """One link. Like an autopilot's channel it has its own sequence numbers (``enc``), so a peer
-    can count what it lost, and its own telemetry rates."""
-
-    address: tuple
-    enc: Encoder
-    parser: DatagramParser = field(default_factory=DatagramParser)
-    last_rx: float = 0.0
-    pinned: bool = False  #: an --out target: never expires
-    told_lag: float = -math.inf  #: wall time it was last told why its signed frames are refused
-    hot: HotFrames | None = None  #: hand framing of the sample messages, with ``enc``'s sequence
-    #: messages this peer may still have routed to the others
-    forwarding: TokenBucket = field(default_factory=lambda: TokenBucket(FORWARD_RATE, FORWARD_BURST))
-    #: bytes its requests may still cost in answers (and, unsigned on a signed vehicle, in telemetry)
-    sending: TokenBucket = field(default_factory=lambda: TokenBucket(REPLY_RATE, REPLY_BURST))
-    signed: bool = False  #: it has sent a correctly signed message (a holder of the key)
-    #: samples between two of each telemetry message for this peer (MAV_CMD_SET_MESSAGE_INTERVAL
-    #: is per link, as in ArduPilot: a TUI can slow its own stream without slowing the controller's)
-    decimation: dict = field(default_factory=lambda: {mid: 1 for mid in TELEMETRY_IDS})
 
 
 @dataclass
@@ -233,8 +100,10 @@ class Counters:
     divergences: int = 0  #: times the vehicle's state diverged (and was reset)
 
 
-class VehicleServer:
-    """MAVLink hub around a :class:`Vehicle`."""
+class VehicleServer(Routing, Telemetry, Parameters):
+    """MAVLink hub around a :class:`Vehicle`: its peers and routing (sim_vehicle.peers), telemetry
+    (sim_vehicle.telemetry) and parameters (sim_vehicle.parameters), with the physics, the
+    commands and the main loop here."""
 
     def __init__(self, vehicle: Vehicle, listen=("127.0.0.1", 14560), outs=(), mode: str = "lockstep",
                  telemetry_rate: float = 1000.0, armed: bool = False, failsafe: str = "land",
@@ -310,142 +179,6 @@ class VehicleServer:
         #: ``idled`` tells that this is why run() returned
         self.idle_timeout = 0.0
         self.idled = False
-
-    # -- sending ----------------------------------------------------------------------------------
-
-    def _new_peer(self, address, parser: DatagramParser | None = None, pinned: bool = False) -> Peer:
-        enc = Encoder(self.system, self.component, signing=self.signing)  # own sequence numbers, one clock
-        return Peer(address, enc, parser or DatagramParser(signing=self.signing), pinned=pinned,
-                    hot=None if self.key else HotFrames(enc))
-
-    def send_msg(self, msg, address, log: bool = True) -> bool:
-        """Pack ``msg`` with the sequence numbers of the peer at ``address`` and send it, charged to
-        the peer being answered (``payer``); False, and not packed, once that peer's budget is spent."""
-        payer = self.payer
-        if payer is not None and payer.sending.tokens <= 0.0:
-            self.counters.replies_dropped += 1
-            return False
-        frame = self.peers[address].enc.pack(msg)
-        if payer is not None:
-            payer.sending.tokens -= len(frame)
-        if log and self.tlog:
-            self.tlog.write(frame)
-        self._send(frame, address)
-        return True
-
-    def broadcast_msg(self, msg) -> None:
-        """Send ``msg`` to every peer (logged once)."""
-        for k, address in enumerate(list(self.peers)):
-            self.send_msg(msg, address, log=k == 0)
-
-    def _send(self, data: bytes, address) -> None:
-        try:
-            self.sock.sendto(data, address)
-        except OSError:
-            pass  # a peer that went away (ICMP unreachable) must not stop the vehicle
-
-    def broadcast(self, data: bytes, exclude=None) -> None:
-        for address in self.peers:
-            if address != exclude:
-                self._send(data, address)
-
-    def send_statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO, address=None) -> None:
-        """STATUSTEXT to one peer, or to all."""
-        msg = mavlink.MAVLink_statustext_message(severity, text[:50].encode())
-        if address is None:
-            self.broadcast_msg(msg)
-        else:
-            self.send_msg(msg, address)
-
-    def heartbeat(self) -> None:
-        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
-        v = self.vehicle
-        status = (mavlink.MAV_STATE_FLIGHT_TERMINATION if v.crashed else
-                  mavlink.MAV_STATE_EMERGENCY if v.diverged else
-                  mavlink.MAV_STATE_CRITICAL if self.in_failsafe else
-                  mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY)
-        msg = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC, base,
-                                                0 if self.mode == "lockstep" else 1, status, 3)
-        self.broadcast_msg(msg)
-
-    def publish_sample(self) -> None:
-        """Measure (sensor faults apply) and send the telemetry of the current instant."""
-        v = self.vehicle
-        ms = int(round(v.t * 1000.0))
-        self.sample_ms = ms
-        self.last_publish_wall = time.monotonic()
-        self.resend_wait = self.resend_interval
-        if not v.measure(self.measurement):
-            self.awaiting = False  # a lost sample: nothing to answer, the vehicle moves on
-            return
-        if self.link.active and self.link.lost("down"):
-            self.counters.link_lost_down += 1
-            self.awaiting = False  # lost on the way: nothing will answer it
-            return
-        n = self.ned
-        paper_to_ned(self.measurement, n)
-        k = self.counters.samples
-        self.counters.samples += 1
-        copies = 2 if self.link.dup and self.link.rng.random() < self.link.dup else 1
-        self.counters.link_duplicated += copies - 1
-        logged = [False, False, False]  # the tlog keeps one copy of each message of the sample
-        quaternion = None
-        budgeted = self.signing is not None  # signed frames are dear: unsigned peers get their budget's worth
-        now = self.last_publish_wall
-        for address, peer in self.peers.items():
-            dec = peer.decimation
-            lpn, att, atq = k % dec[LPN.id] == 0, k % dec[ATT.id] == 0, k % dec[ATQ.id] == 0
-            if not (lpn or att or atq):
-                continue
-            limited = budgeted and not peer.signed
-            if limited and peer.sending.level(now) <= 0.0:
-                self.counters.telemetry_dropped += 1
-                continue
-            pack = self._packer(peer)
-            parts = []
-            if lpn:
-                parts.append(pack(LPN, ms, n[0], n[1], n[2], n[3], n[4], n[5]))
-                self._log_once(logged, 0, parts[-1])
-            if att:
-                parts.append(pack(ATT, ms, n[6], n[7], n[8], n[9], n[10], n[11]))
-                self._log_once(logged, 1, parts[-1])
-            if atq:
-                if quaternion is None:
-                    quaternion = euler_to_quaternion(n[6], n[7], n[8])
-                q0, q1, q2, q3 = quaternion
-                parts.append(pack(ATQ, ms, q0, q1, q2, q3, n[9], n[10], n[11], 0.0, 0.0, 0.0, 0.0))
-                self._log_once(logged, 2, parts[-1])
-            data = b"".join(parts)
-            if limited:
-                peer.sending.tokens -= len(data) * copies
-            for _ in range(copies):
-                self._send(data, address)
-        self.awaiting = self.mode == "lockstep"
-        if self.mode == "realtime":
-            self.publish_wall[ms] = self.last_publish_wall
-            if len(self.publish_wall) > 64:
-                self.publish_wall.pop(next(iter(self.publish_wall)))
-
-    @staticmethod
-    def _packer(peer: Peer):
-        """pack(cls, *wire values) for a peer: hand framing, or pymavlink when frames are signed."""
-        if peer.hot is not None:
-            return peer.hot.pack
-        return lambda cls, *values: peer.enc.pack(cls(*_constructor_order(cls, values)))
-
-    def _log_once(self, logged: list, which: int, frame: bytes) -> None:
-        if self.tlog and not logged[which]:
-            self.tlog.write(frame)
-            logged[which] = True
-
-    def resend_sample(self) -> None:
-        """Lockstep: send the waiting sample again (a late peer or a lost datagram)."""
-        n, ms = self.ned, self.sample_ms
-        self.last_publish_wall = time.monotonic()
-        for address, peer in self.peers.items():
-            pack = self._packer(peer)
-            self._send(pack(LPN, ms, n[0], n[1], n[2], n[3], n[4], n[5])
-                       + pack(ATT, ms, n[6], n[7], n[8], n[9], n[10], n[11]), address)
 
     # -- physics ----------------------------------------------------------------------------------
 
@@ -599,33 +332,6 @@ class VehicleServer:
             if block:
                 return
 
-    def _admit(self, address, parser: DatagramParser, signed: bool) -> Peer | None:
-        """A new peer, or None if there is no room for it. When the table is full, the unsigned peer
-        heard from longest ago makes room. On a signed vehicle key holders are never evicted, unsigned
-        peers hold at most UNSIGNED_SLOTS slots, and an unsigned newcomer only replaces an unsigned
-        peer silent for PEER_IDLE s (so squatters can neither take a key holder's slot nor churn the
-        table to renew their budgets). On an unsigned vehicle anyone may connect: a newcomer always
-        gets the slot of the peer heard from longest ago."""
-        unsigned = [p for p in self.peers.values() if not p.pinned and not p.signed]
-        restricted = self.signing is not None and not signed
-        if len(self.peers) >= MAX_PEERS or (restricted and len(unsigned) >= UNSIGNED_SLOTS):
-            victim = min(unsigned, key=lambda p: p.last_rx, default=None)
-            if victim is None or (restricted and time.monotonic() - victim.last_rx < PEER_IDLE):
-                return None
-            del self.peers[victim.address]
-            self.counters.peers_evicted += 1
-        peer = self.peers[address] = self._new_peer(address, parser)
-        peer.signed = signed
-        return peer
-
-    def _tell_lag(self, peer: Peer, lag: float) -> None:
-        """Tell a key holder (at most once a second) that its correctly signed frames are refused for
-        their timestamp: a replay, or a clock more than a minute behind ours (MAVLink's limit for a
-        new stream). Our signed STATUSTEXT carries our clock, which a MAVLink signer adopts."""
-        if peer.last_rx - peer.told_lag >= 1.0:
-            peer.told_lag = peer.last_rx
-            self.send_statustext(f"signing: timestamp {lag:.0f} s behind, refused", mavlink.MAV_SEVERITY_WARNING,
-                                 peer.address)
 
     def _hot_command(self, data: bytes, address, peer: Peer) -> bool:
         """The control loop's fast path: a datagram that is exactly one SET_ACTUATOR_CONTROL_TARGET
@@ -668,36 +374,6 @@ class VehicleServer:
             return
         handler(self, msg, address)
 
-    def route(self, msg, address) -> None:
-        """Forward ``msg`` to every other peer, at most FORWARD_RATE messages per second per sender,
-        and only if its sender may claim its (system, component)."""
-        peer = self.peers[address]
-        now = time.monotonic()
-        if peer.forwarding.level(now) < 1.0:
-            self.counters.forward_dropped += 1
-            return
-        peer.forwarding.tokens -= 1.0
-        if not self._claim_ids(msg, address, now):
-            self.counters.spoofed_ids += 1
-            return
-        self.counters.forwarded += 1
-        self.broadcast(msg.get_msgbuf(), exclude=address)
-
-    def _claim_ids(self, msg, address, now: float) -> bool:
-        """Whether the peer at ``address`` may send as ``msg``'s (system, component), which it then
-        holds: never the vehicle's own; not ids another peer used less than ID_HOLD s ago (unless
-        this message is signed and that peer never signed). Without a key ids prove nothing, but
-        the first live user keeps them, so nobody else can pass for the vehicle or the controller."""
-        ids = (msg.get_srcSystem(), msg.get_srcComponent())
-        if ids == (self.system, self.component):
-            return False
-        owner = self.id_owners.get(ids)
-        if owner is not None and owner != address:
-            holder = self.peers.get(owner)
-            if holder is not None and now - holder.last_rx < ID_HOLD and (holder.signed or not msg.get_signed()):
-                return False
-        self.id_owners[ids] = address
-        return True
 
     def on_actuator_target(self, msg, address) -> None:
         """A command must name this vehicle: MAVLink 2 truncates trailing zero bytes, so an all-zero
@@ -743,73 +419,7 @@ class VehicleServer:
             if self.speed is None:
                 self.advance()  # unpaced: straight on; paced, the run loop steps when the pace allows
 
-    # parameters
-
-    def param_value(self, name: str):
-        return mavlink.MAVLink_param_value_message(name.encode(), float(self.params[name]),
-                                                   mavlink.MAV_PARAM_TYPE_REAL32, len(conv.PARAMS),
-                                                   conv.PARAM_INDEX[name])
-
-    def on_param_request_list(self, msg, address) -> None:
-        for i, spec in enumerate(conv.PARAMS):
-            if not self.send_msg(self.param_value(spec.name), address):
-                self.counters.replies_dropped += len(conv.PARAMS) - i - 1  # the rest of the list
-                return
-
-    def on_param_request_read(self, msg, address) -> None:
-        name = msg.param_id
-        if msg.param_index >= 0:
-            name = conv.PARAMS[msg.param_index].name if msg.param_index < len(conv.PARAMS) else ""
-        if name in self.params:
-            self.send_msg(self.param_value(name), address)
-        else:
-            self.counters.param_rejected += 1
-            self.send_statustext(f"unknown parameter {name}", mavlink.MAV_SEVERITY_WARNING, address)
-
-    def on_param_set(self, msg, address) -> None:
-        name = msg.param_id
-        spec = conv.PARAM_BY_NAME.get(name)
-        if spec is None:
-            self.counters.param_rejected += 1
-            self.send_statustext(f"unknown parameter {name}", mavlink.MAV_SEVERITY_WARNING, address)
-            return
-        error = self.set_params({name: float(msg.param_value)})
-        if error:
-            self.send_statustext(error, mavlink.MAV_SEVERITY_WARNING, address)
-            self.send_msg(self.param_value(name), address)  # the unchanged value: refused
-
-    def set_params(self, changes: dict[str, float]) -> str:
-        """Apply parameter changes atomically; '' on success, else the reason (nothing changed)."""
-        for name, value in changes.items():
-            reason = conv.PARAM_BY_NAME[name].check(value)
-            if reason:
-                self.counters.param_rejected += 1
-                return reason
-        trial = dict(self.params)
-        trial.update(changes)
-        groups = {conv.PARAM_BY_NAME[n].group for n in changes}
-        try:
-            built = {g: parse_faults(conv.group_fault_specs(g, trial)).faults for g in groups}
-        except (FaultError, ValueError) as exc:
-            self.counters.param_rejected += 1
-            return str(exc)
-        faults = self.vehicle.faults
-        for group, new in built.items():
-            for fault in self.group_faults.get(group, ()):
-                faults.remove(fault)
-            for fault in new:
-                faults.add(fault)
-            self.group_faults[group] = new
-        self.params = trial
-        if "LINK" in groups:
-            self.link.configure(trial)
-            self.pending.clear()
-        self.counters.param_sets += len(changes)
-        for name in changes:
-            self.broadcast_msg(self.param_value(name))
-        return ""
-
-    # commands
+    # -- commands ---------------------------------------------------------------------------------
 
     def ack(self, msg, result: int, address) -> None:
         self.counters.command_acks += 1
@@ -882,40 +492,13 @@ class VehicleServer:
         return mavlink.MAV_RESULT_ACCEPTED
 
     def cmd_inject_failure(self, msg, address) -> int:
+        """MAV_CMD_INJECT_FAILURE as SIM_* parameter changes (quadftc.common.failures)."""
         unit, kind = enum_param(msg.param1, "FAILURE_UNIT"), enum_param(msg.param2, "FAILURE_TYPE")
         instance = integer_param(msg.param3, 0, 255)
-        now = self.vehicle.t
-        if unit == mavlink.FAILURE_UNIT_SYSTEM_MOTOR:
-            if not 0 <= instance <= 4:
-                return mavlink.MAV_RESULT_DENIED
-            motors = range(1, 5) if instance == 0 else (instance,)
-            if kind == mavlink.FAILURE_TYPE_OK:
-                changes = {f"SIM_MOT{n}_TYPE": 0.0 for n in motors}
-            elif kind in MOTOR_FAILURES:
-                mtype, value = MOTOR_FAILURES[kind]
-                changes = {}
-                for n in motors:
-                    changes.update({f"SIM_MOT{n}_TYPE": mtype, f"SIM_MOT{n}_VAL": value,
-                                    f"SIM_MOT{n}_START": now, f"SIM_MOT{n}_STOP": 0.0})
-            else:
-                return mavlink.MAV_RESULT_UNSUPPORTED
-        elif unit in SENSOR_UNITS:
-            if instance not in (0, 1):
-                return mavlink.MAV_RESULT_DENIED
-            signals = SENSOR_UNITS[unit]
-            changes = {}
-            if kind == mavlink.FAILURE_TYPE_OK:
-                for sig in signals:
-                    changes.update({name: conv.PARAM_BY_NAME[name].default for name in conv.GROUPS[f"S_{sig}"]})
-            elif kind in SENSOR_FAILURES:
-                suffix, values = SENSOR_FAILURES[kind]
-                for sig in signals:
-                    changes.update({f"SIM_S_{sig}{suffix}": values[_KIND[sig]], f"SIM_S_{sig}_START": now,
-                                    f"SIM_S_{sig}_STOP": 0.0})
-            else:
-                return mavlink.MAV_RESULT_UNSUPPORTED
-        else:
-            return mavlink.MAV_RESULT_UNSUPPORTED
+        try:
+            changes = failure_params(unit, kind, instance, self.vehicle.t)
+        except FailureRefused as refused:
+            return refused.result
         if self.set_params(changes):
             return mavlink.MAV_RESULT_FAILED
         self.send_statustext(f"failure injected: unit {unit} type {kind} instance {instance}")
@@ -923,9 +506,9 @@ class VehicleServer:
 
     HANDLERS = {
         mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET: on_actuator_target,
-        mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: on_param_request_list,
-        mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ: on_param_request_read,
-        mavlink.MAVLINK_MSG_ID_PARAM_SET: on_param_set,
+        mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: Parameters.on_param_request_list,
+        mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ: Parameters.on_param_request_read,
+        mavlink.MAVLINK_MSG_ID_PARAM_SET: Parameters.on_param_set,
         mavlink.MAVLINK_MSG_ID_COMMAND_LONG: on_command,
         mavlink.MAVLINK_MSG_ID_COMMAND_INT: on_command,
     }
@@ -942,12 +525,7 @@ class VehicleServer:
     def _housekeeping(self, now: float) -> None:
         self.heartbeat()
         self._save_signing()
-        stale = [a for a, p in self.peers.items() if not p.pinned and now - p.last_rx > PEER_TIMEOUT]
-        for address in stale:
-            del self.peers[address]
-        released = [ids for ids, a in self.id_owners.items() if a not in self.peers or now - self.peers[a].last_rx > ID_HOLD]
-        for ids in released:
-            del self.id_owners[ids]
+        self.expire_peers(now)
 
     def run(self, until_sim_time: float = math.inf) -> None:
         """Serve until :meth:`stop`, or until the simulated time reaches ``until_sim_time`` s."""
@@ -1064,12 +642,3 @@ class VehicleServer:
         return json.dumps(self.stats(), sort_keys=True)
 
 
-def _constructor_order(cls, wire_values) -> list:
-    """Wire-order values (arrays flattened) -> the message constructor's argument order."""
-    values, i = {}, 0
-    for name, length in zip(cls.ordered_fieldnames, cls.array_lengths):
-        if length:
-            values[name], i = list(wire_values[i:i + length]), i + length
-        else:
-            values[name], i = wire_values[i], i + 1
-    return [values[name] for name in cls.fieldnames]

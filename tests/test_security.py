@@ -21,7 +21,7 @@ from quadftc.control.registry import build_controller
 from quadftc.link.mavlink import VehicleLink, ground_link
 from quadftc.node import ControllerNode
 from quadftc.reference import make_trajectory
-from sim_vehicle.server import REPLY_BURST, REPLY_RATE, UNSIGNED_SLOTS
+from sim_vehicle.peers import REPLY_BURST, REPLY_RATE, UNSIGNED_SLOTS
 
 
 @pytest.fixture

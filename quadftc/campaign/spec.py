@@ -33,17 +33,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from quadftc.airframe import Airframe, AirframeError, load_airframe
+from quadftc.common.failures import FAILURE_TYPES, FAILURE_UNITS, FailureRefused, failure_params
 from quadftc.common.model import MODEL_ERRORS
 from quadftc.datafiles import read_toml
 from quadftc.control.registry import build_controller, configs
 from quadftc.link import conventions as conv
-from quadftc.link.codec import mavlink
 from quadftc.metrics import ERROR_CHANNELS, INPUT_CHANNELS, YardstickError, load_yardstick, yardstick_from_dict
 from quadftc.node import parse_schedule
 from quadftc.reference import TRAJECTORIES
 from quadftc.scenario import SCENARIO_DIR, ScenarioError, scenario_from_dict
 from sim_vehicle.faults import FaultError, parse_faults
-from sim_vehicle.server import MOTOR_FAILURES, SENSOR_FAILURES, SENSOR_UNITS
 
 CAMPAIGN_DIR = "data/campaigns"
 MAX_RUNS = 10_000
@@ -69,10 +68,6 @@ CLEAR_TARGETS = {
     **{f"disturbance:{a}": f"D_{p}" for a, p in zip(conv.AXES, conv.AXIS_NAMES)},
     "engine": "ENGINE",
 }
-FAILURE_UNITS = {e.name.removeprefix("FAILURE_UNIT_"): k for k, e in mavlink.enums["FAILURE_UNIT"].items()
-                 if not e.name.endswith("ENUM_END")}
-FAILURE_TYPES = {e.name.removeprefix("FAILURE_TYPE_"): k for k, e in mavlink.enums["FAILURE_TYPE"].items()
-                 if not e.name.endswith("ENUM_END")}
 _PATH_PART = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)")
 
 
@@ -359,7 +354,7 @@ class _Schedule:
     """Compiles ``faults`` (set at t = 0) and ``events`` into the node's schedule.
 
     It tracks the vehicle's SIM_* parameters through the events and checks every change as the
-    vehicle will (sim_vehicle.server.VehicleServer.set_params), so that nothing is refused mid-run.
+    vehicle will (sim_vehicle.parameters.Parameters.set_params), so that nothing is refused mid-run.
     """
 
     def __init__(self, duration: float):
@@ -459,21 +454,10 @@ class _Schedule:
         instance = body.get("instance", 0)
         if isinstance(instance, bool) or not isinstance(instance, int):
             raise CampaignError(f"{where}.instance: expected an integer (0 = all), got {instance!r}")
-        if unit == mavlink.FAILURE_UNIT_SYSTEM_MOTOR:
-            types, instances = MOTOR_FAILURES, range(0, 5)
-        elif unit in SENSOR_UNITS:
-            types, instances = SENSOR_FAILURES, range(0, 2)
-        else:
-            supported = [n for n, k in FAILURE_UNITS.items()
-                         if k in SENSOR_UNITS or k == mavlink.FAILURE_UNIT_SYSTEM_MOTOR]
-            raise CampaignError(f"{where}.unit: sim-vehicle does not support this unit; "
-                                f"supported: {', '.join(supported)}")
-        if kind != mavlink.FAILURE_TYPE_OK and kind not in types:
-            names = ["OK"] + [n for n, k in FAILURE_TYPES.items() if k in types]
-            raise CampaignError(f"{where}.type: not supported for this unit; supported: {', '.join(names)}")
-        if instance not in instances:
-            raise CampaignError(f"{where}.instance: must lie in {instances.start}..{instances.stop - 1}, "
-                                f"got {instance}")
+        try:
+            failure_params(unit, kind, instance, t)  # as the vehicle will: refused now, not mid-run
+        except FailureRefused as refused:
+            raise CampaignError(f"{where}.{refused.field}: {refused}") from None
         self.events.append({"t": t, "inject": {"unit": unit, "type": kind, "instance": instance}})
 
     def _set(self, t: float, params: dict[str, float], where: str) -> None:

@@ -35,7 +35,7 @@ SIM_S_SIG_DROP          probability of losing each sample, 0..1
 SIM_S_SIG_START/_STOP   active window of that signal's faults, s
 SIM_D_AX (group)        disturbance d, m/s^2 (X, Y, Z) or rad/s^2 (ROLL, PTCH, YAW)
 SIM_D_AX_START/_STOP    active window, s
-SIM_LINK_*              link faults (sim_vehicle.server.LinkFault): loss, burst, delay, jitter, dup
+SIM_LINK_*              link faults (sim_vehicle.linkfault.LinkFault): loss, burst, delay, jitter, dup
 ======================  ==================================================================
 """
 

@@ -1,0 +1,43 @@
+"""The link model of sim-vehicle: lossy-link faults on the vehicle side (SIM_LINK_* parameters)."""
+
+from __future__ import annotations
+
+import random
+
+from quadftc.link import conventions as conv
+
+
+class LinkFault:
+    """Lossy-link faults on the vehicle side, both directions (SIM_LINK_* parameters).
+
+    Loss follows a Gilbert-Elliott model: each datagram is lost with probability LOSS on average,
+    in bursts of mean length BURST. A lost sample is not sent (and, in lockstep, not waited for);
+    a lost command is dropped, so the last one holds. Commands take effect DELAY + U(0, JITTER) ms
+    of simulated time after the sample they answer (jitter reorders them); DUP sends a sample
+    twice. All draws come from one generator seeded by SEED, so a lockstep run repeats exactly.
+    """
+
+    def __init__(self):
+        self.configure(conv.default_values())
+
+    def configure(self, params) -> None:
+        self.loss, self.burst = params["SIM_LINK_LOSS"], params["SIM_LINK_BURST"]
+        self.delay, self.jitter = params["SIM_LINK_DELAY"] / 1000.0, params["SIM_LINK_JITTER"] / 1000.0
+        self.dup = params["SIM_LINK_DUP"]
+        self.rng = random.Random(int(params["SIM_LINK_SEED"]))
+        self.bad = {"down": False, "up": False}
+        self.active = bool(self.loss or self.delay or self.jitter or self.dup)
+
+    def lost(self, direction: str) -> bool:
+        """Draw whether the next datagram in ``direction`` ("down" or "up") is lost."""
+        if self.loss <= 0.0:
+            return False
+        # Gilbert-Elliott: leave the bad state with 1/burst; enter it so that the loss rate is `loss`
+        leave = 1.0 / self.burst
+        enter = min(1.0, self.loss * leave / max(1.0 - self.loss, 1e-9))
+        bad = self.bad[direction]
+        self.bad[direction] = (self.rng.random() >= leave) if bad else (self.rng.random() < enter)
+        return self.bad[direction]
+
+    def latency(self) -> float:
+        return self.delay + (self.rng.random() * self.jitter if self.jitter else 0.0)
