@@ -209,7 +209,7 @@ def _demo(args) -> int:
                     model_error=args.model_error)
 
 
-CONTROLLER_HELP = ("a controller: a built-in name (nlesoppftc, smcftc), an installed plug-in's name (entry point group "
+CONTROLLER_HELP = ("a controller: a built-in name (nlesoppftc, smcftc, indi), an installed plug-in's name (entry point group "
                    "quadftc.controllers) or package.module:Class (docs/controllers.md)")
 
 

@@ -154,7 +154,7 @@ RUN = """
 @pytest.mark.parametrize("text,message", [
     ('name = "x"\nsweeeps = []', "sweeeps: unknown field"),
     ('name = "x"', "nothing to fly"),
-    (RUN + 'controller = "pid"', "runs[0].controller: unknown controller 'pid'; known: nlesoppftc, smcftc (or "
+    (RUN + 'controller = "pid"', "runs[0].controller: unknown controller 'pid'; known: nlesoppftc, smcftc, indi (or "
      "package.module:Class)"),
     (RUN + 'controller = "nosuchpackage.control:PID"', "runs[0].controller: controller 'nosuchpackage.control:PID': "
      "cannot import nosuchpackage.control"),
@@ -218,7 +218,7 @@ def test_the_command_line_refuses_an_invalid_file_in_one_line(tmp_path):
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2
     assert result.stderr.strip() == (f"quadftc campaign: {path}: runs[0].controller: unknown controller 'pid'; "
-                                     "known: nlesoppftc, smcftc (or package.module:Class)")
+                                     "known: nlesoppftc, smcftc, indi (or package.module:Class)")
     assert not (tmp_path / "o").exists()  # nothing started
 
 

@@ -52,13 +52,13 @@ def user_package(tmp_path, monkeypatch):
 
 
 def test_the_registry_finds_builtins_plugins_and_module_paths(user_package, paper_airframe):
-    assert registry.available()[:2] == ("nlesoppftc", "smcftc") and ENTRY in registry.available()
+    assert registry.available()[:3] == ("nlesoppftc", "smcftc", "indi") and ENTRY in registry.available()
     by_entry = registry.build_controller(ENTRY, paper_airframe)
     by_path = registry.build_controller(f"{PACKAGE}.ctl:PDController", paper_airframe, "soft", informed=False)
     assert isinstance(by_entry, Controller) and type(by_entry) is type(by_path)
     assert (by_path.kp, by_path.informed) == (1.0, False)
     assert registry.configs(ENTRY) == ("default", "soft") and registry.configs("nlesoppftc") == ("tuned", "paper")
-    with pytest.raises(registry.ControllerNotFound, match="unknown controller 'pid'; known: nlesoppftc, smcftc, "):
+    with pytest.raises(registry.ControllerNotFound, match="unknown controller 'pid'; known: nlesoppftc, smcftc, indi, "):
         registry.resolve("pid")
     with pytest.raises(registry.ControllerNotFound, match="entry point qftc_userpkg.broken:Controller.*broken"):
         registry.resolve("userbroken")

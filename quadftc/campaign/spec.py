@@ -81,7 +81,7 @@ class RunSpec:
 
     name: str
     group: str  #: report group (with the controller): explicit, else the sweep, scenario or run name
-    controller: str  #: a controller name (quadftc.control.registry): nlesoppftc, smcftc, a plug-in, module:Class
+    controller: str  #: a controller name (quadftc.control.registry): nlesoppftc, smcftc, indi, a plug-in, module:Class
     config: str  #: named configuration of that controller (nlesoppftc: tuned, paper)
     gains: dict  #: overrides of the configuration's fields (quadftc.control.registry.override)
     informed: bool  #: the controller is told the channel fault status (paper Fig. 2)

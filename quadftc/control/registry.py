@@ -2,7 +2,7 @@
 
 A name resolves, in this order, to
 
-1. a built-in controller (:data:`BUILTIN`: nlesoppftc, smcftc);
+1. a built-in controller (:data:`BUILTIN`: nlesoppftc, smcftc, indi);
 2. a plug-in: an entry point of the group ``quadftc.controllers`` of any installed distribution,
    e.g. in the plug-in's pyproject.toml::
 
@@ -38,6 +38,7 @@ ENTRY_POINT_GROUP = "quadftc.controllers"
 BUILTIN = {
     "nlesoppftc": "quadftc.control.nlesoppftc:CONTROLLER",
     "smcftc": "quadftc.control.smcftc:CONTROLLER",
+    "indi": "quadftc.control.indi:CONTROLLER",
 }
 DEFAULT_CONFIG = "default"  #: the config given to a factory that declares no ``configs``
 
