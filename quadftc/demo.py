@@ -81,6 +81,14 @@ def run_child(cmd: list[str], timeout: float, what: str) -> subprocess.Completed
     return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
 
+def stats_line(text: str) -> dict:
+    """The ``stats: {...}`` line that sim-vehicle and quadftc fly print at the end ({} if none)."""
+    for line in reversed(text.splitlines()):
+        if line.startswith("stats: "):
+            return json.loads(line[len("stats: "):])
+    return {}
+
+
 def fly_arguments(controller: str, config: str | None, informed: bool, scenario, model_error: dict | None = None) -> list[str]:
     """The ``quadftc fly`` options that fly ``controller`` through ``scenario`` (its trajectory,
     airframe and funnel yardstick), its model of the airframe scaled by ``model_error``."""

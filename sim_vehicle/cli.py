@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import json
 import signal
 import sys
 
@@ -39,7 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "PX4_SIM_SPEED_FACTOR); the physics stays that of unpaced lockstep (default: unpaced)")
     p.add_argument("--rate", type=POSITIVE, default=1000.0, help="physics rate, Hz (default %(default)s)")
     p.add_argument("--telemetry-rate", type=POSITIVE, default=None,
-                   help="samples per second of simulated time, at most 1000 (default: the physics rate, capped at 1000)")
+                   help="samples per second of simulated time, at most 1000 (default: the physics rate, capped at 1000; "
+                        "with --px4-sim 250, PX4 SITL's simulator rate)")
     p.add_argument("--log", metavar="FILE.tlog", type=output_file, help="write every frame sent and received to a .tlog")
     p.add_argument("--armed", action="store_true", help="start armed (otherwise arm with MAV_CMD_COMPONENT_ARM_DISARM)")
     p.add_argument("--failsafe", choices=FAILSAFE_ACTIONS, default="land",
@@ -62,6 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "(PX4 SITL, quadftc fly --link px4-sim) on this TCP address and run in lockstep with it "
                         "(HIL_SENSOR + HIL_STATE_QUATERNION out, HIL_ACTUATOR_CONTROLS in, at --telemetry-rate); "
                         "port 0 picks a free one")
+    p.add_argument("--sensor-seed", type=int, default=0, metavar="N",
+                   help="--px4-sim: seed of the sensors' noise and biases (HIL_SENSOR, HIL_GPS; default %(default)s)")
+    p.add_argument("--truth-log", metavar="FILE.csv", type=output_file,
+                   help="--px4-sim: write the true state of every sample (NED, rotor thrusts, armed, landed) to a CSV")
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing key (64 hex digits, 'quadftc keygen FILE'): then PARAM_SET, COMMAND_LONG/INT "
                         "and actuator commands are accepted only signed with it, replays are refused, and every frame "
@@ -120,8 +126,8 @@ def main(argv=None) -> int:
         n, e, d = args.initial
         ground = Ground(args.ground_altitude, args.crash_speed)
         vehicle = Vehicle(airframe, dt=1.0 / args.rate, initial_state=[n, -e, -d] + [0.0] * 9, ground=ground)
-        server = VehicleServer(vehicle, (host, port), outs, args.mode,
-                               args.telemetry_rate or min(args.rate, 1000.0), args.armed, args.failsafe,
+        telemetry_rate = args.telemetry_rate or min(args.rate, 250.0 if args.px4_sim else 1000.0)
+        server = VehicleServer(vehicle, (host, port), outs, args.mode, telemetry_rate, args.armed, args.failsafe,
                                args.failsafe_timeout, args.log, key=key, allow_sysids=allow,
                                signing_store=SigningStore(args.signing_key) if key else None, speed=args.speed)
     except OSError as exc:
@@ -137,12 +143,15 @@ def main(argv=None) -> int:
     px4 = None
     if args.px4_sim:
         from sim_vehicle.px4_server import Px4ApiServer
+        from sim_vehicle.sensors import SensorModel
+        from sim_vehicle.truth_log import TruthLog
 
         try:
             mode, px4_host, px4_port = args.px4_sim.partition(":")[0], *args.px4_sim.split(":")[1:3]
             if mode != "tcpin" or not px4_port.isdigit():
                 raise ValueError(f"--px4-sim takes tcpin:HOST:PORT, got '{args.px4_sim}'")
-            px4 = Px4ApiServer(server, (px4_host, int(px4_port)))
+            px4 = Px4ApiServer(server, (px4_host, int(px4_port)), SensorModel(seed=args.sensor_seed),
+                               TruthLog(args.truth_log) if args.truth_log else None)
         except (ValueError, OSError) as exc:
             print(f"sim-vehicle: {exc}", file=sys.stderr)
             server.close()
@@ -158,7 +167,10 @@ def main(argv=None) -> int:
         (px4 or server).run(until)
     except KeyboardInterrupt:
         pass
-    print(f"stats: {server.stats_json()}", flush=True)
+    stats = server.stats()
+    if px4 is not None:
+        stats["px4_sim"] = px4.counters
+    print(f"stats: {json.dumps(stats, sort_keys=True)}", flush=True)
     if server.idled:
         print(f"sim-vehicle: no command for {args.idle_timeout:g} s in lockstep: stopped (--idle-timeout)",
               file=sys.stderr)

@@ -31,6 +31,8 @@ from quadftc.link.codec import mavlink
 from quadftc.link.px4sim import EARTH_RADIUS, Px4SimLink, quaternion_to_euler
 from quadftc.waveform import parse_waveform
 from sim_vehicle import px4_server
+from sim_vehicle.sensors import SensorModel, SensorSpec
+from sim_vehicle.server import LinkFault
 from sim_vehicle.vehicle import Vehicle
 
 RX = Rotation.from_euler("x", math.pi)
@@ -280,7 +282,8 @@ def _served_messages(airframe, paper_state, thrust):
     server = object.__new__(px4_server.Px4ApiServer)  # no sockets: only the conversion is under test
     server.vehicle = Vehicle(airframe, initial_state=paper_state, ground=None)  # one case lies below z = 0
     server.vehicle.applied[:] = [thrust, 0.0, 0.0, 0.0]
-    server.hub = SimpleNamespace(measurement=[0.0] * 12, tlog=None)
+    server.hub = SimpleNamespace(measurement=[0.0] * 12, tlog=None, link=LinkFault())
+    server.sensors = SensorModel(SensorSpec.perfect())  # the physical values, without noise or bias
     server.ned = [0.0] * 12
     sent = []
     server._send = sent.append

@@ -21,6 +21,7 @@ from sim_vehicle.failsafe import K_VERTICAL, LAND_SPEED, land_command
 from sim_vehicle.faults import Disturbance, FaultSet
 from sim_vehicle.ground import CRASH_SPEED, Ground
 from sim_vehicle.px4_server import Px4ApiServer
+from sim_vehicle.sensors import SensorModel, SensorSpec
 from sim_vehicle.server import VehicleServer
 from sim_vehicle.vehicle import Vehicle
 
@@ -229,7 +230,7 @@ def _served(vehicle: Vehicle, armed: bool = True):
     receiver.bind(("127.0.0.1", 0))
     receiver.setblocking(False)
     hub = VehicleServer(vehicle, ("127.0.0.1", 0), outs=[receiver.getsockname()], armed=armed)
-    px4 = Px4ApiServer(hub, ("127.0.0.1", 0))
+    px4 = Px4ApiServer(hub, ("127.0.0.1", 0), SensorModel(SensorSpec.perfect()))  # the physics, no noise
     px4.conn, autopilot = socket.socketpair()
     try:
         yield hub, px4, autopilot, receiver

@@ -1,0 +1,318 @@
+"""PX4 flies sim-vehicle (``sim-vehicle --px4-sim``): a fault-injection testbed for PX4 itself.
+
+Two parts:
+
+- the vehicle's side of the PX4 simulator API against a scripted autopilot on real TCP, with
+  PX4's habits (no answer until its clock moves, a clock taken from HIL_SENSOR): the start-up
+  handshake, sensors that a real estimator accepts (noise and bias on every field, GPS), and the
+  vehicle's faults on that link;
+- flights of the real PX4 SITL build found in QUADFTC_PX4_DIR (a folder with ``run-px4``, see
+  ../shared/thirdparty/README.md; `.ci/run` sets it when that build is beside the repository):
+  arm, take off to 5 m, hold and land, clean, with a motor's loss of effectiveness and with a GPS
+  bias, judged from the vehicle's truth log, never from what PX4 believes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+import statistics
+import threading
+from pathlib import Path
+
+import pytest
+
+from quadftc.airframe import load_airframe
+from quadftc.link.codec import Encoder, mavlink
+from quadftc.link.mavlink import ground_link
+from quadftc.px4sitl import Mission, find_px4, fly_mission
+from sim_vehicle import px4_server
+from sim_vehicle.px4_server import MAG_NED, ORIGIN, Px4ApiServer
+from sim_vehicle.sensors import EARTH_RADIUS, SensorModel, SensorSpec
+from sim_vehicle.server import VehicleServer
+from sim_vehicle.vehicle import Vehicle
+
+STEP_USEC = 4000  #: 250 Hz, PX4 SITL's simulator rate
+
+
+class ScriptedAutopilot(threading.Thread):
+    """A PX4-like autopilot client: HEARTBEAT on connecting, then nothing until it has seen
+    ``silent`` HIL_SENSORs (PX4 answers only once its clock has moved and its controllers run),
+    then one HIL_ACTUATOR_CONTROLS per HIL_SENSOR with that sensor's time_usec, motors at ``motor``."""
+
+    def __init__(self, port: int, silent: int = 25, motor: float = 0.0, armed: bool = False, bad_every: int = 0,
+                 answers: int | None = None):
+        super().__init__(daemon=True)
+        self.port, self.silent, self.motor, self.armed, self.bad_every = port, silent, motor, armed, bad_every
+        self.answers = answers  #: stop answering (but stay connected) after this many answers
+        self.sensors: list = []  #: every HIL_SENSOR received
+        self.gps: list[tuple[int, object]] = []  #: (index of the HIL_SENSOR it came before, HIL_GPS)
+        self.answered: list[int] = []  #: time_usec of every step answered
+        self.enc = Encoder(1, 1)
+        self.parser = mavlink.MAVLink(None)
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        with socket.create_connection(("127.0.0.1", self.port), timeout=30.0) as conn:
+            conn.sendall(self.enc.pack(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR,
+                                                                         mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0, 3)))
+            mode = mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
+            while not self.stop.is_set():
+                try:
+                    data = conn.recv(65536)
+                except OSError:
+                    return
+                if not data:
+                    return
+                for msg in self.parser.parse_buffer(data) or []:
+                    if msg.get_type() == "HIL_GPS":
+                        self.gps.append((len(self.sensors), msg))
+                    if msg.get_type() != "HIL_SENSOR":
+                        continue
+                    self.sensors.append(msg)
+                    if len(self.sensors) <= self.silent or len(self.answered) == self.answers:
+                        continue
+                    k = len(self.answered) + 1
+                    controls = [math.nan if self.bad_every and k % self.bad_every == 0 else self.motor] * 4 + [0.0] * 12
+                    conn.sendall(self.enc.pack(mavlink.MAVLink_hil_actuator_controls_message(
+                        msg.time_usec, controls, mode, 1)))
+                    self.answered.append(msg.time_usec)
+
+
+def _serve(duration: float, seed: int = 0, spec: SensorSpec = SensorSpec(), airframe: str = "jmavsim",
+           params: dict | None = None, **autopilot):
+    """sim-vehicle's PX4-API server (in a thread, 250 Hz samples) flown for ``duration`` simulated s
+    by a ScriptedAutopilot; ``params``: SIM_* parameters set over the UDP hub first. Returns
+    (server, autopilot) once the server has stopped."""
+    hub = VehicleServer(Vehicle(load_airframe(airframe)), ("127.0.0.1", 0), telemetry_rate=250.0)
+    server = Px4ApiServer(hub, ("127.0.0.1", 0), SensorModel(spec, seed))
+    runner = threading.Thread(target=server.run, args=(duration,), daemon=True)
+    runner.start()
+    if params:
+        link = ground_link(f"udpout:127.0.0.1:{hub.address[1]}")
+        link.wait_heartbeat(10.0)  # the hub is served while no autopilot is connected, too
+        link.set_params(params)
+        link.close()
+    pilot = ScriptedAutopilot(server.address[1], **autopilot)
+    pilot.start()
+    runner.join(timeout=60.0)
+    pilot.stop.set()
+    pilot.join(timeout=10.0)
+    assert not runner.is_alive(), "the vehicle's PX4-API server did not reach the end of the flight"
+    return server, pilot
+
+
+def test_the_vehicle_steps_until_the_autopilot_first_answers_then_waits_for_each_answer():
+    """PX4 sends nothing until its clock (taken from HIL_SENSOR) has moved: a vehicle that waits
+    for the first answer before stepping deadlocks at t = 0 (issue 12, as found with PX4 v1.12)."""
+    server, pilot = _serve(1.0, silent=25)
+    times = [m.time_usec for m in pilot.sensors]
+    assert times == [k * STEP_USEC for k in range(len(times))]  # it stepped, one 4 ms step per sample
+    assert server.vehicle.t == pytest.approx(1.0)
+    startup, answered = server.counters["startup_steps"], server.counters["steps_answered"]
+    assert startup >= 25  # the silent samples went by, answered by nobody
+    # from its first answer on, the vehicle waited for each step's answer: every later sample answered, in order
+    assert startup + answered == len(times)
+    assert pilot.answered[-answered:] == times[startup:]
+
+
+def test_an_autopilot_that_stops_answering_is_reported_and_the_vehicle_steps_on(monkeypatch, capsys):
+    monkeypatch.setattr(px4_server, "ANSWER_PATIENCE", 0.05)
+    server, pilot = _serve(0.2, silent=0, answers=10)
+    assert server.vehicle.t == pytest.approx(0.2)
+    assert server.counters["unanswered_steps"] == 50 - server.counters["steps_answered"] - server.counters["startup_steps"]
+    assert server.counters["unanswered_steps"] >= 39
+    assert "unanswered for 0.05 s, stepping on" in capsys.readouterr().err
+
+
+def test_bad_actuator_outputs_are_counted_and_the_flight_goes_on():
+    server, pilot = _serve(0.5, silent=0, bad_every=10, motor=0.3, armed=True)
+    assert server.counters["bad_controls"] >= 10
+    assert server.vehicle.t == pytest.approx(0.5) and all(math.isfinite(v) for v in server.vehicle.state)
+
+
+def _fields(msg) -> tuple:
+    return (msg.xacc, msg.yacc, msg.zacc, msg.xgyro, msg.ygyro, msg.zgyro, msg.xmag, msg.ymag, msg.zmag,
+            msg.abs_pressure, msg.pressure_alt, msg.temperature)
+
+
+def _longest_repeat(values) -> int:
+    longest = run = 1
+    for a, b in zip(values, values[1:]):
+        run = run + 1 if a == b else 1
+        longest = max(longest, run)
+    return longest
+
+
+def test_every_sensor_field_carries_seeded_noise_and_bias():
+    """At rest on the ground: PX4's data validator flags a sensor whose value repeats (100 equal
+    samples: stale), and its estimator wants +1 g up; each field = physics + bias + noise."""
+    spec = SensorSpec()
+    server, pilot = _serve(2.0, seed=7, spec=spec, silent=0)
+    samples = [_fields(m) for m in pilot.sensors]
+    assert len(samples) == 500
+    model = SensorModel(spec, 7)  # the same seed draws the same biases
+    physical = (0.0, 0.0, -9.81, 0.0, 0.0, 0.0, *MAG_NED, None, 0.0, spec.temperature)
+    biases = (*model.accel_bias, *model.gyro_bias, *model.mag_bias, None, model.baro_bias, model.temperature_bias)
+    noises = (spec.accel_noise,) * 3 + (spec.gyro_noise,) * 3 + (spec.mag_noise,) * 3 + (None, spec.baro_noise,
+                                                                                       spec.temperature_noise)
+    for i in range(12):
+        column = [s[i] for s in samples]
+        assert _longest_repeat(column) <= 3, f"field {i} repeats a value"  # float32: a rare equal neighbour
+        if physical[i] is None:
+            continue
+        mean, sd = statistics.fmean(column), statistics.stdev(column)
+        assert sd == pytest.approx(noises[i], rel=0.15), f"field {i}: noise"
+        assert mean == pytest.approx(physical[i] + biases[i], abs=4 * noises[i] / math.sqrt(len(column)) + 1e-6)
+    assert any(abs(b) > 1e-3 for b in model.accel_bias)  # the biases are there, not zero
+    # the pressure is the ISA pressure of the barometer's (noisy, biased) altitude
+    for s in samples[:20]:
+        assert s[9] == pytest.approx(1013.25 * (1.0 - 2.25577e-5 * s[10]) ** 5.25588, rel=1e-6)
+    # the same seed gives the same readings; another seed others
+    again = [_fields(m) for m in _serve(0.2, seed=7, spec=spec, silent=0)[1].sensors]
+    other = [_fields(m) for m in _serve(0.2, seed=8, spec=spec, silent=0)[1].sensors]
+    assert again == samples[:len(again)]
+    assert other[0] != samples[0]
+
+
+def _gps_position(fix) -> tuple[float, float, float]:
+    """North, east (m) about the origin and altitude (m) of a HIL_GPS."""
+    lat0, lon0, alt0 = ORIGIN
+    north = math.radians(fix.lat * 1e-7 - lat0) * EARTH_RADIUS
+    east = math.radians(fix.lon * 1e-7 - lon0) * EARTH_RADIUS * math.cos(math.radians(lat0))
+    return north, east, fix.alt * 1e-3
+
+
+def test_gps_fixes_come_at_10_hz_of_simulated_time_with_what_px4_requires():
+    """PX4's EKF2 wants fix_type 3, >= 6 satellites, eph <= 3 m, velocities and a course; 10 Hz
+    of simulated time, each fix describing the instant 0.1 s before it is sent."""
+    spec = SensorSpec()
+    server, pilot = _serve(3.0, silent=0, spec=spec)
+    fixes = pilot.gps
+    assert len(fixes) == pytest.approx(30, abs=1)
+    for k, fix in fixes:
+        sent_at = pilot.sensors[k].time_usec
+        assert sent_at - fix.time_usec == pytest.approx(spec.gps_latency * 1e6, abs=STEP_USEC)
+        assert fix.fix_type == 3 and fix.satellites_visible >= 6 and fix.eph <= 300 and fix.epv <= 300
+        assert fix.eph == round(spec.gps_eph * 100)
+        north, east, alt = _gps_position(fix)
+        assert math.hypot(north, east) < 5 * spec.gps_horizontal and abs(alt - ORIGIN[2]) < 5 * spec.gps_vertical
+        assert max(abs(fix.vn), abs(fix.ve), abs(fix.vd)) <= 5 * spec.gps_velocity_noise * 100 + 1
+        assert abs(fix.vel - math.hypot(fix.vn, fix.ve)) <= 1 and 0 <= fix.cog < 36000  # cm/s, each rounded
+    times = [fix.time_usec for _, fix in fixes]
+    assert [b - a for a, b in zip(times, times[1:])] == [100_000] * (len(times) - 1)
+    positions = [_gps_position(f)[0] for _, f in fixes]
+    assert len(set(positions)) > 3  # the receiver's position wanders (by centimetres, 1.1 cm steps of lat)
+
+
+def test_a_gps_bias_set_by_parameter_moves_the_fixes_and_nothing_else():
+    """SIM_S_X_BIAS (m, north) from 1 s: the GPS reports the vehicle 2 m north; the IMU is untouched."""
+    spec = SensorSpec.perfect()
+    server, pilot = _serve(2.0, silent=0, spec=spec, params={"SIM_S_X_START": 1.0, "SIM_S_X_BIAS": 2.0})
+    for _, fix in pilot.gps:
+        north, east, _ = _gps_position(fix)
+        expected = 2.0 if fix.time_usec >= 1_000_000 else 0.0
+        assert north == pytest.approx(expected, abs=0.012) and east == pytest.approx(0.0, abs=0.012)  # 1e-7 deg
+    for m in pilot.sensors:
+        assert _fields(m)[:9] == pytest.approx((0.0, 0.0, -9.81, 0.0, 0.0, 0.0, *MAG_NED), abs=1e-6)
+
+
+def test_link_loss_drops_steps_without_stalling_the_lockstep():
+    """SIM_LINK_LOSS on the PX4 link: a lost step is neither sent nor waited for, the vehicle moves on."""
+    server, pilot = _serve(2.0, silent=0, params={"SIM_LINK_LOSS": 0.2, "SIM_LINK_SEED": 3})
+    lost = server.counters["lost_steps"]
+    times = [m.time_usec for m in pilot.sensors]
+    assert lost > 0 and len(times) + lost == 500
+    gaps = {b - a for a, b in zip(times, times[1:])}
+    assert min(gaps) == STEP_USEC and max(gaps) > STEP_USEC
+    assert server.counters["steps_answered"] + server.counters["startup_steps"] == len(times)
+
+
+# -- the real PX4 -----------------------------------------------------------------------------------
+
+PX4_DIR = find_px4()
+_PX4_MARKS = (
+    pytest.mark.skipif(PX4_DIR is None, reason="QUADFTC_PX4_DIR is not set to a PX4 SITL build with run-px4 "
+                                               "(.ci/run sets it to ../shared/thirdparty/px4-sitl when that exists)"),
+    pytest.mark.slow,
+)
+
+
+def needs_px4(test):
+    """Skip ``test`` (with the reason) without a PX4 SITL build; it is a slow test."""
+    for mark in _PX4_MARKS:
+        test = mark(test)
+    return test
+
+
+def _fly(tmp_path: Path, name: str, **mission) -> dict:
+    """One PX4 mission (quadftc.px4sitl); its result is kept as NAME.json and summarised on stdout."""
+    result = fly_mission(PX4_DIR, tmp_path / name, Mission(**mission))
+    (tmp_path / f"{name}.json").write_text(json.dumps(result, indent=1))
+    tracking = result.get("tracking", {})
+    print(f"\n{name}: {result['status']} {result['error']} | window {tracking.get('window')} s: RMSE horizontal "
+          f"{tracking.get('rmse_horizontal', math.nan):.3f} m, vertical {tracking.get('rmse_vertical', math.nan):.3f} m, "
+          f"max {tracking.get('max_horizontal', math.nan):.3f} / {tracking.get('max_vertical', math.nan):.3f} m, "
+          f"mean offset N {tracking.get('north', math.nan):+.3f} E {tracking.get('east', math.nan):+.3f} "
+          f"D {tracking.get('down', math.nan):+.3f} m | {result['wall_s']} s wall")
+    assert result["status"] == "ok", (result["error"], result.get("px4_texts"), result.get("px4_log"))
+    return result
+
+
+def _motor_outputs(tlog: Path, since: float, until: float) -> list[float]:
+    """Mean HIL_ACTUATOR_CONTROLS.controls[0..3] (PX4's motor outputs) between two vehicle times, s."""
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(tlog))
+    sums, count = [0.0] * 4, 0
+    while (msg := log.recv_match(type="HIL_ACTUATOR_CONTROLS")) is not None:
+        if since * 1e6 <= msg.time_usec < until * 1e6:
+            sums = [s + c for s, c in zip(sums, msg.controls[:4])]
+            count += 1
+    assert count > 0
+    return [s / count for s in sums]
+
+
+@needs_px4
+def test_px4_arms_takes_off_to_5_m_holds_position_and_lands(tmp_path):
+    result = _fly(tmp_path, "clean")
+    tracking = result["tracking"]
+    assert 4.5 < result["max_height"] < 5.5  # judged from the truth, not from PX4's estimate
+    assert tracking["rmse_horizontal"] < 0.3 and tracking["rmse_vertical"] < 0.3
+    stats = result["vehicle_stats"]
+    assert not stats["crashed"] and stats["landed"] and stats["touchdown_speed"] < 1.0
+    px4 = stats["px4_sim"]
+    assert px4["bad_controls"] == 0 and px4["lost_steps"] == 0
+    assert px4["gps_fixes"] == pytest.approx(stats["sim_time"] * 10, abs=2)
+
+
+@needs_px4
+def test_px4_holds_through_a_30_percent_loss_of_one_motor(tmp_path):
+    """SIM_MOT1 loss of effectiveness 0.3 from 10 s after the take-off command: PX4 (which is not
+    told) must command motor 1 about 1 / 0.7 times the others to hold."""
+    result = _fly(tmp_path, "motor-loss", schedule=(
+        {"t": 0.0, "set": {"SIM_MOT1_START": 10.0, "SIM_MOT1_TYPE": 1.0, "SIM_MOT1_VAL": 0.3}},))
+    tracking = result["tracking"]
+    assert tracking["rmse_horizontal"] < 0.5 and tracking["rmse_vertical"] < 0.5
+    t0 = result["takeoff_time"]
+    before = _motor_outputs(tmp_path / "motor-loss" / "vehicle.tlog", t0 + 6.0, t0 + 10.0)
+    after = _motor_outputs(tmp_path / "motor-loss" / "vehicle.tlog", t0 + 15.0, t0 + 25.0)
+    others = lambda m: (m[1] + m[2] + m[3]) / 3.0  # noqa: E731
+    print(f"motor 1 / mean of the others: {before[0] / others(before):.3f} before, {after[0] / others(after):.3f} after")
+    assert before[0] / others(before) == pytest.approx(1.0, abs=0.1)
+    assert after[0] / others(after) > 1.2  # PX4 makes up for the lost 30 % of motor 1
+
+
+@needs_px4
+def test_px4_follows_a_gps_bias_away_from_its_hold_point(tmp_path):
+    """SIM_S_X_BIAS 2 m (the GPS reports the vehicle 2 m north of where it is) from 12 s: PX4's
+    estimator follows the GPS, so PX4 holds the hold point in its own estimate while the vehicle
+    truly stands about 2 m south of it."""
+    result = _fly(tmp_path, "gps-bias", settle=18.0, schedule=(
+        {"t": 0.0, "set": {"SIM_S_X_START": 12.0, "SIM_S_X_BIAS": 2.0}},))
+    tracking = result["tracking"]
+    assert tracking["north"] == pytest.approx(-2.0, abs=0.4) and abs(tracking["east"]) < 0.4
+    believed = [a - b for a, b in zip(result["px4_land_estimate"], result["px4_takeoff_estimate"])]
+    assert math.hypot(believed[0], believed[1]) < 0.5  # PX4 thinks it is where it took off
