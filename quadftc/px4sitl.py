@@ -132,12 +132,18 @@ class Px4Sitl:
             self.lock.close()
 
 
+def mission_timeout(hold: float) -> float:
+    """Wall seconds a mission of ``hold`` s may take: start-up, the estimator's GPS checks, arming and
+    landing take about 30 s of simulated time; allowed is three times the flight at real time plus 2 min."""
+    return 120.0 + 3.0 * (hold + 60.0)
+
+
 def fly_mission(px4_dir: Path, workdir: Path, mission: Mission = Mission(), timeout: float | None = None) -> dict:
     """Fly ``mission``: PX4 arms, takes off, holds and lands sim-vehicle with the schedule's faults.
 
     Returns the result (see :func:`judge`) with ``status`` ok, crashed or failed (and ``error``);
-    raises only for a missing build. ``timeout``: wall seconds for the whole flight (default from
-    the mission's length and speed).
+    raises only for a missing build. ``timeout``: wall seconds for the whole flight (default
+    :func:`mission_timeout`).
     """
     if find_px4(px4_dir) is None:
         raise ProcessError(f"no PX4 SITL build (run-px4) in {px4_dir}")
@@ -147,7 +153,7 @@ def fly_mission(px4_dir: Path, workdir: Path, mission: Mission = Mission(), time
     result = {"status": "failed", "error": "", "mission": {"altitude": mission.altitude, "hold": mission.hold,
                                                           "settle": mission.settle, "speed": mission.speed},
               "events": []}
-    wall_budget = timeout or 120.0 + 3.0 * (mission.hold + 60.0) / min(mission.speed, 1.0)
+    wall_budget = timeout or mission_timeout(mission.hold)
     vehicle, port = start_vehicle(mission.airframe, workdir / "vehicle.tlog", [
         "--px4-sim", "tcpin:127.0.0.1:0", "--telemetry-rate", "250", "--speed", f"{mission.speed:g}",
         "--sensor-seed", str(mission.sensor_seed), "--truth-log", str(truth_path)])
@@ -267,8 +273,8 @@ def judge(rows: list[dict], mission: Mission, flight: dict) -> dict:
         dd = [r["down"] - target[2] for r in window]
         n = len(window)
         horizontal = [math.hypot(a, b) for a, b in zip(dn, de)]
+        out["tracking_window"] = [mission.settle, mission.hold]
         out["tracking"] = {
-            "window": [round(mission.settle, 3), round(mission.hold, 3)],
             "rmse_horizontal": math.sqrt(sum(h * h for h in horizontal) / n),
             "rmse_vertical": math.sqrt(sum(d * d for d in dd) / n),
             "rmse_3d": math.sqrt(sum(a * a + b * b + c * c for a, b, c in zip(dn, de, dd)) / n),

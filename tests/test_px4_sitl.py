@@ -252,7 +252,7 @@ def _fly(tmp_path: Path, name: str, **mission) -> dict:
     result = fly_mission(PX4_DIR, tmp_path / name, Mission(**mission))
     (tmp_path / f"{name}.json").write_text(json.dumps(result, indent=1))
     tracking = result.get("tracking", {})
-    print(f"\n{name}: {result['status']} {result['error']} | window {tracking.get('window')} s: RMSE horizontal "
+    print(f"\n{name}: {result['status']} {result['error']} | window {result.get('tracking_window')} s: RMSE horizontal "
           f"{tracking.get('rmse_horizontal', math.nan):.3f} m, vertical {tracking.get('rmse_vertical', math.nan):.3f} m, "
           f"max {tracking.get('max_horizontal', math.nan):.3f} / {tracking.get('max_vertical', math.nan):.3f} m, "
           f"mean offset N {tracking.get('north', math.nan):+.3f} E {tracking.get('east', math.nan):+.3f} "
@@ -316,3 +316,87 @@ def test_px4_follows_a_gps_bias_away_from_its_hold_point(tmp_path):
     assert tracking["north"] == pytest.approx(-2.0, abs=0.4) and abs(tracking["east"]) < 0.4
     believed = [a - b for a, b in zip(result["px4_land_estimate"], result["px4_takeoff_estimate"])]
     assert math.hypot(believed[0], believed[1]) < 0.5  # PX4 thinks it is where it took off
+
+
+# -- campaigns whose runs PX4 flies -----------------------------------------------------------------
+
+PX4_CAMPAIGN = """
+    name = "px4-faults"
+    [defaults]
+    target = "px4"
+    duration = 16.0
+    px4 = {settle = 8.0}
+
+    [[runs]]
+    name = "clean"
+
+    [[runs]]
+    name = "motor-loss"
+    faults = [{kind = "motor", motor = 1, type = "loe", value = 0.3, start = 8.0}]
+"""
+
+
+def _campaign(text: str):
+    import textwrap
+    import tomllib
+
+    from quadftc.campaign.spec import campaign_from_dict
+
+    return campaign_from_dict(tomllib.loads(textwrap.dedent(text)), "<test>")
+
+
+def test_a_px4_run_compiles_to_a_mission_with_its_fault_schedule():
+    from quadftc.campaign.spec import PX4_MISSION
+
+    runs = {r.name: r for r in _campaign(PX4_CAMPAIGN).runs}
+    loss = runs["motor-loss"]
+    assert loss.target == "px4" and loss.controller == "px4" and loss.airframe == "jmavsim"
+    assert loss.px4 == {**PX4_MISSION, "settle": 8.0} and loss.duration == 16.0
+    assert loss.schedule == [{"t": 0.0, "set": {"SIM_MOT1_TYPE": 1.0, "SIM_MOT1_VAL": 0.3, "SIM_MOT1_START": 8.0,
+                                                "SIM_MOT1_STOP": 0.0}}]
+    assert "target" in loss.flight() and "target" not in _campaign(
+        "name = 'q'\n[[runs]]\nname = 'a'\n").runs[0].flight()  # quadftc runs' specs (resumability) unchanged
+
+
+@pytest.mark.parametrize("text,error", [
+    ("[[runs]]\nname = 'a'\npx4 = {altitude = 3.0}", "only for runs with target"),
+    ("[[runs]]\nname = 'a'\ntarget = 'px4'\npx4 = {height = 3.0}", "px4.height: unknown field"),
+    ("[[runs]]\nname = 'a'\ntarget = 'px4'\nduration = 5.0\npx4 = {settle = 6.0}", "px4.settle: must lie in"),
+    ("[[runs]]\nname = 'a'\ntarget = 'ardupilot'", "target: unknown"),
+])
+def test_bad_px4_runs_are_refused_with_the_field(text, error):
+    from quadftc.campaign.spec import CampaignError
+
+    with pytest.raises(CampaignError, match=error):
+        _campaign("name = 'bad'\n" + text)
+
+
+def test_a_px4_run_without_a_px4_build_fails_with_the_reason(monkeypatch):
+    from quadftc.campaign.runner import fly_run
+
+    monkeypatch.delenv("QUADFTC_PX4_DIR", raising=False)
+    outcome = fly_run(_campaign(PX4_CAMPAIGN).runs[0])
+    assert outcome.record["status"] == "failed" and "set QUADFTC_PX4_DIR" in outcome.record["error"]
+
+
+@needs_px4
+def test_a_campaign_of_px4_runs_flies_them_in_parallel_and_reports_their_tracking(tmp_path):
+    from quadftc.campaign.executors import LocalExecutor
+    from quadftc.campaign.report import write_report
+    from quadftc.campaign.runner import ResultStore, run_campaign
+
+    out = tmp_path / "results"
+    with LocalExecutor(workers=2) as executor:  # two PX4 at once: distinct instances and ports
+        counts = run_campaign(_campaign(PX4_CAMPAIGN), out, executor, progress=False)
+    records = ResultStore(out).records()
+    assert counts["ok"] == 2, {n: r["error"] for n, r in records.items()}
+    for name, record in records.items():
+        tracking = record["metrics"]["tracking"]
+        print(f"\n{name}: RMSE horizontal {tracking['rmse_horizontal']:.3f} m, vertical {tracking['rmse_vertical']:.3f} m")
+        assert tracking["rmse_horizontal"] < 0.5 and tracking["rmse_vertical"] < 0.5
+        assert sorted(p.name for p in (out / "runs" / name).iterdir()) == ["flight.json", "px4.log", "truth.csv",
+                                                                          "vehicle.tlog"]
+    assert records["motor-loss"]["events"][0]["result"] == "accepted"
+    report = write_report(out, figures=False)
+    table = (report / "px4_runs.md").read_text()
+    assert "motor-loss" in table and "rmse_horizontal" in table

@@ -63,7 +63,8 @@ def _run(args) -> int:
     if args.dry_run:
         for r in campaign.runs:
             values = ", ".join(f"{k} = {v}" for k, v in r.sweep["values"].items()) if r.sweep else ""
-            print(f"{r.name:32} {r.group:20} {r.controller:10} {r.config:6} {'informed' if r.informed else 'blind':8} "
+            knowledge = "" if r.target == "px4" else "informed" if r.informed else "blind"
+            print(f"{r.name:32} {r.group:20} {r.controller:10} {r.config:6} {knowledge:8} "
                   f"{r.duration:6g} s  {len(r.schedule)} events  {values}".rstrip())
         print(f"{len(campaign.runs)} runs, {sum(r.duration for r in campaign.runs):g} s of simulated time")
         return 0

@@ -26,7 +26,7 @@ from pathlib import Path
 
 from quadftc.airframe import load_airframe
 from quadftc.campaign.runner import STATUSES, ResultStore
-from quadftc.campaign.spec import Campaign, RunSpec, Sweep
+from quadftc.campaign.spec import PX4_METRICS, Campaign, RunSpec, Sweep
 from quadftc.link import conventions as conv
 from quadftc.metrics import ERROR_CHANNELS, INPUT_CHANNELS
 from quadftc.reproduce import TABLE2, TABLE3
@@ -117,6 +117,12 @@ def write_report(root: str | Path, out: str | Path | None = None, figures: bool 
         wanted = ("group", "controller", *(m for m in TABLE_METRICS if m.startswith(family + ".")))
         sections += [f"### {title}", "", _markdown(*_select(columns, rows, wanted)), ""]
     _write_table(out / "runs", *_run_table(results), wrote)
+    px4_runs = [r for r in results if r.spec.target == "px4"]
+    if px4_runs:
+        table = _write_table(out / "px4_runs", *_px4_table(px4_runs), wrote)
+        sections += ["## PX4 runs", "", "PX4 SITL flew sim-vehicle (target = \"px4\"): tracking of the hold point, m, "
+                     "judged from the vehicle's truth log from `settle` s after the take-off command to the land "
+                     "command; north, east, down are the mean offsets (docs/simulators.md).", "", table, ""]
     for scenario, (stem, title, paper, metrics) in PAPER_TABLES.items():
         runs = [r for r in results if r.spec.scenario == scenario and r.record and r.record["metrics"]]
         if runs:
@@ -145,6 +151,14 @@ def _run_table(results: list[RunResult]) -> tuple[list[str], list[list]]:
         sweep = "; ".join(f"{k} = {v}" for k, v in s.sweep["values"].items()) if s.sweep else ""
         rows.append([s.name, s.group, s.controller, s.config, s.informed, sweep, r.status,
                      *(r.metric(m) for m in TABLE_METRICS), metrics.get("divergence_time"), rec.get("error", "")])
+    return columns, rows
+
+
+def _px4_table(results: list[RunResult]) -> tuple[list[str], list[list]]:
+    columns = ["name", "group", "status", *(m.split(".")[1] for m in PX4_METRICS), "max height", "error"]
+    rows = [[r.spec.name, r.spec.group, r.status, *(r.metric(m) for m in PX4_METRICS),
+             ((r.record or {}).get("metrics") or {}).get("max_height"), (r.record or {}).get("error", "")]
+            for r in results]
     return columns, rows
 
 

@@ -30,6 +30,7 @@ from pathlib import Path
 from quadftc.campaign.spec import METRIC_NAMES, Campaign, CampaignError, RunSpec
 from quadftc.common.model import model_error_text
 from quadftc.demo import ProcessError, run_child, start_vehicle, stop_process
+from quadftc.px4sitl import mission_timeout
 from quadftc.reproduce import write_json_atomic
 
 RUN_FILES = ("vehicle.tlog", "series.csv", "flight.json")
@@ -49,7 +50,10 @@ class RunError(RuntimeError):
 
 
 def default_timeout(run: RunSpec) -> float:
-    """Wall-clock seconds a run may take: 60 s of start-up slack plus 5 s per simulated second."""
+    """Wall-clock seconds a run may take: 60 s of start-up slack plus 5 s per simulated second (a
+    PX4 run: quadftc.px4sitl.mission_timeout)."""
+    if run.target == "px4":
+        return mission_timeout(run.duration)
     return 60.0 + 5.0 * run.duration
 
 
@@ -57,8 +61,13 @@ def fly_run(run: RunSpec, timeout: float | None = None) -> RunOutcome:
     """Fly one run: sim-vehicle (lockstep, free loopback port) and ``quadftc fly`` with the run's
     schedule, which the controller sends over MAVLink at the exact simulated times.
 
-    Never raises for a failed run: the outcome records the failure and its error.
+    Never raises for a failed run: the outcome records the failure and its error. A run with
+    target = "px4" is flown by PX4 SITL instead (quadftc.campaign.px4_target).
     """
+    if run.target == "px4":
+        from quadftc.campaign.px4_target import fly_px4_run  # it builds on this module
+
+        return fly_px4_run(run, timeout)
     started = time.monotonic()
     record = {"name": run.name, "status": "failed", "error": "", "metrics": None, "events": [],
               "vehicle_stats": {}, "fly_stats": {}, "host": socket.gethostname(), "spec": run.to_dict()}

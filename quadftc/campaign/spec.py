@@ -49,15 +49,24 @@ MAX_RUNS = 10_000
 NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 CAMPAIGN_FIELDS = ("name", "description", "defaults", "runs", "sweeps")
 SWEEP_FIELDS = ("name", "template", "axes", "combine", "metrics")
-RUN_FIELDS = ("name", "group", "scenario", "controller", "config", "gains", "informed", "airframe", "trajectory",
-              "duration", "seed", "faults", "events", "funnels", "model_error")
+RUN_FIELDS = ("name", "group", "scenario", "target", "controller", "config", "gains", "informed", "airframe",
+              "trajectory", "duration", "seed", "faults", "events", "funnels", "model_error", "px4")
 #: what a run is when nothing says otherwise (config None: the controller's default configuration)
-BUILTIN = {"controller": "nlesoppftc", "config": None, "gains": {}, "informed": True, "airframe": "paper",
-           "trajectory": "paper", "duration": 20.0, "seed": 1, "faults": [], "events": [], "funnels": "tuned",
-           "model_error": {}}
+BUILTIN = {"target": "quadftc", "controller": "nlesoppftc", "config": None, "gains": {}, "informed": True,
+           "airframe": "paper", "trajectory": "paper", "duration": 20.0, "seed": 1, "faults": [], "events": [],
+           "funnels": "tuned", "model_error": {}, "px4": {}}
+#: who flies a run: a quadftc controller (``quadftc fly``), or PX4 SITL (quadftc.px4sitl)
+TARGETS = ("quadftc", "px4")
+#: a PX4 run's mission (quadftc.px4sitl.Mission): take-off altitude (m), when tracking is judged
+#: from (s after the take-off command), lockstep pace (simulated s per wall s)
+PX4_MISSION = {"altitude": 5.0, "settle": 10.0, "speed": 5.0}
+PX4_AIRFRAME = "jmavsim"  #: a PX4 run's airframe unless the run or [defaults] names one (PX4's iris is quad X)
 #: metrics a sweep can be plotted against (keys of the metrics JSON, docs/running.md)
+#: a PX4 run's metrics (quadftc.px4sitl.judge, m): tracking of the hold point from the truth log
+PX4_METRICS = tuple(f"tracking.{k}" for k in ("rmse_horizontal", "rmse_vertical", "rmse_3d", "max_horizontal",
+                                              "max_vertical", "north", "east", "down"))
 METRIC_NAMES = (tuple(f"{g}.{c}" for g in ("itae", "rmse", "funnel_inside_fraction") for c in ERROR_CHANNELS)
-                + tuple(f"{g}.{u}" for g in ("energy", "saturation_time") for u in INPUT_CHANNELS))
+                + tuple(f"{g}.{u}" for g in ("energy", "saturation_time") for u in INPUT_CHANNELS) + PX4_METRICS)
 DEFAULT_SWEEP_METRICS = tuple(f"itae.{c}" for c in ERROR_CHANNELS)
 
 #: ``clear`` targets -> SIM_* parameter groups (quadftc.link.conventions.GROUPS)
@@ -96,13 +105,18 @@ class RunSpec:
     funnels: str | dict = "tuned"
     #: factors of the controller's model of the airframe: {mass, inertia, drag} (quadftc.common.model)
     model_error: dict = dataclasses.field(default_factory=dict)
+    target: str = "quadftc"  #: who flies it (TARGETS); a PX4 run's controller is "px4"
+    px4: dict | None = None  #: a PX4 run's mission (PX4_MISSION fields); its duration is the take-off-to-land time
 
     #: the fields a flight depends on: a finished run is reused only if they are unchanged
     FLIGHT_FIELDS = ("controller", "config", "gains", "informed", "airframe", "trajectory", "duration", "seed",
                      "schedule", "funnels", "model_error")
 
     def flight(self) -> dict:
-        return {k: getattr(self, k) for k in self.FLIGHT_FIELDS}
+        flight = {k: getattr(self, k) for k in self.FLIGHT_FIELDS}
+        if self.target != "quadftc":
+            flight.update(target=self.target, px4=self.px4)
+        return flight
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -260,6 +274,8 @@ class _Builder:
             merged.update(copy.deepcopy(fields))
         merged.update(copy.deepcopy(table))
         merged.pop("scenario", None)
+        if merged["target"] == "px4" and "airframe" not in table and "airframe" not in self.defaults:
+            merged["airframe"] = PX4_AIRFRAME  # a scenario's is the paper's "+" vehicle, which PX4's mixer cannot fly
         return merged, scenario
 
     def scenario(self, ref) -> tuple[str, dict]:
@@ -305,6 +321,10 @@ class _Builder:
     def spec(self, t: dict, scenario: str, sweep: dict | None) -> RunSpec:
         """Validate a merged run table."""
         name = _name(t["name"], "name")
+        if _choice(t["target"], "target", TARGETS) == "px4":
+            return self.px4_spec(t, name, scenario, sweep)
+        if t["px4"]:
+            raise CampaignError("px4: a mission is only for runs with target = \"px4\"")
         controller = _string(t["controller"], "controller")
         try:
             known = configs(controller)
@@ -346,6 +366,25 @@ class _Builder:
             return ref
         except YardstickError as exc:
             raise CampaignError(f"funnels: {exc}") from None
+
+    def px4_spec(self, t: dict, name: str, scenario: str, sweep: dict | None) -> RunSpec:
+        """Validate a merged run table of a PX4 run: PX4 flies the mission, the controller fields do not apply."""
+        airframe, _ = self.airframe(t["airframe"])
+        duration = _number(t["duration"], "duration")
+        mission = _table(t["px4"], "px4")
+        _known_fields(mission, tuple(PX4_MISSION), "px4")
+        mission = {k: _number(mission.get(k, v), f"px4.{k}") for k, v in PX4_MISSION.items()}
+        if not (mission["altitude"] > 0 and mission["speed"] > 0):
+            raise CampaignError("px4: altitude and speed must be positive")
+        if not 0 <= mission["settle"] < duration:
+            raise CampaignError(f"px4.settle: must lie in [0, duration = {duration:g} s), got {mission['settle']:g}")
+        seed = t["seed"]
+        if isinstance(seed, bool) or not isinstance(seed, int):
+            raise CampaignError(f"seed: expected an integer, got {seed!r}")
+        group = _name(t.get("group", scenario or name), "group")
+        schedule = _Schedule(duration).build(t["faults"], t["events"])
+        return RunSpec(name, group, "px4", "", {}, False, airframe, "", duration, seed, schedule, scenario, sweep,
+                       target="px4", px4=mission)
 
 
 # --- the fault schedule ---------------------------------------------------------------------------------
