@@ -24,6 +24,7 @@ to PX4 as PX4_SIM_SPEED_FACTOR, which stretches its data-link and RC-loss timeou
 
 from __future__ import annotations
 
+import ctypes
 import fcntl
 import math
 import os
@@ -38,6 +39,7 @@ from quadftc.demo import ProcessError, start_vehicle, stats_line, stop_process
 from quadftc.link.codec import mavlink
 from quadftc.link.mavlink import LinkError, ground_link
 from quadftc.link.px4 import Px4Driver
+from quadftc.processes import PR_SET_PDEATHSIG
 from quadftc.truthlog import read_truth_log
 
 PX4_DIR_VARIABLE = "QUADFTC_PX4_DIR"
@@ -94,7 +96,8 @@ class Px4Sitl:
             self.proc = subprocess.Popen([str(px4_dir / "run-px4"), str(workdir / "px4"), str(sim_port),
                                           str(self.gcs_base), str(self.instance)],
                                          env=environment, stdout=log, stderr=subprocess.STDOUT,
-                                         stdin=subprocess.DEVNULL, start_new_session=True)
+                                         stdin=subprocess.DEVNULL, start_new_session=True,
+                                         preexec_fn=_terminate_with_parent)
 
     @property
     def gcs_address(self) -> str:
@@ -292,6 +295,12 @@ def judge(rows: list[dict], mission: Mission, flight: dict) -> dict:
         landed = out["landed_at_end"] and "disarmed_time" in flight
         out.update(status="ok" if landed else "failed", error="" if landed else "PX4 did not land and disarm")
     return out
+
+
+def _terminate_with_parent() -> None:
+    """In PX4's process before it starts: SIGTERM when the thread that started it ends (Linux;
+    quadftc.processes), so that a killed test or campaign worker leaves no PX4 behind."""
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
 
 
 def _signal_group(pgid: int, sig: int) -> None:

@@ -29,7 +29,7 @@ from pathlib import Path
 
 from quadftc.campaign.spec import METRIC_NAMES, Campaign, CampaignError, RunSpec
 from quadftc.common.model import model_error_text
-from quadftc.demo import ProcessError, run_child, start_vehicle, stop_process
+from quadftc.demo import ProcessError, run_child, start_vehicle, stats_line, stop_process
 from quadftc.px4sitl import mission_timeout
 from quadftc.reproduce import write_json_atomic
 
@@ -105,18 +105,10 @@ def _fly(run: RunSpec, tmp: Path, timeout: float) -> dict:
     flight = json.loads((tmp / "flight.json").read_text())
     metrics, events = flight["controllers"][run.controller], flight["events"]
     result = {"status": "diverged" if metrics["diverged"] else "ok", "metrics": metrics, "events": events,
-              "vehicle_stats": _stats_line(vehicle_out), "fly_stats": _stats_line(out)}
+              "vehicle_stats": stats_line(vehicle_out), "fly_stats": stats_line(out)}
     if len(events) < len(run.schedule) and not metrics["diverged"]:
         result.update(status="failed", error=f"only {len(events)} of {len(run.schedule)} events were sent")
     return result
-
-
-def _stats_line(text: str) -> dict:
-    """The ``stats: {...}`` line that sim-vehicle and quadftc fly print at the end."""
-    for line in reversed(text.splitlines()):
-        if line.startswith("stats: "):
-            return json.loads(line[len("stats: "):])
-    return {}
 
 
 # --- the results folder ----------------------------------------------------------------------------------
