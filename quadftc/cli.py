@@ -53,10 +53,13 @@ def _fly(args) -> int:
 
     from quadftc.link.codec import load_key
     from quadftc.link.px4sim import Px4SimLink, SimulatorLost
-    from quadftc.node import Px4SimNode, parse_schedule
+    from quadftc.link.px4 import Px4Driver
+    from quadftc.node import OffboardNode, Px4SimNode, parse_schedule
     from quadftc.processes import exit_status
 
     airframe = load_airframe(args.airframe)
+    if args.link == "offboard":
+        args.blind = True  # PX4 does not know the vehicle's channel faults (quadftc.node.OffboardNode)
     config = configs(args.controller)[0] if args.config is None else args.config
     controller = build_controller(args.controller, perturbed(airframe, **(args.model_error or {})), config,
                                   informed=not args.blind,
@@ -66,7 +69,14 @@ def _fly(args) -> int:
     trajectory = make_trajectory(args.trajectory, **(_json_arg(args.trajectory_params, "--trajectory-params")
                                                      if args.trajectory_params else {}))
     try:
-        if args.link == "px4-sim":
+        if args.link == "offboard":
+            if schedule:
+                raise ValueError("--schedule needs the quadftc MAVLink link (set the vehicle's faults on its own hub)")
+            driver = Px4Driver(args.connect, target_system=args.target_system, manual_control=False)
+            link = driver.link
+            node = OffboardNode(driver, controller, trajectory, args.duration, airframe, funnels,
+                                rate=args.offboard_rate, log_rate=100.0 if args.csv else 0.0)
+        elif args.link == "px4-sim":
             if schedule:
                 raise ValueError("--schedule needs the quadftc MAVLink link (the PX4 simulator API has no fault protocol)")
             link = Px4SimLink(args.connect, airframe, connect_timeout=args.timeout)
@@ -97,9 +107,10 @@ def _fly(args) -> int:
         stopped, status = f"interrupted by {str(exc) or 'SIGINT'}", exit_status(exc)
     if stopped:
         node.wall_end = time.monotonic()
+    if stopped and args.link != "offboard":
         link.close()  # no disarm: the vehicle may be gone; its failsafe or idle timeout takes over
     else:
-        node.finish()
+        node.finish()  # offboard, also when stopped: PX4 is handed back its own position control
     metrics = node.metrics.result()
     mode = "fault-informed" if not args.blind else "blind"
     if not args.quiet and not stopped:
@@ -114,6 +125,9 @@ def _fly(args) -> int:
     if args.link == "px4-sim":
         stats.update(bad_frames=link.bad, motor_saturations=link.saturated, stale_steps=link.stale_steps,
                      state_interval_us=link.state_interval_us)
+    elif args.link == "offboard":
+        stats.update(bad_frames=link.bad_frames, offboard_at=node.offboard_at, lag_ms_max=node.lag_ms_max,
+                     lag_ms_mean=round(node.lag_ms_sum / max(node.samples, 1), 2))
     else:
         stats.update(bad_frames=link.bad_frames, unknown_ids=link.parser.unknown, foreign_datagrams=link.foreign)
     print(f"stats: {json.dumps(stats, sort_keys=True)}", flush=True)
@@ -278,11 +292,17 @@ def build_parser() -> argparse.ArgumentParser:
     fly = sub.add_parser("fly", help="fly a running sim-vehicle (or any vehicle speaking our MAVLink conventions)",
                          description="Wait for the vehicle's heartbeat, read its limits and fault parameters, arm, fly "
                                      "the trajectory for the duration (vehicle time), print the metrics.")
-    fly.add_argument("--link", choices=("mavlink", "px4-sim"), default="mavlink",
+    fly.add_argument("--link", choices=("mavlink", "px4-sim", "offboard"), default="mavlink",
                      help="mavlink: a quadftc sim-vehicle (SET_ACTUATOR_CONTROL_TARGET); px4-sim: be the autopilot of a "
-                          "PX4 simulator API simulator (HIL_* over TCP; RotorPy, jMAVSim, Gazebo, sim-vehicle --px4-sim)")
+                          "PX4 simulator API simulator (HIL_* over TCP; RotorPy, jMAVSim, Gazebo, sim-vehicle --px4-sim); "
+                          "offboard: the position loop of a flying PX4 in OFFBOARD mode (SET_ATTITUDE_TARGET; blind)")
     fly.add_argument("--connect", default="udpout:127.0.0.1:14560", metavar="ADDRESS",
-                     help="the vehicle: udpout:HOST:PORT (mavlink) or tcp:HOST:PORT (px4-sim) (default %(default)s)")
+                     help="the vehicle: udpout:HOST:PORT (mavlink, offboard: PX4's MAVLink port) or tcp:HOST:PORT "
+                          "(px4-sim) (default %(default)s)")
+    fly.add_argument("--target-system", type=int, default=1, metavar="ID",
+                     help="offboard: PX4's system id (MAV_SYS_ID; PX4 SITL instance N has N + 1; default 1)")
+    fly.add_argument("--offboard-rate", type=POSITIVE, default=100.0, metavar="HZ",
+                     help="offboard: position-loop rate, Hz of PX4's clock (it streams the state at it; default 100)")
     fly.add_argument("--controller", default="nlesoppftc", type=_controller_name, metavar="NAME",
                      help=f"{CONTROLLER_HELP} (default %(default)s)")
     fly.add_argument("--config", default=None, help="named configuration of the controller (default: its own; "

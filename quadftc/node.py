@@ -435,3 +435,97 @@ class Px4SimNode(ControllerNode):
 
     def finish(self) -> None:
         self.link.close()
+
+
+class OffboardNode(ControllerNode):
+    """A controller's position loop on the ground, PX4 closing the attitude loop (OFFBOARD mode).
+
+    ``driver`` (quadftc.link.px4.Px4Driver) talks to a flying PX4 (armed, in the air: take off
+    first). The controller steps on each LOCAL_POSITION_NED PX4 sends, at ``rate`` Hz of PX4's
+    clock (asked for with MAV_CMD_SET_MESSAGE_INTERVAL, as ATTITUDE), with the latest ATTITUDE,
+    and answers with SET_ATTITUDE_TARGET: its ``attitude_target`` (the contract's phi_d, theta_d,
+    psi_d) as a quaternion and the thrust U1 normalised by the airframe's ``thrust_max``
+    (PX4's collective thrust, 0..1: linear in the rotor thrust for motors whose output is a
+    thrust fraction, as sim-vehicle's jmavsim airframe and PX4's THR_MDL_FAC = 0). The attitude
+    loop's torques are not sent; PX4's attitude and rate controllers make them.
+
+    Frame and time: the flight's origin and heading are PX4's position and yaw at the first
+    sample (t = 0), so a trajectory is flown from where the vehicle is, facing where it faces;
+    PX4's clock (time_boot_ms: in lockstep SITL the simulator's) times it. Hand-over: setpoints
+    stream for HANDOVER s of PX4 time before DO_SET_MODE OFFBOARD (PX4 refuses the switch without
+    them); :meth:`finish` hands back to AUTO.LOITER, where PX4 holds its position. Blind: PX4
+    does not know the vehicle's channel faults, so the controller is told none.
+    """
+
+    HANDOVER = 0.5  #: s of PX4 time of setpoints before the switch to OFFBOARD
+
+    def __init__(self, driver, controller: Controller, trajectory: Trajectory, duration: float, airframe: Airframe,
+                 funnels: Yardstick | None = None, rate: float = 100.0, log_rate: float = 100.0,
+                 sample_timeout: float = 5.0):
+        super().__init__(driver.link, controller, trajectory, duration, airframe, funnels, diag_rate=0.0,
+                         log_rate=log_rate, sample_timeout=sample_timeout)
+        self.driver, self.rate = driver, rate
+        self.params = {"QF_TLM_HZ": rate}
+        self.origin = None  #: PX4's (north, east, down, yaw) at t = 0
+        self.first_ms = None  #: PX4 time_boot_ms of t = 0
+        self.offboard_at = None  #: t (s) when PX4 confirmed OFFBOARD
+        self.thrust_max = airframe.thrust_max
+        #: PX4 time (ms) from a sample to the setpoint answering it: PX4 does not wait for us, so on
+        #: a busy machine or at a high PX4_SIM_SPEED_FACTOR this is the loop's extra delay
+        self.lag_ms_max = 0
+        self.lag_ms_sum = 0
+
+    def setup(self, heartbeat_timeout: float = 10.0, arm: bool = True) -> None:
+        """Wait for PX4, check that it flies, and ask for the position and attitude at ``rate``."""
+        d = self.driver
+        d.wait_heartbeat(heartbeat_timeout)
+        if not d.armed or d.landed not in ("in_air", "undefined"):
+            raise LinkError(f"PX4 is {'armed' if d.armed else 'disarmed'} and {d.landed}: offboard control takes "
+                            "over a vehicle in the air (take off first)")
+        d.request_rate(LPN, self.rate)
+        d.request_rate(ATT, self.rate)
+
+    def run(self) -> dict:
+        d = self.driver
+        self._start_run()
+        ned, last_ms = self._ned, -1
+        while not self._done:
+            d.wait(lambda d: d.position is not None and d.attitude is not None and d.position.time_boot_ms > last_ms,
+                   self.sample_timeout, "sending LOCAL_POSITION_NED and ATTITUDE")
+            pos, att = d.position, d.attitude
+            last_ms = pos.time_boot_ms
+            if self.origin is None:
+                self.origin, self.first_ms = (pos.x, pos.y, pos.z, att.yaw), last_ms
+            n0, e0, d0, yaw0 = self.origin
+            c, s = math.cos(yaw0), math.sin(yaw0)
+            dn, de = pos.x - n0, pos.y - e0
+            ned[0], ned[1], ned[2] = c * dn + s * de, -s * dn + c * de, pos.z - d0
+            ned[3], ned[4], ned[5] = c * pos.vx + s * pos.vy, -s * pos.vx + c * pos.vy, pos.vz
+            ned[6], ned[7], ned[8] = att.roll, att.pitch, math.remainder(att.yaw - yaw0, 2.0 * math.pi)
+            ned[9], ned[10], ned[11] = att.rollspeed, att.pitchspeed, att.yawspeed
+            self.on_state((last_ms - self.first_ms) * 1000, ned)
+            if self.offboard_at is None and (last_ms - self.first_ms) / 1000.0 >= self.HANDOVER:
+                d.set_mode("offboard")
+                self.offboard_at = (d.time_boot_ms - self.first_ms) / 1000.0
+        self.wall_end = time.monotonic()
+        return self.metrics.result()
+
+    def send_command(self, time_usec: int, cmd: list) -> None:
+        """SET_ATTITUDE_TARGET of the attitude targets (paper frame -> NED, the flight's heading
+        -> PX4's) and the normalised thrust."""
+        phi_d, theta_d, psi_d = self.ctl.attitude_target
+        d = self.driver
+        d.send_attitude_target(phi_d, -theta_d, -psi_d + self.origin[3], cmd[0] / self.thrust_max)
+        lag = d.time_boot_ms - (self.first_ms + time_usec // 1000)
+        self.lag_ms_sum += lag
+        self.lag_ms_max = max(self.lag_ms_max, lag)
+
+    def finish(self) -> None:
+        """Hand PX4 back to AUTO.LOITER (it holds where it is; best effort) and close the link."""
+        try:
+            if self.offboard_at is not None:
+                self.driver.set_mode("auto", "loiter")
+                self.driver.attitude_target = None  # PX4 holds by itself now: no more setpoints
+        except LinkError:
+            pass
+        self.driver.close()

@@ -26,11 +26,13 @@ from __future__ import annotations
 
 import ctypes
 import fcntl
+import json
 import math
 import os
 import signal
 import socket
 import subprocess
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,13 +41,15 @@ from quadftc.demo import ProcessError, start_vehicle, stats_line, stop_process
 from quadftc.link.codec import mavlink
 from quadftc.link.mavlink import LinkError, ground_link
 from quadftc.link.px4 import Px4Driver
-from quadftc.processes import PR_SET_PDEATHSIG
+from quadftc.processes import PR_SET_PDEATHSIG, child_env
 from quadftc.truthlog import read_truth_log
 
 PX4_DIR_VARIABLE = "QUADFTC_PX4_DIR"
 INSTANCES = range(10)  #: PX4 SITL instances (0-9: beyond 9 its start-up script forces a shared port)
 WINDOW_PARAMS = ("_START", "_STOP")  #: fault-window parameters, shifted to the mission's clock
-TAKEOFF_LEAD = 2.0  #: s of simulated time from arming to the take-off command (the t <= 0 events go meanwhile)
+FAR = 1e6  #: s, the latest fault start sim-vehicle takes: where the faults of t = 0 wait for the take-off time
+SETTLED = 0.05  #: m and m/s: PX4 holds its take-off altitude this closely (its estimate) before offboard takes over
+HANDBACK = 1.0  #: s of simulated time before the land command that offboard control hands PX4 back
 EARLY = 1.0  #: s of simulated time a windowed event is sent before its time (its window makes it exact)
 #: PX4 parameters every mission sets: (name, value, is INT32)
 PX4_PARAMS = (
@@ -65,6 +69,21 @@ def find_px4(folder: str | os.PathLike | None = None) -> Path | None:
 
 
 @dataclass(frozen=True)
+class Offboard:
+    """quadftc as PX4's offboard position controller in a mission (``quadftc fly --link offboard``):
+    from ``start`` s after the take-off command, or once PX4 has settled at its take-off altitude
+    if later, until HANDBACK s before the land command; the trajectory is flown from where the
+    vehicle is then."""
+
+    start: float = 8.0  #: s after the take-off command
+    controller: str = "nlesoppftc"
+    config: str = "tuned"
+    gains: str = "px4-offboard"  #: overrides of the configuration: quadftc fly --gains (a shipped name, a file, JSON)
+    trajectory: str = "hover"
+    trajectory_params: dict = field(default_factory=lambda: {"z": 0.0})  #: hover where it took over
+
+
+@dataclass(frozen=True)
 class Mission:
     """What PX4 flies, and how the run is set up."""
 
@@ -76,10 +95,13 @@ class Mission:
     speed: float = 5.0  #: simulated seconds per wall second at most (paced lockstep, PX4_SIM_SPEED_FACTOR)
     sensor_seed: int = 0  #: seed of the vehicle's sensor noise and biases
     px4_params: dict = field(default_factory=dict)  #: more PX4 parameters (float) to set before arming
+    offboard: Offboard | None = None  #: quadftc flies the position loop for part of the hold
 
     def __post_init__(self):
         if not (self.altitude > 0.0 and self.hold > self.settle >= 0.0 and self.speed > 0.0):
             raise ValueError("mission: needs altitude > 0, hold > settle >= 0 and speed > 0")
+        if self.offboard is not None and not 0.0 < self.offboard.start < self.hold - HANDBACK - 1.0:
+            raise ValueError(f"mission: offboard.start must lie in (0, hold - {HANDBACK + 1.0:g} s)")
 
 
 class Px4Sitl:
@@ -170,7 +192,7 @@ def fly_mission(px4_dir: Path, workdir: Path, mission: Mission = Mission(), time
         hub = ground_link(f"udpout:127.0.0.1:{port}")
         hub.wait_heartbeat(10.0)
         driver = Px4Driver(px4.gcs_address, px4.system)
-        result.update(_fly(driver, hub, mission, started + wall_budget))
+        result.update(_fly(driver, hub, mission, started + wall_budget, px4, workdir))
     except (LinkError, ProcessError, OSError) as exc:
         result["error"] = str(exc)
     finally:
@@ -191,7 +213,7 @@ def fly_mission(px4_dir: Path, workdir: Path, mission: Mission = Mission(), time
     return result
 
 
-def _fly(driver: Px4Driver, hub, mission: Mission, deadline: float) -> dict:
+def _fly(driver: Px4Driver, hub, mission: Mission, deadline: float, px4: Px4Sitl, workdir: Path) -> dict:
     """The mission itself, over PX4's GCS link (``driver``) and the vehicle's hub (``hub``)."""
     def left() -> float:
         return max(deadline - time.monotonic(), 1.0)
@@ -204,22 +226,40 @@ def _fly(driver: Px4Driver, hub, mission: Mission, deadline: float) -> dict:
         driver.set_param(name, value, integer=integer)
     for name, value in mission.px4_params.items():
         driver.set_param(name, value)
-    driver.arm()
-    t0 = out["takeoff_time"] = driver.time_boot_ms / 1000.0 + TAKEOFF_LEAD  # the mission's t = 0, vehicle time s
     events = sorted(mission.schedule, key=lambda e: e["t"])
-    pending = [e for e in events if e["t"] <= 0.0]
-    out["events"] = [_send_event(hub, e, t0, driver) for e in pending]
-    driver.wait(lambda d: d.time_boot_ms / 1000.0 >= t0, left(), "at the take-off time")
-    out["takeoff_sent"] = driver.time_boot_ms / 1000.0
+    first = [e for e in events if e["t"] <= 0.0 and "set" in e]  # the faults of t = 0: set before arming,
+    for event in first:  # their windows parked beyond any flight until the take-off time is known
+        _set_params(hub, {n: FAR if n.endswith("_START") else 0.0 if n.endswith("_STOP") else v
+                          for n, v in event["set"].items()})
+    driver.arm()
+    t0 = out["takeoff_time"] = driver.time_boot_ms / 1000.0  # the mission's t = 0, vehicle time s
     out["px4_takeoff_estimate"] = _estimate(driver)
     driver.takeoff()
-    for event in events[len(pending):]:
-        lead = EARLY if any(n.endswith(WINDOW_PARAMS) for n in event.get("set", {})) else 0.0
-        due = t0 + event["t"] - lead
-        driver.wait(lambda d: d.time_boot_ms / 1000.0 >= due, left(), f"at t = {event['t']:g} s")
-        out["events"].append(_send_event(hub, event, t0, driver))
-    land_at = t0 + mission.hold
-    driver.wait(lambda d: d.time_boot_ms / 1000.0 >= land_at, left(), f"at t = {mission.hold:g} s (land)")
+    out["events"] = [_send_event(hub, {"t": e["t"], "set": {n: v for n, v in e["set"].items()
+                                                             if n.endswith(WINDOW_PARAMS)}}, t0, driver)
+                     for e in first]
+    timeline = [(e["t"] - (EARLY if any(n.endswith(WINDOW_PARAMS) for n in e.get("set", {})) else 0.0), k, e)
+                for k, e in enumerate(e for e in events if e not in first)]
+    if mission.offboard is not None:
+        timeline.append((mission.offboard.start, len(timeline), None))
+    fly = None
+    try:
+        for due, _, event in sorted(timeline, key=lambda item: item[:2]):
+            what = f"at t = {due:g} s"
+            driver.wait(lambda d: d.time_boot_ms / 1000.0 >= t0 + due, left(), what)
+            if event is None:  # offboard takes over where PX4 holds: wait until it is settled there
+                target = driver.home.z - mission.altitude
+                driver.wait(lambda d: abs(d.position.z - target) < SETTLED and abs(d.position.vz) < SETTLED, left(),
+                            f"settled within {SETTLED:g} m and m/s of its take-off altitude")
+                out["offboard_start"] = round(driver.time_boot_ms / 1000.0 - t0, 3)
+                fly = _start_offboard(mission, px4, workdir, out["offboard_start"])
+            else:
+                out["events"].append(_send_event(hub, event, t0, driver))
+        land_at = t0 + mission.hold
+        driver.wait(lambda d: d.time_boot_ms / 1000.0 >= land_at, left(), f"at t = {mission.hold:g} s (land)")
+    finally:
+        if fly is not None:
+            out["offboard"] = _finish_offboard(fly, workdir, left())
     out["px4_land_estimate"] = _estimate(driver)
     driver.land()
     out["land_sent"] = driver.time_boot_ms / 1000.0
@@ -228,23 +268,52 @@ def _fly(driver: Px4Driver, hub, mission: Mission, deadline: float) -> dict:
     return out
 
 
+def _start_offboard(mission: Mission, px4: Px4Sitl, workdir: Path, started: float) -> subprocess.Popen:
+    """``quadftc fly --link offboard`` on PX4's offboard link, from ``started`` s (mission time)
+    until HANDBACK s before landing."""
+    off = mission.offboard
+    cmd = [sys.executable, "-m", "quadftc", "fly", "--link", "offboard", "--connect", px4.offboard_address,
+           "--target-system", str(px4.system), "--airframe", mission.airframe, "--controller", off.controller,
+           "--config", off.config, "--gains", off.gains, "--trajectory", off.trajectory,
+           "--trajectory-params", json.dumps(off.trajectory_params),
+           "--duration", f"{mission.hold - started - HANDBACK:g}", "--json", str(workdir / "offboard.json"),
+           "--csv", str(workdir / "offboard.csv"), "--quiet"]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=child_env())
+
+
+def _finish_offboard(fly: subprocess.Popen, workdir: Path, timeout: float) -> dict:
+    """Wait for the offboard flight (stopped with SIGTERM if it overruns); its status and metrics."""
+    try:
+        out, err = fly.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        out, err = stop_process(fly), ""
+    path = workdir / "offboard.json"
+    document = json.loads(path.read_text()) if path.exists() else {}
+    return {"returncode": fly.returncode, "stats": stats_line(out), "error": err.strip().splitlines()[-1:],
+            "complete": document.get("complete", False), "metrics": next(iter(document.get("controllers", {}).values()),
+                                                                          None)}
+
+
 def _estimate(driver: Px4Driver) -> list | None:
     """PX4's position estimate now (NED, m, its own local frame)."""
     p = driver.position
     return None if p is None else [p.x, p.y, p.z]
 
 
+def _set_params(hub, params: dict) -> None:
+    """Set SIM_* parameters on the vehicle, fault windows first: a fault's value set before its
+    window would act at once, until the window came."""
+    while hub.receive_datagram(0.0) is not None:
+        pass  # the telemetry queued since the last event: a full socket buffer would drop the answers
+    hub.set_params(dict(sorted(params.items(), key=lambda item: not item[0].endswith(WINDOW_PARAMS))))
+
+
 def _send_event(hub, event: dict, t0: float, driver: Px4Driver) -> dict:
     """Send one schedule event to the vehicle, its fault windows shifted by ``t0`` s."""
     record = {"t": event["t"], "sent": round(driver.time_boot_ms / 1000.0 - t0, 3)}
-    while hub.receive_datagram(0.0) is not None:
-        pass  # the telemetry queued since the last event: a full socket buffer would drop the answers
     if "set" in event:
-        # the windows first: a fault's value set before its window would act at once, until the window comes
-        params = sorted(event["set"].items(), key=lambda item: not item[0].endswith(WINDOW_PARAMS))
-        shifted = {n: v + t0 if n.endswith(WINDOW_PARAMS) else v for n, v in params}
         try:
-            hub.set_params(shifted)
+            _set_params(hub, {n: v + t0 if n.endswith(WINDOW_PARAMS) else v for n, v in event["set"].items()})
             record["result"] = "accepted"
         except LinkError as exc:
             record["result"] = str(exc)

@@ -25,6 +25,7 @@ from pathlib import Path
 import pytest
 
 from quadftc.airframe import load_airframe
+from quadftc.flight import LOG_COLUMNS
 from quadftc.link.codec import Encoder, mavlink
 from quadftc.link.mavlink import ground_link
 from quadftc.px4sitl import Mission, find_px4, fly_mission
@@ -261,18 +262,23 @@ def _fly(tmp_path: Path, name: str, **mission) -> dict:
     return result
 
 
-def _motor_outputs(tlog: Path, since: float, until: float) -> list[float]:
-    """Mean HIL_ACTUATOR_CONTROLS.controls[0..3] (PX4's motor outputs) between two vehicle times, s."""
+def _motor_series(tlog: Path, since: float, until: float) -> list[tuple[float, ...]]:
+    """HIL_ACTUATOR_CONTROLS.controls[0..3] (PX4's motor outputs) between two vehicle times, s."""
     from pymavlink import mavutil
 
     log = mavutil.mavlink_connection(str(tlog))
-    sums, count = [0.0] * 4, 0
+    series = []
     while (msg := log.recv_match(type="HIL_ACTUATOR_CONTROLS")) is not None:
         if since * 1e6 <= msg.time_usec < until * 1e6:
-            sums = [s + c for s, c in zip(sums, msg.controls[:4])]
-            count += 1
-    assert count > 0
-    return [s / count for s in sums]
+            series.append(tuple(msg.controls[:4]))
+    assert series
+    return series
+
+
+def _motor_outputs(tlog: Path, since: float, until: float) -> list[float]:
+    """The mean of each of PX4's four motor outputs between two vehicle times, s."""
+    series = _motor_series(tlog, since, until)
+    return [statistics.fmean(motor) for motor in zip(*series)]
 
 
 @needs_px4
@@ -400,3 +406,144 @@ def test_a_campaign_of_px4_runs_flies_them_in_parallel_and_reports_their_trackin
     report = write_report(out, figures=False)
     table = (report / "px4_runs.md").read_text()
     assert "motor-loss" in table and "rmse_horizontal" in table
+
+
+# -- quadftc as PX4's offboard position controller ---------------------------------------------------
+
+class FakePx4(threading.Thread):
+    """A PX4 that flies nothing: system 2 armed in AUTO.LOITER in the air at (10, 20, -5) m NED
+    facing ``yaw``, from ``shift_at`` ms on ``shift`` (north, east) m further; its clock advances
+    10 ms per LOCAL_POSITION_NED + ATTITUDE it sends; it acknowledges every command (DO_SET_MODE
+    changes its mode) and keeps what it got."""
+
+    LOITER = (3 << 24) | (4 << 16)
+
+    def __init__(self, yaw: float = 1.0, shift=(0.0, 0.0), shift_at: int = 1500):
+        super().__init__(daemon=True)
+        self.yaw, self.shift, self.shift_at = yaw, shift, shift_at
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.002)
+        self.port = self.sock.getsockname()[1]
+        self.enc = Encoder(2, 1)
+        self.parser = mavlink.MAVLink(None)
+        self.custom_mode = self.LOITER
+        self.ms = 1000
+        self.received: list[tuple[int, object]] = []  #: (time_boot_ms, message) of what came in
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        peer, last_beat = None, -1000
+        while not self.stop.is_set():
+            try:
+                data, peer = self.sock.recvfrom(65536)
+                for msg in self.parser.parse_buffer(data) or []:
+                    self.received.append((self.ms, msg))
+                    if msg.get_type() == "COMMAND_LONG":
+                        if msg.command == mavlink.MAV_CMD_DO_SET_MODE:
+                            self.custom_mode = (int(msg.param3) << 24) | (int(msg.param2) << 16)
+                        self._send(peer, mavlink.MAVLink_command_ack_message(msg.command, mavlink.MAV_RESULT_ACCEPTED))
+            except socket.timeout:
+                pass
+            if peer is None:
+                continue
+            if self.ms - last_beat >= 100:
+                last_beat = self.ms
+                self._send(peer, mavlink.MAVLink_heartbeat_message(
+                    mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                    mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, self.custom_mode,
+                    mavlink.MAV_STATE_ACTIVE, 3))
+                self._send(peer, mavlink.MAVLink_extended_sys_state_message(0, mavlink.MAV_LANDED_STATE_IN_AIR))
+            self.ms += 10
+            dn, de = self.shift if self.ms >= self.shift_at else (0.0, 0.0)
+            self._send(peer, mavlink.MAVLink_local_position_ned_message(self.ms, 10.0 + dn, 20.0 + de, -5.0, 0, 0, 0))
+            self._send(peer, mavlink.MAVLink_attitude_message(self.ms, 0.0, 0.0, self.yaw, 0.0, 0.0, 0.0))
+
+    def _send(self, peer, msg) -> None:
+        self.sock.sendto(self.enc.pack(msg), peer)
+
+    def got(self, kind: str) -> list[tuple[int, object]]:
+        return [(ms, m) for ms, m in self.received if m.get_type() == kind]
+
+
+def test_the_offboard_node_flies_the_position_loop_through_attitude_targets():
+    """From the flight's own frame (origin and heading where PX4 was) to PX4's: 1 m forward of a
+    vehicle facing 1 rad (north-east) is reached by pitching forward along that heading; a step
+    0.3 m to its right is 0.3 m to the right in the flight's frame (paper y = -0.3)."""
+    from quadftc.flight import build_controller
+    from quadftc.link.px4 import Px4Driver
+    from quadftc.node import OffboardNode
+    from quadftc.reference import make_trajectory
+    from quadftc.link.px4sim import quaternion_to_euler
+
+    px4 = FakePx4(yaw=1.0, shift=(-0.3 * math.sin(1.0), 0.3 * math.cos(1.0)), shift_at=1500)
+    px4.start()
+    airframe = load_airframe("jmavsim")
+    driver = Px4Driver(f"udpout:127.0.0.1:{px4.port}", target_system=2, manual_control=False)
+    controller = build_controller("nlesoppftc", airframe, "tuned", informed=False)
+    node = OffboardNode(driver, controller, make_trajectory("hover", x=1.0, z=0.0), 1.0)
+    try:
+        node.setup()
+        node.run()
+    finally:
+        node.finish()
+        px4.stop.set()
+        px4.join(timeout=5.0)
+    intervals = {int(m.param1): m.param2 for _, m in px4.got("COMMAND_LONG")
+                 if m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL}
+    assert intervals == {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 10000.0, mavlink.MAVLINK_MSG_ID_ATTITUDE: 10000.0}
+    modes = [(ms, int(m.param2), int(m.param3)) for ms, m in px4.got("COMMAND_LONG")
+             if m.command == mavlink.MAV_CMD_DO_SET_MODE]
+    assert [(main, sub) for _, main, sub in modes] == [(6, 0), (4, 3)]  # OFFBOARD, then back to AUTO.LOITER
+    targets = px4.got("SET_ATTITUDE_TARGET")
+    before = [m for ms, m in targets if ms < modes[0][0]]
+    assert len(before) >= 10 and modes[0][0] - px4.got("SET_ATTITUDE_TARGET")[0][0] >= 500  # streamed first
+    first = targets[0][1]
+    assert first.type_mask == 7 and first.target_system == 2
+    assert first.thrust == pytest.approx(airframe.mass * airframe.gravity / airframe.thrust_max, rel=0.05)
+    for ms, m in targets:
+        if not 1200 <= ms < 1500:  # settled on the forward target, before the step to the right
+            continue
+        roll, pitch, yaw = quaternion_to_euler(*m.q)
+        assert yaw == pytest.approx(1.0, abs=1e-3)  # the heading it had
+        assert pitch < -0.02 and abs(roll) < 0.1 * abs(pitch)  # nose down: forward, along its heading
+    assert node.metrics.result()["duration"] == pytest.approx(1.0, abs=0.02)
+    rows = [dict(zip(LOG_COLUMNS, row)) for row in node.log.rows]
+    assert (rows[0]["x"], rows[0]["y"], rows[0]["psi"]) == (0.0, 0.0, 0.0)  # t = 0: the origin, the heading
+    shifted = [r for r in rows if r["t"] >= 0.52]  # PX4's clock: 1,010 ms at t = 0, the step at 1,500 ms
+    assert shifted and all(r["x"] == pytest.approx(0.0, abs=1e-6) and r["y"] == pytest.approx(-0.3, abs=1e-6)
+                           for r in shifted)
+
+
+def _case3_px4_schedule() -> tuple:
+    """The fault schedule of the shipped scenario case3-px4 (case 3's kind of faults from 15 s)."""
+    return tuple(_campaign("name = 'c'\n[[runs]]\nname = 'r'\ntarget = 'px4'\nscenario = 'case3-px4'").runs[0].schedule)
+
+
+@needs_px4
+def test_quadftc_offboard_beside_px4s_own_position_control_through_case3_style_faults(tmp_path):
+    """The same mission and faults twice: PX4 holds by itself (AUTO.LOITER), then quadftc's
+    position loop (NLESOPPFTC, blind, --gains px4-offboard) holds through OFFBOARD from 10 s to
+    34 s; both judged from the truth over 12-35 s."""
+    from quadftc.px4sitl import Offboard
+
+    schedule = _case3_px4_schedule()
+    px4_alone = _fly(tmp_path, "px4-alone", hold=35.0, settle=12.0, schedule=schedule)
+    quadftc = _fly(tmp_path, "quadftc-offboard", hold=35.0, settle=12.0, schedule=schedule,
+                   offboard=Offboard(start=10.0))
+    offboard = quadftc["offboard"]
+    assert offboard["returncode"] == 0 and offboard["complete"], offboard
+    assert 10.0 <= quadftc["offboard_start"] < 14.0  # once PX4 had settled at its altitude
+    assert offboard["metrics"]["duration"] == pytest.approx(35.0 - 1.0 - quadftc["offboard_start"], abs=0.05)
+    assert not offboard["metrics"]["diverged"]
+    for result in (px4_alone, quadftc):
+        tracking = result["tracking"]
+        assert tracking["rmse_horizontal"] < 0.5 and tracking["rmse_vertical"] < 0.5
+        assert not result["vehicle_stats"]["crashed"]
+    # the faults acted: PX4's collective output follows the thrust loss tau = 0.25 + 0.1 sin t from 15 s
+    t0 = px4_alone["takeoff_time"]
+    tlog = tmp_path / "px4-alone" / "vehicle.tlog"
+    before, after = (statistics.stdev(sum(m) / 4 for m in _motor_series(tlog, t0 + a, t0 + b))
+                     for a, b in ((11.0, 15.0), (20.0, 34.0)))
+    print(f"PX4's collective motor output: sd {before:.4f} before the faults, {after:.4f} with them")
+    assert after > 3.0 * before

@@ -23,6 +23,7 @@ import threading
 import time
 from collections import deque
 
+from quadftc.frames import euler_to_quaternion
 from quadftc.link.codec import mavlink
 from quadftc.link.mavlink import LinkError, ground_link
 
@@ -31,6 +32,10 @@ AUTO_MODES = {"ready": 1, "takeoff": 2, "loiter": 3, "mission": 4, "rtl": 5, "la
 LANDED_STATES = {0: "undefined", 1: "on_ground", 2: "in_air", 3: "takeoff", 4: "landing"}
 HEARTBEAT_PERIOD = 1.0  #: s of wall time between our heartbeats (PX4's data link)
 MANUAL_PERIOD = 0.05  #: s of wall time between MANUAL_CONTROL messages (PX4's RC substitute)
+#: SET_ATTITUDE_TARGET.type_mask: body rates ignored, attitude and thrust used
+ATTITUDE_AND_THRUST = (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                       | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+                       | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
 
 
 def mode_name(custom_mode: int) -> str:
@@ -48,7 +53,7 @@ def mode_name(custom_mode: int) -> str:
 class Px4Driver:
     """A ground station for one PX4 at ``address`` (``udpout:HOST:PORT``, its GCS or offboard link)."""
 
-    def __init__(self, address: str, target_system: int = 1):
+    def __init__(self, address: str, target_system: int = 1, manual_control: bool = True):
         self.link = ground_link(address)
         self.link.target_system = target_system
         self.lock = threading.Condition()
@@ -56,11 +61,16 @@ class Px4Driver:
         self.landed_state = 0  #: EXTENDED_SYS_STATE.landed_state (LANDED_STATES)
         self.home = None  #: PX4's HOME_POSITION, once it has one
         self.position = None  #: PX4's estimate: LOCAL_POSITION_NED (NED, m, m/s about its origin)
+        self.attitude = None  #: PX4's estimate: ATTITUDE (ZYX angles, FRD body rates)
+        #: the last SET_ATTITUDE_TARGET sent (offboard); the thread repeats it every MANUAL_PERIOD of
+        #: silence, so that PX4's offboard-loss timeout never sees a gap while a command waits for its ACK
+        self.attitude_target = None
         self.time_boot_ms = 0  #: PX4's clock, from its telemetry
         self.texts: deque[str] = deque(maxlen=200)  #: PX4's STATUSTEXTs, newest last
         self.acks: dict[int, int] = {}  #: command -> MAV_RESULT of its last COMMAND_ACK
         self.params: dict[str, float] = {}  #: PARAM_VALUEs seen
-        self.manual = (0, 0, 500, 0)  #: MANUAL_CONTROL x, y, z, r (centred sticks, half throttle)
+        #: MANUAL_CONTROL x, y, z, r sent (centred sticks, half throttle); None: none (another link sends them)
+        self.manual = (0, 0, 500, 0) if manual_control else None
         self.running = True
         self.thread = threading.Thread(target=self._serve, daemon=True, name="px4-driver")
         self.thread.start()
@@ -76,8 +86,12 @@ class Px4Driver:
                 link.heartbeat()
                 next_beat = now + HEARTBEAT_PERIOD
             if now >= next_manual:
-                x, y, z, r = self.manual
-                link.send(mavlink.MAVLink_manual_control_message(link.target_system, x, y, z, r, 0))
+                if self.manual is not None:
+                    x, y, z, r = self.manual
+                    link.send(mavlink.MAVLink_manual_control_message(link.target_system, x, y, z, r, 0))
+                target = self.attitude_target
+                if target is not None and now - target[0] >= MANUAL_PERIOD:
+                    link.send(target[1])
                 next_manual = now + MANUAL_PERIOD
             try:
                 messages = link.receive(min(next_beat, next_manual) - time.monotonic())
@@ -102,6 +116,8 @@ class Px4Driver:
             self.landed_state = msg.landed_state
         elif kind == "LOCAL_POSITION_NED":
             self.position = msg
+        elif kind == "ATTITUDE":
+            self.attitude = msg
         elif kind == "STATUSTEXT":
             self.texts.append(msg.text)
         elif kind == "COMMAND_ACK":
@@ -218,6 +234,19 @@ class Px4Driver:
     def land(self) -> None:
         """MAV_CMD_NAV_LAND where it is; PX4 disarms itself on the ground (COM_DISARM_LAND)."""
         self.require(mavlink.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan, what="land")
+
+    def request_rate(self, message_id: int, rate: float) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: PX4 streams ``message_id`` on this link at ``rate`` Hz of its clock."""
+        self.require(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, message_id, 1e6 / rate,
+                     what=f"stream message {message_id} at {rate:g} Hz")
+
+    def send_attitude_target(self, roll: float, pitch: float, yaw: float, thrust: float) -> None:
+        """SET_ATTITUDE_TARGET (OFFBOARD): attitude (ZYX, rad, NED) and collective thrust 0..1."""
+        msg = mavlink.MAVLink_set_attitude_target_message(
+            self.time_boot_ms, self.link.target_system, 1, ATTITUDE_AND_THRUST, euler_to_quaternion(roll, pitch, yaw),
+            0.0, 0.0, 0.0, min(max(thrust, 0.0), 1.0))
+        self.attitude_target = (time.monotonic(), msg)
+        self.link.send(msg)
 
     def close(self) -> None:
         self.running = False
