@@ -45,10 +45,13 @@ from quadftc.processes import PR_SET_PDEATHSIG, child_env
 from quadftc.truthlog import read_truth_log
 
 PX4_DIR_VARIABLE = "QUADFTC_PX4_DIR"
+SIM_SLACK = 180.0  #: s of simulated time a mission may take beyond its hold (start-up, GPS checks, landing: ~30 s)
 INSTANCES = range(10)  #: PX4 SITL instances (0-9: beyond 9 its start-up script forces a shared port)
 WINDOW_PARAMS = ("_START", "_STOP")  #: fault-window parameters, shifted to the mission's clock
 FAR = 1e6  #: s, the latest fault start sim-vehicle takes: where the faults of t = 0 wait for the take-off time
-SETTLED = 0.05  #: m and m/s: PX4 holds its take-off altitude this closely (its estimate) before offboard takes over
+#: PX4 holds its take-off altitude (its estimate) this closely, m and m/s, before offboard takes over,
+#: waiting at most SETTLE_WAIT s of PX4's time
+SETTLED_DOWN, SETTLED_SPEED, SETTLE_WAIT = 0.2, 0.05, 10.0
 HANDBACK = 1.0  #: s of simulated time before the land command that offboard control hands PX4 back
 EARLY = 1.0  #: s of simulated time a windowed event is sent before its time (its window makes it exact)
 #: PX4 parameters every mission sets: (name, value, is INT32)
@@ -181,7 +184,8 @@ def fly_mission(px4_dir: Path, workdir: Path, mission: Mission = Mission(), time
     wall_budget = timeout or mission_timeout(mission.hold)
     vehicle, port = start_vehicle(mission.airframe, workdir / "vehicle.tlog", [
         "--px4-sim", "tcpin:127.0.0.1:0", "--telemetry-rate", "250", "--speed", f"{mission.speed:g}",
-        "--sensor-seed", str(mission.sensor_seed), "--truth-log", str(truth_path)])
+        "--sensor-seed", str(mission.sensor_seed), "--truth-log", str(truth_path),
+        "--duration", f"{mission.hold + SIM_SLACK:g}"])  # a stuck mission does not fly (and log) on for ever
     px4 = driver = hub = None
     try:
         line = vehicle.stdout.readline()
@@ -248,9 +252,7 @@ def _fly(driver: Px4Driver, hub, mission: Mission, deadline: float, px4: Px4Sitl
             what = f"at t = {due:g} s"
             driver.wait(lambda d: d.time_boot_ms / 1000.0 >= t0 + due, left(), what)
             if event is None:  # offboard takes over where PX4 holds: wait until it is settled there
-                target = driver.home.z - mission.altitude
-                driver.wait(lambda d: abs(d.position.z - target) < SETTLED and abs(d.position.vz) < SETTLED, left(),
-                            f"settled within {SETTLED:g} m and m/s of its take-off altitude")
+                _wait_settled(driver, driver.home.z - mission.altitude, left())
                 out["offboard_start"] = round(driver.time_boot_ms / 1000.0 - t0, 3)
                 fly = _start_offboard(mission, px4, workdir, out["offboard_start"])
             else:
@@ -266,6 +268,22 @@ def _fly(driver: Px4Driver, hub, mission: Mission, deadline: float, px4: Px4Sitl
     driver.wait(lambda d: not d.armed, left(), "landed and disarmed")
     out["disarmed_time"] = driver.time_boot_ms / 1000.0
     return out
+
+
+def _wait_settled(driver: Px4Driver, target_down: float, timeout: float) -> None:
+    """Wait until PX4 holds its take-off altitude (AUTO.LOITER, its estimate within SETTLED_DOWN
+    of ``target_down`` m, vertical speed below SETTLED_SPEED); LinkError after SETTLE_WAIT s of
+    PX4's time (or ``timeout`` s of wall time)."""
+    def settled(d: Px4Driver) -> bool:
+        p = d.position
+        return d.mode == "auto.loiter" and abs(p.z - target_down) < SETTLED_DOWN and abs(p.vz) < SETTLED_SPEED
+
+    give_up = driver.time_boot_ms + SETTLE_WAIT * 1000.0
+    driver.wait(lambda d: settled(d) or d.time_boot_ms > give_up, timeout, "holding its altitude")
+    if not settled(driver):
+        p = driver.position
+        raise LinkError(f"PX4 did not settle at its take-off altitude within {SETTLE_WAIT:g} s (mode {driver.mode}, "
+                        f"down {p.z:.2f} m for {target_down:.2f}, {p.vz:+.2f} m/s): no offboard take-over")
 
 
 def _start_offboard(mission: Mission, px4: Px4Sitl, workdir: Path, started: float) -> subprocess.Popen:

@@ -25,7 +25,6 @@ from pathlib import Path
 import pytest
 
 from quadftc.airframe import load_airframe
-from quadftc.flight import LOG_COLUMNS
 from quadftc.link.codec import Encoder, mavlink
 from quadftc.link.mavlink import ground_link
 from quadftc.px4sitl import Mission, find_px4, fly_mission
@@ -470,7 +469,7 @@ def test_the_offboard_node_flies_the_position_loop_through_attitude_targets():
     """From the flight's own frame (origin and heading where PX4 was) to PX4's: 1 m forward of a
     vehicle facing 1 rad (north-east) is reached by pitching forward along that heading; a step
     0.3 m to its right is 0.3 m to the right in the flight's frame (paper y = -0.3)."""
-    from quadftc.flight import build_controller
+    from quadftc.control.registry import build_controller
     from quadftc.link.px4 import Px4Driver
     from quadftc.node import OffboardNode
     from quadftc.reference import make_trajectory
@@ -481,7 +480,7 @@ def test_the_offboard_node_flies_the_position_loop_through_attitude_targets():
     airframe = load_airframe("jmavsim")
     driver = Px4Driver(f"udpout:127.0.0.1:{px4.port}", target_system=2, manual_control=False)
     controller = build_controller("nlesoppftc", airframe, "tuned", informed=False)
-    node = OffboardNode(driver, controller, make_trajectory("hover", x=1.0, z=0.0), 1.0)
+    node = OffboardNode(driver, controller, make_trajectory("hover", x=1.0, z=0.0), 1.0, airframe)
     try:
         node.setup()
         node.run()
@@ -508,7 +507,7 @@ def test_the_offboard_node_flies_the_position_loop_through_attitude_targets():
         assert yaw == pytest.approx(1.0, abs=1e-3)  # the heading it had
         assert pitch < -0.02 and abs(roll) < 0.1 * abs(pitch)  # nose down: forward, along its heading
     assert node.metrics.result()["duration"] == pytest.approx(1.0, abs=0.02)
-    rows = [dict(zip(LOG_COLUMNS, row)) for row in node.log.rows]
+    rows = [dict(zip(node.log.columns, row)) for row in node.log.rows]
     assert (rows[0]["x"], rows[0]["y"], rows[0]["psi"]) == (0.0, 0.0, 0.0)  # t = 0: the origin, the heading
     shifted = [r for r in rows if r["t"] >= 0.52]  # PX4's clock: 1,010 ms at t = 0, the step at 1,500 ms
     assert shifted and all(r["x"] == pytest.approx(0.0, abs=1e-6) and r["y"] == pytest.approx(-0.3, abs=1e-6)
