@@ -4,7 +4,8 @@
 PX4's data link and RC substitute alive (HEARTBEAT every second and a centred MANUAL_CONTROL
 every 50 ms of wall time, from a background thread; PX4 fails safe without them), tracks what PX4
 reports (armed, flight mode, landed state, its estimated position, its STATUSTEXTs, its clock),
-and commands it: parameters, arming, flight modes, take-off, hold, reposition, land.
+and commands it: parameters, arming, flight modes, take-off, land, and the attitude setpoints of
+OFFBOARD mode (quadftc.node.OffboardNode).
 
 PX4's side: its GCS link (``mavlink start -u LOCAL -o REMOTE``) listens on LOCAL; the driver sends
 there from an ephemeral port, and PX4 answers to the address it heard from. Its system id is
@@ -56,7 +57,8 @@ class Px4Driver:
     def __init__(self, address: str, target_system: int = 1, manual_control: bool = True):
         self.link = ground_link(address)
         self.link.target_system = target_system
-        self.lock = threading.Condition()
+        self.lock = threading.Condition()  #: guards the state below; notified on every message
+        self.send_lock = threading.Lock()
         self.heartbeat = None  #: PX4's last HEARTBEAT
         self.landed_state = 0  #: EXTENDED_SYS_STATE.landed_state (LANDED_STATES)
         self.home = None  #: PX4's HOME_POSITION, once it has one
@@ -75,6 +77,11 @@ class Px4Driver:
         self.thread = threading.Thread(target=self._serve, daemon=True, name="px4-driver")
         self.thread.start()
 
+    def send(self, msg) -> None:
+        """Send ``msg`` to PX4 (from any thread: one encoder, one sequence)."""
+        with self.send_lock:
+            self.link.send(msg)
+
     # -- the background thread ---------------------------------------------------------------------
 
     def _serve(self) -> None:
@@ -83,15 +90,16 @@ class Px4Driver:
         while self.running:
             now = time.monotonic()
             if now >= next_beat:
-                link.heartbeat()
+                with self.send_lock:
+                    link.heartbeat()
                 next_beat = now + HEARTBEAT_PERIOD
             if now >= next_manual:
                 if self.manual is not None:
                     x, y, z, r = self.manual
-                    link.send(mavlink.MAVLink_manual_control_message(link.target_system, x, y, z, r, 0))
+                    self.send(mavlink.MAVLink_manual_control_message(link.target_system, x, y, z, r, 0))
                 target = self.attitude_target
                 if target is not None and now - target[0] >= MANUAL_PERIOD:
-                    link.send(target[1])
+                    self.send(target[1])
                 next_manual = now + MANUAL_PERIOD
             try:
                 messages = link.receive(min(next_beat, next_manual) - time.monotonic())
@@ -174,7 +182,7 @@ class Px4Driver:
         for attempt in range(retries):
             with self.lock:
                 self.acks.pop(command, None)
-            self.link.send(mavlink.MAVLink_command_long_message(self.link.target_system, 1, command, attempt, *p))
+            self.send(mavlink.MAVLink_command_long_message(self.link.target_system, 1, command, attempt, *p))
             try:
                 return self.wait(lambda d: command in d.acks and (d.acks[command],), timeout,
                                  f"acknowledging command {command}")[0]
@@ -200,7 +208,7 @@ class Px4Driver:
         for _ in range(retries):
             with self.lock:
                 self.params.pop(name, None)
-            self.link.send(mavlink.MAVLink_param_set_message(self.link.target_system, 1, name.encode(), wire, kind))
+            self.send(mavlink.MAVLink_param_set_message(self.link.target_system, 1, name.encode(), wire, kind))
             try:
                 echoed = self.wait(lambda d: name in d.params and (d.params[name],), timeout, f"echoing {name}")[0]
             except LinkError:
@@ -246,7 +254,7 @@ class Px4Driver:
             self.time_boot_ms, self.link.target_system, 1, ATTITUDE_AND_THRUST, euler_to_quaternion(roll, pitch, yaw),
             0.0, 0.0, 0.0, min(max(thrust, 0.0), 1.0))
         self.attitude_target = (time.monotonic(), msg)
-        self.link.send(msg)
+        self.send(msg)
 
     def close(self) -> None:
         self.running = False
