@@ -42,7 +42,7 @@ from quadftc.link.codec import mavlink
 from quadftc.link.mavlink import LinkError, ground_link
 from quadftc.link.px4 import Px4Driver
 from quadftc.processes import PR_SET_PDEATHSIG, child_env
-from quadftc.truthlog import read_truth_log
+from quadftc.common.truthlog import read_truth_log
 
 PX4_DIR_VARIABLE = "QUADFTC_PX4_DIR"
 SIM_SLACK = 180.0  #: s of simulated time a mission may take beyond its hold (start-up, GPS checks, landing: ~30 s)

@@ -1,5 +1,5 @@
 """Writing the vehicle's true state as CSV (``sim-vehicle --truth-log FILE.csv``, the format of
-quadftc.truthlog): what really happened, whatever the sensors and the autopilot believed.
+quadftc.common.truthlog): what really happened, whatever the sensors and the autopilot believed.
 
 Rows go to a buffered file that the caller flushes about once a second, so a crash or a kill
 loses at most the last second and everything before stays readable.
@@ -8,7 +8,7 @@ loses at most the last second and everything before stays readable.
 from __future__ import annotations
 
 from quadftc.frames import paper_to_ned
-from quadftc.truthlog import COLUMNS
+from quadftc.common.truthlog import COLUMNS
 
 
 class TruthLog:
