@@ -175,6 +175,10 @@ class VehicleServer(Routing, Telemetry, Parameters):
         #: the peer whose datagram is being handled pays for every frame sent meanwhile (None: a key
         #: holder, or the vehicle's own traffic: not limited)
         self.payer: Peer | None = None
+        #: bytes of a whole parameter list to one peer: a PARAM_REQUEST_LIST is handled only when its
+        #: sender's budget holds all of it (a list cut short is of no use to anyone)
+        self.list_cost = len(conv.PARAMS) * (len(self.param_value(conv.PARAMS[0].name).pack(
+            mavlink.MAVLink(None, system, component))) + (13 if key else 0))
         #: lockstep: stop when no command came for this many s of wall time, 0 never (--idle-timeout);
         #: ``idled`` tells that this is why run() returned
         self.idle_timeout = 0.0
@@ -359,8 +363,9 @@ class VehicleServer(Routing, Telemetry, Parameters):
         if handler is None:
             self.counters.ignored += 1
             return
-        if msg.get_msgId() in ANSWERED and self.payer is not None and self.payer.sending.tokens <= 0.0:
-            self.counters.requests_dropped += 1  # its answers would be dropped: not worth handling
+        if msg.get_msgId() in ANSWERED and self.payer is not None and self.payer.sending.tokens < (
+                self.list_cost if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST else 1.0):
+            self.counters.requests_dropped += 1  # its answers would not fit its budget: not worth handling
             return
         if self.allow_sysids is not None and msg.get_msgId() in PROTECTED and msg.get_srcSystem() not in self.allow_sysids:
             self.counters.refused_sysid += 1

@@ -484,7 +484,7 @@ def test_a_param_request_flood_gets_a_bounded_answer_and_the_flight_goes_on(tmp_
         flood.close()
         stats = v.stats()
     assert fly_stats["samples"] == 4000 and stats["commands_applied"] == 4000
-    assert stats["requests_dropped"] > 0 and stats["replies_dropped"] > 0
+    assert stats["requests_dropped"] > 0  # lists that would not fit the budget are not started
     assert answer_bytes <= REPLY_BURST + REPLY_RATE * (wall + 1.0)  # + what was still queued after
 
 
