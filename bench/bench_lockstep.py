@@ -23,11 +23,11 @@ import sys
 import time
 
 from quadftc.demo import start_vehicle, stop_process
-from quadftc.link.codec import DatagramParser, Encoder, HotFrames, mavlink
+from quadftc.common.mavlink.codec import DatagramParser, Encoder, HotFrames, mavlink
 
 ECHO = r"""
 import socket, sys
-from quadftc.link.codec import DatagramParser, Encoder, HotFrames, mavlink
+from quadftc.common.mavlink.codec import DatagramParser, Encoder, HotFrames, mavlink
 sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); sock.bind(("127.0.0.1", 0))
 print(sock.getsockname()[1], flush=True)
 parser, enc = DatagramParser(), Encoder(1, 191)

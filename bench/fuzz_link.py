@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 from quadftc.demo import start_vehicle, stop_process
-from quadftc.link.codec import Encoder, mavlink
+from quadftc.common.mavlink.codec import Encoder, mavlink
 
 CLASSES = ("random", "truncated", "flipped", "nan_command", "inf_command", "nan_param", "range_param",
            "unknown_param", "nan_command_long", "unknown_command", "wrong_target", "unknown_id", "flood")

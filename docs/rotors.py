@@ -34,7 +34,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from figures import HERE, REF, col, onset, save  # noqa: E402
-from quadftc.airframe import channels_to_motors, load_airframe  # noqa: E402
+from quadftc.common.airframe import channels_to_motors, load_airframe  # noqa: E402
 from quadftc.control.contract import ChannelFaults  # noqa: E402
 from quadftc.control.registry import build_controller  # noqa: E402
 from quadftc.flight import fly  # noqa: E402

@@ -7,8 +7,8 @@ import json
 import sys
 import time
 
-from quadftc.airframe import AirframeError
-from quadftc.cliargs import NON_NEGATIVE, POSITIVE, output_file, output_folder
+from quadftc.common.airframe import AirframeError
+from quadftc.common.cliargs import NON_NEGATIVE, POSITIVE, output_file, output_folder
 from quadftc.reference import TRAJECTORIES
 from quadftc.scenario import ScenarioError
 
@@ -43,7 +43,7 @@ def _reproduce(args) -> int:
 
 
 def _fly(args) -> int:
-    from quadftc.airframe import load_airframe
+    from quadftc.common.airframe import load_airframe
     from quadftc.common.model import perturbed
     from quadftc.control.registry import build_controller, configs
     from quadftc.link.mavlink import LinkError, VehicleLink
@@ -51,11 +51,11 @@ def _fly(args) -> int:
     from quadftc.reference import make_trajectory
     from quadftc.reproduce import format_table, write_json_atomic
 
-    from quadftc.link.codec import load_key
+    from quadftc.common.mavlink.codec import load_key
     from quadftc.link.px4sim import Px4SimLink, SimulatorLost
     from quadftc.link.px4 import Px4Driver
     from quadftc.node import OffboardNode, Px4SimNode, parse_schedule
-    from quadftc.processes import exit_status
+    from quadftc.common.processes import exit_status
 
     airframe = load_airframe(args.airframe)
     if args.link == "offboard":
@@ -103,7 +103,7 @@ def _fly(args) -> int:
         node.run()
     except LinkError as exc:  # the vehicle went silent, or refused a schedule event
         stopped, status = str(exc), 2
-    except KeyboardInterrupt as exc:  # Ctrl-C, SIGTERM, SIGHUP, the parent's death (quadftc.processes)
+    except KeyboardInterrupt as exc:  # Ctrl-C, SIGTERM, SIGHUP, the parent's death (quadftc.common.processes)
         stopped, status = f"interrupted by {str(exc) or 'SIGINT'}", exit_status(exc)
     if stopped:
         node.wall_end = time.monotonic()
@@ -147,12 +147,12 @@ def _fly(args) -> int:
 
 
 def _tui(args) -> int:
-    from quadftc.link.codec import load_key, parse_address
+    from quadftc.common.mavlink.codec import load_key, parse_address
     from quadftc.tui.app import QuadftcTui
 
     parse_address(args.connect, "udpout")  # a bad address is a user error, not a traceback
     key = load_key(args.signing_key) if args.signing_key else None
-    from quadftc.processes import on_termination
+    from quadftc.common.processes import on_termination
 
     app = QuadftcTui(args.connect, rate=args.rate, key=key)
     with on_termination(app.exit):  # SIGTERM quits the TUI as q does
@@ -174,7 +174,7 @@ def _keygen(args) -> int:
 
 def _gains_arg(text: str) -> dict:
     """--gains: inline JSON, @FILE.json, or the name of a shipped gain file (quadftc/data/gains)."""
-    from quadftc.datafiles import read_toml, shipped
+    from quadftc.common.datafiles import read_toml, shipped
 
     if text in shipped("data/gains") or text.endswith(".toml"):
         return read_toml(text, "data/gains", "gain file", ValueError)[0]
@@ -368,7 +368,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from quadftc.processes import die_with_parent, exit_status, raise_on_termination
+    from quadftc.common.processes import die_with_parent, exit_status, raise_on_termination
 
     raise_on_termination()  # SIGTERM and SIGHUP stop every command as Ctrl-C does
     die_with_parent()  # started by quadftc demo or a campaign: stop when it dies

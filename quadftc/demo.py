@@ -18,9 +18,9 @@ import time
 from pathlib import Path
 
 from quadftc.common.model import model_error_text
-from quadftc.link.conventions import params_for_faults
+from quadftc.common.mavlink.conventions import params_for_faults
 from quadftc.link.mavlink import ground_link
-from quadftc.processes import child_env, on_termination
+from quadftc.common.processes import child_env, on_termination
 from quadftc.reproduce import PAPER_CONTROLLERS, format_table, write_json_atomic
 from quadftc.scenario import load_scenario
 
@@ -67,7 +67,7 @@ def stop_process(proc: subprocess.Popen, timeout: float = 5.0) -> str:
 
 
 def run_child(cmd: list[str], timeout: float, what: str) -> subprocess.CompletedProcess:
-    """Run ``cmd`` as a child that dies with this process (quadftc.processes), its output captured.
+    """Run ``cmd`` as a child that dies with this process (quadftc.common.processes), its output captured.
     On a timeout (ProcessError) or an interrupt it is stopped with SIGTERM first, so that it
     writes what it has (``quadftc fly``: the partial flight)."""
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=child_env())

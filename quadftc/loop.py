@@ -20,7 +20,7 @@ import csv
 import math
 from dataclasses import dataclass, field
 
-from quadftc.airframe import Airframe, motors_to_channels
+from quadftc.common.airframe import Airframe, motors_to_channels
 from quadftc.control.contract import AXES, ChannelFaults, Controller
 from quadftc.metrics import FlightMetrics, Yardstick, tracking_errors
 from quadftc.reference import Trajectory
@@ -112,7 +112,7 @@ class ControlLoop:
 
     def diagnostics_array(self, t: float) -> list[float]:
         """The diagnostics of the step last accounted, as they travel in DEBUG_FLOAT_ARRAY
-        (quadftc.link.conventions.DIAG_LOOP_FIELDS, then the controller's layout)."""
+        (quadftc.common.mavlink.conventions.DIAG_LOOP_FIELDS, then the controller's layout)."""
         ctl = self.controller
         return [*self.errors, *(f.prescribed(t) for f in self.funnels), *ctl.attitude_target, *self.command,
                 *self._diagnostics()]

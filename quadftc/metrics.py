@@ -24,11 +24,11 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from quadftc.airframe import Airframe
+from quadftc.common.airframe import Airframe
 from quadftc.control.cascade import wrap_angle
 from quadftc.control.contract import AXES
 from quadftc.control.funnel import Funnel
-from quadftc.datafiles import read_toml, shipped
+from quadftc.common.datafiles import read_toml, shipped
 
 ERROR_CHANNELS = AXES
 INPUT_CHANNELS = ("U1", "U2", "U3", "U4")

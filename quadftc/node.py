@@ -19,7 +19,7 @@ Two rules make the loop survive its transport, in both modes:
 Fault-informed mode learns the channel fault status from the vehicle's SIM_CF* parameters (the
 full list at start, then every PARAM_VALUE broadcast), the MAVLink form of Fig. 2's dashed arrow.
 Diagnostics go out as DEBUG_FLOAT_ARRAY at ``diag_rate``: the loop's fields
-(quadftc.link.conventions.DIAG_LOOP_FIELDS), then the controller's ``diagnostics()``; the names of
+(quadftc.common.mavlink.conventions.DIAG_LOOP_FIELDS), then the controller's ``diagnostics()``; the names of
 the latter are announced by STATUSTEXT (conventions.layout_text) before the first array and then
 every LAYOUT_EVERY arrays, so that a viewer that joins late learns them.
 A STATUSTEXT of severity EMERGENCY from the vehicle (it crashed or diverged) ends the flight as
@@ -37,11 +37,11 @@ from __future__ import annotations
 import math
 import time
 
-from quadftc.airframe import Airframe
+from quadftc.common.airframe import Airframe
 from quadftc.control.contract import Controller
-from quadftc.frames import ned_to_paper
-from quadftc.link import conventions as conv
-from quadftc.link.codec import HotFrames, mavlink
+from quadftc.common.frames import ned_to_paper
+from quadftc.common.mavlink import conventions as conv
+from quadftc.common.mavlink.codec import HotFrames, mavlink
 from quadftc.link.mavlink import LinkError, VehicleLink
 from quadftc.link.px4sim import SimulatorLost
 from quadftc.loop import ControlLoop

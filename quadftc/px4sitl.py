@@ -38,10 +38,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from quadftc.demo import ProcessError, start_vehicle, stats_line, stop_process
-from quadftc.link.codec import mavlink
+from quadftc.common.mavlink.codec import mavlink
 from quadftc.link.mavlink import LinkError, ground_link
 from quadftc.link.px4 import Px4Driver
-from quadftc.processes import PR_SET_PDEATHSIG, child_env
+from quadftc.common.processes import PR_SET_PDEATHSIG, child_env
 from quadftc.common.truthlog import read_truth_log
 
 PX4_DIR_VARIABLE = "QUADFTC_PX4_DIR"
@@ -386,7 +386,7 @@ def judge(rows: list[dict], mission: Mission, flight: dict) -> dict:
 
 def _terminate_with_parent() -> None:
     """In PX4's process before it starts: SIGTERM when the thread that started it ends (Linux;
-    quadftc.processes), so that a killed test or campaign worker leaves no PX4 behind."""
+    quadftc.common.processes), so that a killed test or campaign worker leaves no PX4 behind."""
     ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
 
 

@@ -5,7 +5,7 @@ The paper's cases ship as ``quadftc/data/scenarios/case1.toml`` ... ``case3.toml
 
     name = "case3"
     description = "..."
-    airframe = "paper"              # shipped name or path (quadftc.airframe)
+    airframe = "paper"              # shipped name or path (quadftc.common.airframe)
     trajectory = "paper"            # or a table: {name = "circle", radius = 2.0, omega = 0.5}
     duration = 20.0                 # s
     seed = 1
@@ -21,8 +21,8 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from quadftc.datafiles import read_toml, shipped
-from quadftc.airframe import Airframe, AirframeError, load_airframe
+from quadftc.common.datafiles import read_toml, shipped
+from quadftc.common.airframe import Airframe, AirframeError, load_airframe
 from quadftc.metrics import Yardstick, YardstickError, load_yardstick, yardstick_from_dict
 from quadftc.reference import Trajectory, make_trajectory
 from sim_vehicle.faults import FaultError, FaultSet, parse_faults

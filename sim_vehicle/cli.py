@@ -8,10 +8,10 @@ import json
 import signal
 import sys
 
-from quadftc.airframe import AirframeError, builtin_airframes, load_airframe
-from quadftc.cliargs import FINITE, NON_NEGATIVE, POSITIVE, output_file
-from quadftc.link.codec import SigningStore, load_key, parse_address
-from quadftc.processes import die_with_parent
+from quadftc.common.airframe import AirframeError, builtin_airframes, load_airframe
+from quadftc.common.cliargs import FINITE, NON_NEGATIVE, POSITIVE, output_file
+from quadftc.common.mavlink.codec import SigningStore, load_key, parse_address
+from quadftc.common.processes import die_with_parent
 from sim_vehicle.ground import CRASH_SPEED, Ground
 from sim_vehicle.server import FAILSAFE_ACTIONS, VehicleServer
 from sim_vehicle.vehicle import Vehicle
@@ -84,7 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def params_table() -> str:
     """Every parameter of the vehicle as a Markdown table (docs/mavlink.md includes it)."""
-    from quadftc.link.conventions import PARAMS
+    from quadftc.common.mavlink.conventions import PARAMS
 
     rows = ["| name | default | range | meaning |", "|---|---|---|---|"]
     for spec in PARAMS:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 
-from quadftc.frames import wrap_pi
+from quadftc.common.frames import wrap_pi
 from sim_vehicle.vehicle import Vehicle
 
 LAND_SPEED = 0.5  #: m/s, the descent rate the land failsafe holds (below the crash speed)

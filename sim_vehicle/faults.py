@@ -17,12 +17,12 @@ Conventions (paper frame, z up):
 
 - channels :data:`CHANNELS` ``thrust, roll, pitch, yaw``: the paper's U1 (N), U2..U4 (N m);
 - motors 1..4 (rotor thrusts T_i in N, list index i - 1), numbered as in
-  :mod:`quadftc.airframe`;
+  :mod:`quadftc.common.airframe`;
 - signals :data:`SIGNALS`: index 0..11 of the 12-float measurement (m, m/s, rad, rad/s; ``p, q, r``
   are the Euler-angle rates);
 - disturbance axes :data:`AXES`: ``x, y, z`` in m/s^2, ``phi, theta, psi`` in rad/s^2.
 
-Every fault value is a :class:`quadftc.waveform.Waveform` evaluated at the global simulated time t
+Every fault value is a :class:`quadftc.common.waveform.Waveform` evaluated at the global simulated time t
 (s), not at the time since the fault's onset. Every fault has an active window
 ``start <= t < stop`` (default: always) outside which it does nothing.
 
@@ -39,7 +39,7 @@ import math
 import random
 from typing import Any, ClassVar, Iterable, Iterator, Mapping
 
-from quadftc.waveform import ZERO, Constant, Waveform, WaveformError, parse_waveform
+from quadftc.common.waveform import ZERO, Constant, Waveform, WaveformError, parse_waveform
 
 INF = math.inf
 

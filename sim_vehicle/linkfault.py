@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import random
 
-from quadftc.link import conventions as conv
+from quadftc.common.mavlink import conventions as conv
 
 
 class LinkFault:

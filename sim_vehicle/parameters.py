@@ -1,5 +1,5 @@
 """sim-vehicle's parameters: the PARAM protocol over every fault and the airframe limits
-(quadftc.link.conventions), and the checks of command parameters that stand for integers.
+(quadftc.common.mavlink.conventions), and the checks of command parameters that stand for integers.
 
 A change is checked as a whole (every value, then the faults it builds) and applied atomically,
 then broadcast to all peers as PARAM_VALUE. :class:`Parameters` is that part of the vehicle
@@ -9,8 +9,8 @@ server (sim_vehicle.server.VehicleServer); it uses the server's ``params``, ``gr
 
 from __future__ import annotations
 
-from quadftc.link import conventions as conv
-from quadftc.link.codec import mavlink
+from quadftc.common.mavlink import conventions as conv
+from quadftc.common.mavlink.codec import mavlink
 from sim_vehicle.faults import FaultError, parse_faults
 
 

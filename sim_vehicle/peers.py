@@ -15,7 +15,7 @@ import math
 import time
 from dataclasses import dataclass, field
 
-from quadftc.link.codec import DatagramParser, Encoder, HotFrames, mavlink
+from quadftc.common.mavlink.codec import DatagramParser, Encoder, HotFrames, mavlink
 
 PEER_TIMEOUT = 5.0  #: s of silence after which a peer stops receiving telemetry
 PEER_IDLE = 2.0  #: s of silence after which an unsigned peer of a full signed vehicle may be replaced

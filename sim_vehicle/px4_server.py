@@ -31,9 +31,9 @@ import socket
 import sys
 import time
 
-from quadftc.airframe import motors_to_channels
-from quadftc.frames import euler_to_quaternion, paper_to_ned
-from quadftc.link.codec import Encoder, mavlink
+from quadftc.common.airframe import motors_to_channels
+from quadftc.common.frames import euler_to_quaternion, paper_to_ned
+from quadftc.common.mavlink.codec import Encoder, mavlink
 from sim_vehicle.sensors import SensorModel, local_to_global
 from sim_vehicle.server import VehicleServer
 

@@ -3,7 +3,7 @@
 - Telemetry: HEARTBEAT (1 Hz wall clock), and per sample LOCAL_POSITION_NED, ATTITUDE and
   ATTITUDE_QUATERNION (NED/FRD, time_boot_ms = simulated time), sent to every peer and
   ``--out`` target in one datagram.
-- Commands: SET_ACTUATOR_CONTROL_TARGET group 0 (quadftc.link.conventions); COMMAND_LONG and
+- Commands: SET_ACTUATOR_CONTROL_TARGET group 0 (quadftc.common.mavlink.conventions); COMMAND_LONG and
   COMMAND_INT, each answered by a COMMAND_ACK: ARM_DISARM, SET_MESSAGE_INTERVAL, REQUEST_MESSAGE,
   REQUEST_AUTOPILOT_CAPABILITIES, INJECT_FAILURE; anything else UNSUPPORTED.
 - Parameters: the PARAM protocol over every fault and the airframe limits; a change is
@@ -35,10 +35,10 @@ import time
 from dataclasses import dataclass
 
 from quadftc.common.failures import FailureRefused, failure_params
-from quadftc.link import conventions as conv
-from quadftc.link.codec import (MAX_DATAGRAM, PROTECTED, DatagramParser, HotFrames, SigningStore, mavlink,
+from quadftc.common.mavlink import conventions as conv
+from quadftc.common.mavlink.codec import (MAX_DATAGRAM, PROTECTED, DatagramParser, HotFrames, SigningStore, mavlink,
                                  signing_state, udp_socket)
-from quadftc.link.tlog import TlogWriter
+from quadftc.common.mavlink.tlog import TlogWriter
 from sim_vehicle.failsafe import land_command
 from sim_vehicle.linkfault import LinkFault
 from sim_vehicle.parameters import Parameters, enum_param, integer_param

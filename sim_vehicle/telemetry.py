@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import time
 
-from quadftc.frames import euler_to_quaternion, paper_to_ned
-from quadftc.link.codec import mavlink
+from quadftc.common.frames import euler_to_quaternion, paper_to_ned
+from quadftc.common.mavlink.codec import mavlink
 from sim_vehicle.peers import Peer
 
 LPN, ATT, ATQ = (mavlink.MAVLink_local_position_ned_message, mavlink.MAVLink_attitude_message,

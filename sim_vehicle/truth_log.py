@@ -7,7 +7,7 @@ loses at most the last second and everything before stays readable.
 
 from __future__ import annotations
 
-from quadftc.frames import paper_to_ned
+from quadftc.common.frames import paper_to_ned
 from quadftc.common.truthlog import COLUMNS
 
 

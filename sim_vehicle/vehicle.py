@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 
-from quadftc.airframe import Airframe, channels_to_motors, motors_to_channels, rotor_speed_residual
+from quadftc.common.airframe import Airframe, channels_to_motors, motors_to_channels, rotor_speed_residual
 from quadftc.common.model import STATE_NAMES, RigidBody
 from sim_vehicle.faults import FaultSet
 from sim_vehicle.ground import Ground, Touchdown

@@ -1,6 +1,6 @@
 import pytest
 
-from quadftc.airframe import load_airframe
+from quadftc.common.airframe import load_airframe
 
 
 @pytest.fixture(scope="session")

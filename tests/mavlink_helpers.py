@@ -7,7 +7,7 @@ import sys
 import time
 
 from quadftc.demo import start_vehicle, stop_process
-from quadftc.link.codec import mavlink
+from quadftc.common.mavlink.codec import mavlink
 from quadftc.link.mavlink import ground_link
 
 

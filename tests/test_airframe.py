@@ -2,7 +2,7 @@
 
 import pytest
 
-from quadftc.airframe import AirframeError, airframe_from_dict, builtin_airframes, load_airframe
+from quadftc.common.airframe import AirframeError, airframe_from_dict, builtin_airframes, load_airframe
 
 
 def _doc(**limits):

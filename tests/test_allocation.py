@@ -12,7 +12,7 @@ import random
 import pytest
 from scipy.optimize import linprog
 
-from quadftc.airframe import channels_to_motors, load_airframe, motors_to_channels
+from quadftc.common.airframe import channels_to_motors, load_airframe, motors_to_channels
 from quadftc.control.allocation import AllocationError, RotorAllocator
 from quadftc.control.cascade import CascadeController, Safeguards
 from quadftc.control.contract import ChannelFaults

@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 
 from quadftc.campaign.spec import CampaignError, campaign_from_dict, load_campaign
-from quadftc.link import conventions as conv
-from quadftc.link.codec import mavlink
-from quadftc.link.conventions import params_for_faults
+from quadftc.common.mavlink import conventions as conv
+from quadftc.common.mavlink.codec import mavlink
+from quadftc.common.mavlink.conventions import params_for_faults
 from quadftc.scenario import load_scenario
 
 

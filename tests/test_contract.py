@@ -8,13 +8,13 @@ from pathlib import Path
 
 import pytest
 
-from quadftc.airframe import motors_to_channels
+from quadftc.common.airframe import motors_to_channels
 from quadftc.control import nlesoppftc
 from quadftc.control.cascade import LAYOUT
 from quadftc.control.contract import MAX_DIAGNOSTICS, AXES, ChannelFaults, Diagnostics, DiagnosticsLayout, Panel
 from quadftc.flight import fly
-from quadftc.link import conventions as conv
-from quadftc.link.codec import DatagramParser, Encoder, mavlink
+from quadftc.common.mavlink import conventions as conv
+from quadftc.common.mavlink.codec import DatagramParser, Encoder, mavlink
 from quadftc.loop import ControlLoop
 from quadftc.metrics import YardstickError, load_yardstick, yardstick_from_dict
 from quadftc.reference import make_trajectory

@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from quadftc.airframe import channels_to_motors, motors_to_channels
+from quadftc.common.airframe import channels_to_motors, motors_to_channels
 from quadftc.common.model import RigidBody
 from sim_vehicle.faults import ChannelFault, FaultSet, MotorFault
 from sim_vehicle.vehicle import Vehicle
@@ -116,7 +116,7 @@ def test_motor_off_removes_its_thrust_and_torque(paper_airframe):
 
 
 def test_motor_limits_follow_the_mixer():
-    from quadftc.airframe import load_airframe
+    from quadftc.common.airframe import load_airframe
     af = load_airframe("paper-motors")
     assert af.thrust_max == pytest.approx(16.0)
     assert af.torque_max[0] == pytest.approx(0.154 * 4.0)

@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from quadftc.waveform import Constant, Sine, Window
+from quadftc.common.waveform import Constant, Sine, Window
 from sim_vehicle.faults import (
     AXES,
     CHANNELS,

@@ -5,7 +5,7 @@ import random
 
 import pytest
 
-from quadftc.frames import euler_to_quaternion, ned_to_paper, paper_to_ned, wrap_pi
+from quadftc.common.frames import euler_to_quaternion, ned_to_paper, paper_to_ned, wrap_pi
 
 
 def test_wrap_pi_keeps_angles_in_range_bit_for_bit_and_wraps_the_others():

@@ -5,7 +5,7 @@ same way in both directions cancels in a round trip, so each direction is checke
 oracle on its own, at large angles (roll and yaw over the whole circle, pitch up to 0.1 deg from
 gimbal lock), not only near level.
 
-Oracle conventions (independent of quadftc.frames): ``zyx(roll, pitch, yaw)`` is the rotation
+Oracle conventions (independent of quadftc.common.frames): ``zyx(roll, pitch, yaw)`` is the rotation
 body -> world of the ZYX Euler angles (``Rotation.from_euler("ZYX", [yaw, pitch, roll])``); the
 paper frames (world x north, y west, z up; body FLU) map to NED/FRD by ``RX`` = 180 degrees about
 x, so a vector v_ned = RX v_paper, v_frd = RX v_flu and R_ned = RX R_paper RX^-1; body rates are
@@ -23,13 +23,13 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from quadftc.airframe import load_airframe, motors_to_channels
-from quadftc.frames import (body_rates_to_euler, euler_rates_to_body, euler_to_quaternion, ned_to_paper,
+from quadftc.common.airframe import load_airframe, motors_to_channels
+from quadftc.common.frames import (body_rates_to_euler, euler_rates_to_body, euler_to_quaternion, ned_to_paper,
                             paper_to_ned)
-from quadftc.link import conventions as conv
-from quadftc.link.codec import mavlink
+from quadftc.common.mavlink import conventions as conv
+from quadftc.common.mavlink.codec import mavlink
 from quadftc.link.px4sim import EARTH_RADIUS, Px4SimLink, quaternion_to_euler
-from quadftc.waveform import parse_waveform
+from quadftc.common.waveform import parse_waveform
 from sim_vehicle import px4_server
 from sim_vehicle.sensors import SensorModel, SensorSpec
 from sim_vehicle.server import LinkFault

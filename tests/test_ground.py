@@ -14,8 +14,8 @@ from hypothesis import strategies as st
 
 from mavlink_helpers import connected_ground_link, run_fly, wait_for, wait_sample
 from quadftc.flight import fly
-from quadftc.link import conventions as conv
-from quadftc.link.codec import DatagramParser, mavlink
+from quadftc.common.mavlink import conventions as conv
+from quadftc.common.mavlink.codec import DatagramParser, mavlink
 from quadftc.scenario import load_scenario
 from sim_vehicle.failsafe import K_VERTICAL, LAND_SPEED, land_command
 from sim_vehicle.faults import Disturbance, FaultSet

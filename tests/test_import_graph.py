@@ -11,11 +11,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("quadftc", "sim_vehicle")
-#: the code both sides use: the model, the failure mapping, airframes, frames, waveforms, data
-#: files, the MAVLink codec, conventions and tlog, process and argument helpers
-FOUNDATION = ("quadftc.common", "quadftc.airframe", "quadftc.frames", "quadftc.waveform", "quadftc.datafiles",
-              "quadftc.cliargs", "quadftc.processes", "quadftc.link.codec", "quadftc.link.conventions",
-              "quadftc.link.tlog")
+#: the code both sides use, in one package: the model, the failure mapping, airframes, frames,
+#: waveforms, data files, the MAVLink codec, conventions and tlog, process and argument helpers
+FOUNDATION = ("quadftc.common",)
 #: the vehicle's MAVLink side, which no quadftc module may need
 VEHICLE_SERVER = ("sim_vehicle.server", "sim_vehicle.peers", "sim_vehicle.telemetry", "sim_vehicle.parameters",
                   "sim_vehicle.linkfault", "sim_vehicle.px4_server", "sim_vehicle.cli")
@@ -60,7 +58,7 @@ def reachable(start: str) -> set[str]:
 
 
 def in_foundation(name: str) -> bool:
-    return name == "quadftc" or any(name == f or name.startswith(f + ".") for f in FOUNDATION) or name == "quadftc.link"
+    return name == "quadftc" or any(name == f or name.startswith(f + ".") for f in FOUNDATION)
 
 
 def test_the_graph_sees_imports_in_functions_too():
@@ -75,7 +73,7 @@ def test_the_vehicle_stands_on_the_foundation_only():
 
 
 def test_the_foundation_imports_neither_side():
-    for name in (m for m in modules() if in_foundation(m) and m not in ("quadftc", "quadftc.link")):
+    for name in (m for m in modules() if in_foundation(m) and m != "quadftc"):
         beyond = sorted(m for m in reachable(name) if m.startswith("sim_vehicle") or not in_foundation(m))
         assert not beyond, f"{name} imports {beyond}"
 

@@ -14,7 +14,7 @@ import pytest
 from mavlink_helpers import connected_ground_link, run_fly, wait_sample
 from quadftc.campaign.runner import ResultStore
 from quadftc.campaign.spec import load_campaign
-from quadftc.link.codec import Encoder, mavlink
+from quadftc.common.mavlink.codec import Encoder, mavlink
 
 MOTOR, GYRO = mavlink.FAILURE_UNIT_SYSTEM_MOTOR, mavlink.FAILURE_UNIT_SENSOR_GYRO
 OFF, STUCK = mavlink.FAILURE_TYPE_OFF, mavlink.FAILURE_TYPE_STUCK

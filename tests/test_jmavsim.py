@@ -27,9 +27,9 @@ from pathlib import Path
 import pytest
 
 from px4_tap import Px4Tap
-from quadftc.airframe import load_airframe
+from quadftc.common.airframe import load_airframe
 from quadftc.control.registry import build_controller
-from quadftc.link.codec import Encoder, mavlink
+from quadftc.common.mavlink.codec import Encoder, mavlink
 from quadftc.link.mavlink import LinkError
 from quadftc.link.px4sim import Px4SimLink
 from quadftc.node import Px4SimNode

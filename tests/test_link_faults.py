@@ -78,7 +78,7 @@ def test_duplicated_samples_are_ignored_by_the_controller(tmp_path):
 
 @pytest.mark.parametrize("burst", [1.0, 20.0])
 def test_gilbert_elliott_loss_has_the_asked_rate_and_burst_length(burst):
-    from quadftc.link.conventions import default_values
+    from quadftc.common.mavlink.conventions import default_values
     from sim_vehicle.linkfault import LinkFault
 
     params = default_values()

@@ -15,11 +15,11 @@ import time
 import pytest
 
 from mavlink_helpers import VehicleProcess, connected_ground_link, run_fly
-from quadftc.airframe import load_airframe
+from quadftc.common.airframe import load_airframe
 from quadftc.control.registry import build_controller
-from quadftc.link import conventions as conv
-from quadftc.link.codec import DatagramParser, Encoder, HotFrames, mavlink
-from quadftc.link.conventions import params_for_faults
+from quadftc.common.mavlink import conventions as conv
+from quadftc.common.mavlink.codec import DatagramParser, Encoder, HotFrames, mavlink
+from quadftc.common.mavlink.conventions import params_for_faults
 from quadftc.link.mavlink import VehicleLink
 from quadftc.node import ControllerNode
 from quadftc.reference import make_trajectory

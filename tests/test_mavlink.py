@@ -15,10 +15,10 @@ import pytest
 
 from mavlink_helpers import connected_ground_link, drive_lockstep, run_fly, wait_for, wait_sample, wait_text
 from quadftc.flight import fly as fly_inprocess
-from quadftc.frames import euler_to_quaternion
-from quadftc.link import conventions as conv
-from quadftc.link.codec import Encoder, mavlink
-from quadftc.link.conventions import params_for_faults
+from quadftc.common.frames import euler_to_quaternion
+from quadftc.common.mavlink import conventions as conv
+from quadftc.common.mavlink.codec import Encoder, mavlink
+from quadftc.common.mavlink.conventions import params_for_faults
 from quadftc.scenario import load_scenario, scenario_from_dict
 
 HOVER = 1.2 * 9.8 / 16.0  # hover thrust of the paper airframe as a fraction of QF_THR_MAX

@@ -40,7 +40,7 @@ import pytest
 
 mavsdk = pytest.importorskip("mavsdk")
 
-os.environ.setdefault("MAVLINK20", "1")  # before pymavlink's mavutil is imported (as quadftc.link.codec does)
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink's mavutil is imported (as quadftc.common.mavlink.codec does)
 from pymavlink import mavutil  # noqa: E402
 
 from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402

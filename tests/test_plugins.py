@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from mavlink_helpers import VehicleProcess, run_fly
-from quadftc.airframe import load_airframe
+from quadftc.common.airframe import load_airframe
 from quadftc.control import registry
 from quadftc.control.contract import Controller
 from quadftc.flight import fly

@@ -207,7 +207,7 @@ def test_killing_a_campaign_leaves_no_worker_vehicle_or_controller(tmp_path):
 
 CHILD_WATCHING_ITS_PARENT = """
 import os, subprocess, sys
-child = subprocess.Popen([sys.executable, "-c", "import os, sys, time; from quadftc.processes import watch_parent; "
+child = subprocess.Popen([sys.executable, "-c", "import os, sys, time; from quadftc.common.processes import watch_parent; "
                           "parent = os.getppid(); print(os.getpid(), flush=True); watch_parent(parent, 0.05); "
                           "time.sleep(600)"],
                          stdout=subprocess.PIPE, text=True)
@@ -230,7 +230,7 @@ def test_the_portable_fallback_notices_that_the_parent_died():
 
 def test_a_child_whose_parent_is_already_gone_stops_at_once():
     """The race die_with_parent closes: the parent died before the child could ask the kernel."""
-    from quadftc.processes import PARENT_PID
+    from quadftc.common.processes import PARENT_PID
 
     result = subprocess.run([sys.executable, "-m", "sim_vehicle", "--listen", "udpin:127.0.0.1:0"],
                             env={**os.environ, PARENT_PID: "1"}, capture_output=True, text=True,

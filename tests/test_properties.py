@@ -8,8 +8,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from quadftc.airframe import AirframeError, airframe_from_dict
-from quadftc.link.codec import DatagramParser, Encoder, HotFrames, mavlink
+from quadftc.common.airframe import AirframeError, airframe_from_dict
+from quadftc.common.mavlink.codec import DatagramParser, Encoder, HotFrames, mavlink
 from quadftc.node import parse_schedule
 from quadftc.scenario import ScenarioError, scenario_from_dict
 

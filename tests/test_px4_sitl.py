@@ -24,8 +24,8 @@ from pathlib import Path
 
 import pytest
 
-from quadftc.airframe import load_airframe
-from quadftc.link.codec import Encoder, mavlink
+from quadftc.common.airframe import load_airframe
+from quadftc.common.mavlink.codec import Encoder, mavlink
 from quadftc.link.mavlink import ground_link
 from quadftc.px4sitl import Mission, find_px4, fly_mission
 from sim_vehicle import px4_server

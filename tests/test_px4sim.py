@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from quadftc.airframe import load_airframe
+from quadftc.common.airframe import load_airframe
 from quadftc.link.px4sim import quaternion_to_euler
 from quadftc.reference import make_trajectory
 

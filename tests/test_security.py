@@ -16,7 +16,7 @@ import time
 import pytest
 
 from mavlink_helpers import VehicleProcess, connected_ground_link, run_fly
-from quadftc.link.codec import MAX_DATAGRAM, DatagramParser, Encoder, SigningStore, load_key, mavlink, signing_state
+from quadftc.common.mavlink.codec import MAX_DATAGRAM, DatagramParser, Encoder, SigningStore, load_key, mavlink, signing_state
 from quadftc.control.registry import build_controller
 from quadftc.link.mavlink import VehicleLink, ground_link
 from quadftc.node import ControllerNode

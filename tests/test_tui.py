@@ -13,8 +13,8 @@ import time
 import pytest
 
 from mavlink_helpers import VehicleProcess
-from quadftc.link import conventions as conv
-from quadftc.link.codec import mavlink
+from quadftc.common.mavlink import conventions as conv
+from quadftc.common.mavlink.codec import mavlink
 from textual.widgets import Label
 
 from quadftc.tui.app import (OFF_START, QuadftcTui, fault_state, fault_summary, saturation_time, toggle_changes,

@@ -1,4 +1,4 @@
-"""quadftc.waveform: values of each kind, windows, sums, spec round trips and error messages."""
+"""quadftc.common.waveform: values of each kind, windows, sums, spec round trips and error messages."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from quadftc.waveform import (
+from quadftc.common.waveform import (
     INF,
     Constant,
     Ramp,

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from quadftc.cliargs import POSITIVE, POSITIVE_INT, output_folder
+from quadftc.common.cliargs import POSITIVE, POSITIVE_INT, output_folder
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -74,7 +74,7 @@ def _run(args) -> int:
     try:
         with executor:
             counts = run_campaign(campaign, args.out, executor, args.timeout, args.retry_failed)
-    except KeyboardInterrupt:  # Ctrl-C, SIGTERM, SIGHUP (quadftc.processes)
+    except KeyboardInterrupt:  # Ctrl-C, SIGTERM, SIGHUP (quadftc.common.processes)
         print(f"campaign {campaign.name}: interrupted; the finished runs are kept in {args.out}, run the same "
               "command again to fly the rest", file=sys.stderr)
         raise
@@ -96,7 +96,7 @@ def _report(args) -> int:
 
 def main(argv=None) -> int:
     """``python -m quadftc.campaign run|report ...``: the same commands without the quadftc front end."""
-    from quadftc.processes import exit_status, raise_on_termination
+    from quadftc.common.processes import exit_status, raise_on_termination
 
     raise_on_termination()
     parser = argparse.ArgumentParser(prog="quadftc")

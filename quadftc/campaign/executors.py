@@ -18,7 +18,7 @@ import os
 import signal
 
 from quadftc.campaign.spec import CampaignError
-from quadftc.processes import die_with_parent
+from quadftc.common.processes import die_with_parent
 
 
 class LocalExecutor:
@@ -70,7 +70,7 @@ def _worker_init(parent: int) -> None:
     """In each pool process: leave the terminal's process group (Ctrl-C is for the campaign process
     to handle), make SIGTERM raise SystemExit so that a run's ``finally`` stops its processes, and
     get that SIGTERM when the campaign process dies (killed with no chance to terminate the pool).
-    The run's processes in turn die with the worker (quadftc.processes), even if it is killed."""
+    The run's processes in turn die with the worker (quadftc.common.processes), even if it is killed."""
     os.setpgrp()
     signal.signal(signal.SIGTERM, _exit_on_signal)
     die_with_parent(parent)

@@ -24,10 +24,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from quadftc.airframe import load_airframe
+from quadftc.common.airframe import load_airframe
 from quadftc.campaign.runner import STATUSES, ResultStore
 from quadftc.campaign.spec import PX4_METRICS, Campaign, RunSpec, Sweep
-from quadftc.link import conventions as conv
+from quadftc.common.mavlink import conventions as conv
 from quadftc.metrics import ERROR_CHANNELS, INPUT_CHANNELS
 from quadftc.reproduce import TABLE2, TABLE3
 from sim_vehicle.faults import parse_faults

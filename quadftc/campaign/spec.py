@@ -32,12 +32,12 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from quadftc.airframe import Airframe, AirframeError, load_airframe
+from quadftc.common.airframe import Airframe, AirframeError, load_airframe
 from quadftc.common.failures import FAILURE_TYPES, FAILURE_UNITS, FailureRefused, failure_params
 from quadftc.common.model import MODEL_ERRORS
-from quadftc.datafiles import read_toml
+from quadftc.common.datafiles import read_toml
 from quadftc.control.registry import build_controller, configs
-from quadftc.link import conventions as conv
+from quadftc.common.mavlink import conventions as conv
 from quadftc.metrics import ERROR_CHANNELS, INPUT_CHANNELS, YardstickError, load_yardstick, yardstick_from_dict
 from quadftc.node import parse_schedule
 from quadftc.reference import TRAJECTORIES
@@ -69,7 +69,7 @@ METRIC_NAMES = (tuple(f"{g}.{c}" for g in ("itae", "rmse", "funnel_inside_fracti
                 + tuple(f"{g}.{u}" for g in ("energy", "saturation_time") for u in INPUT_CHANNELS) + PX4_METRICS)
 DEFAULT_SWEEP_METRICS = tuple(f"itae.{c}" for c in ERROR_CHANNELS)
 
-#: ``clear`` targets -> SIM_* parameter groups (quadftc.link.conventions.GROUPS)
+#: ``clear`` targets -> SIM_* parameter groups (quadftc.common.mavlink.conventions.GROUPS)
 CLEAR_TARGETS = {
     **{f"channel:{c}": f"CF{n}" for n, c in enumerate(conv.CHANNELS, start=1)},
     **{f"motor:{n}": f"MOT{n}" for n in range(1, 5)},
@@ -515,7 +515,7 @@ class _Schedule:
 
 
 def _fault_params(spec: dict, where: str) -> dict[str, float]:
-    """The SIM_* parameters of one fault spec (quadftc.link.conventions.params_for_faults)."""
+    """The SIM_* parameters of one fault spec (quadftc.common.mavlink.conventions.params_for_faults)."""
     try:
         return conv.params_for_faults([spec])
     except conv.NotRepresentable as exc:

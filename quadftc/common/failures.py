@@ -1,7 +1,7 @@
 """MAV_CMD_INJECT_FAILURE in terms of the vehicle's fault parameters: what sim-vehicle does with a
 failure injection, and what a campaign checks before it schedules one.
 
-A failure (unit, type, instance) becomes changes of SIM_* parameters (quadftc.link.conventions):
+A failure (unit, type, instance) becomes changes of SIM_* parameters (quadftc.common.mavlink.conventions):
 a motor failure sets SIM_MOTn_*, a sensor failure the SIM_S_<signal>_* of the signals that the
 sensor unit stands for; FAILURE_TYPE_OK restores the defaults. Anything else is refused with the
 MAV_RESULT the vehicle answers (:class:`FailureRefused`).
@@ -9,8 +9,8 @@ MAV_RESULT the vehicle answers (:class:`FailureRefused`).
 
 from __future__ import annotations
 
-from quadftc.link import conventions as conv
-from quadftc.link.codec import mavlink
+from quadftc.common.mavlink import conventions as conv
+from quadftc.common.mavlink.codec import mavlink
 
 #: which measured signals a sensor unit stands for
 SENSOR_UNITS = {

@@ -24,7 +24,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from quadftc.airframe import Airframe
+from quadftc.common.airframe import Airframe
 
 STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r")
 #: what ``--model-error`` may scale in a controller's model of the airframe

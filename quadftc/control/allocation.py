@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import math
 
-from quadftc.airframe import Airframe
+from quadftc.common.airframe import Airframe
 
 _TINY = 1e-12  #: coefficients below this (N per N, N per N m) count as zero
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from quadftc.airframe import Airframe, channels_to_motors, rotor_speed_residual
+from quadftc.common.airframe import Airframe, channels_to_motors, rotor_speed_residual
 from quadftc.common.model import RigidBody
 from quadftc.control.allocation import RotorAllocator
 from quadftc.control.contract import AXES, ChannelFaults, Diagnostics, DiagnosticsLayout, Panel

@@ -4,7 +4,7 @@ Every controller that quadftc flies (in process, over MAVLink, in a campaign, in
 through :class:`Controller` and nothing else; the loop (quadftc.loop) never reads a controller's
 other attributes. A controller is found by name through :mod:`quadftc.control.registry`.
 
-Frames and units (the paper's, z up; quadftc.frames converts at the MAVLink boundary):
+Frames and units (the paper's, z up; quadftc.common.frames converts at the MAVLink boundary):
 
 - ``state``: 12 floats, x, y, z (m), vx, vy, vz (m/s), phi, theta, psi (ZYX Euler angles, rad),
   p, q, r (the Euler-angle rates, rad/s). Index names: :data:`STATE_NAMES`.
@@ -30,7 +30,7 @@ STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q",
 AXES = ("x", "y", "z", "phi", "theta", "psi")  #: the six tracked axes, in this order everywhere
 OUTPUTS = ("channels", "rotors")
 #: floats of DEBUG_FLOAT_ARRAY a controller's diagnostics may use (58 minus the loop's 19: errors,
-#: funnels, attitude target and command; quadftc.link.conventions.DIAG_LOOP_FIELDS)
+#: funnels, attitude target and command; quadftc.common.mavlink.conventions.DIAG_LOOP_FIELDS)
 MAX_DIAGNOSTICS = 39
 _FIELD = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,15}\Z")
 _TITLE_FORBIDDEN = set(";|,\n")
@@ -81,7 +81,7 @@ class Panel:
 class DiagnosticsLayout:
     """The diagnostics a controller declares: panels of named fields, at most
     :data:`MAX_DIAGNOSTICS` in all, each name once. :meth:`encode` is the text form that travels
-    over MAVLink (quadftc.link.conventions) so that a viewer shows what it receives."""
+    over MAVLink (quadftc.common.mavlink.conventions) so that a viewer shows what it receives."""
 
     panels: tuple[Panel, ...] = ()
 
@@ -138,7 +138,7 @@ class Diagnostics(Mapping):
 class Controller(Protocol):
     """What every controller provides (module docstring: frames, units, ownership of lists).
 
-    A controller is built for one airframe, its *model* of the vehicle (quadftc.airframe; with a
+    A controller is built for one airframe, its *model* of the vehicle (quadftc.common.airframe; with a
     model error it differs from the vehicle's), and one mode (``informed``).
     """
 

@@ -38,7 +38,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from quadftc.airframe import Airframe, channels_to_motors
+from quadftc.common.airframe import Airframe, channels_to_motors
 from quadftc.control.allocation import RotorAllocator
 from quadftc.control.cascade import CommandFilter, wrap_angle
 from quadftc.control.contract import AXES, ChannelFaults, Diagnostics, DiagnosticsLayout, Panel

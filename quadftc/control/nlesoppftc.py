@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
-from quadftc.airframe import Airframe
+from quadftc.common.airframe import Airframe
 from quadftc.control.cascade import CascadeController, Safeguards
 from quadftc.control.funnel import Funnel
 from quadftc.control.observer import NLESO

@@ -14,7 +14,7 @@ A name resolves, in this order, to
 
 What a name resolves to is a *factory*: a callable (usually the controller class itself)
 ``factory(airframe, config=NAME, informed=BOOL, gains=MAPPING) -> Controller``, where
-``airframe`` is the controller's model of the vehicle (quadftc.airframe.Airframe), ``config`` a
+``airframe`` is the controller's model of the vehicle (quadftc.common.airframe.Airframe), ``config`` a
 named configuration and ``gains`` overrides of it (the ``--gains`` JSON of ``quadftc fly``). A
 factory may declare ``configs``, its named configurations, the default first; one that declares
 none is given ``config="default"``. :class:`Configurable` is the factory of the built-in
@@ -30,7 +30,7 @@ from collections.abc import Callable, Mapping
 from importlib.metadata import entry_points
 from typing import Any
 
-from quadftc.airframe import Airframe
+from quadftc.common.airframe import Airframe
 from quadftc.control.contract import OUTPUTS, Controller, DiagnosticsLayout
 
 ENTRY_POINT_GROUP = "quadftc.controllers"

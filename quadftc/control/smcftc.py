@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from quadftc.airframe import Airframe
+from quadftc.common.airframe import Airframe
 from quadftc.control.cascade import CascadeController, Safeguards
 from quadftc.control.nlesoppftc import CHANNELS
 from quadftc.control.observer import NLESO

@@ -12,8 +12,8 @@ import math
 import socket
 import time
 
-from quadftc.link import conventions as conv
-from quadftc.link.codec import (MAX_DATAGRAM, UNSIGNED_OK, DatagramParser, Encoder, HotFrames, mavlink, parse_address,
+from quadftc.common.mavlink import conventions as conv
+from quadftc.common.mavlink.codec import (MAX_DATAGRAM, UNSIGNED_OK, DatagramParser, Encoder, HotFrames, mavlink, parse_address,
                                  signing_state, udp_socket)
 
 

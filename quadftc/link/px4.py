@@ -24,8 +24,8 @@ import threading
 import time
 from collections import deque
 
-from quadftc.frames import euler_to_quaternion
-from quadftc.link.codec import mavlink
+from quadftc.common.frames import euler_to_quaternion
+from quadftc.common.mavlink.codec import mavlink
 from quadftc.link.mavlink import LinkError, ground_link
 
 MAIN_MODES = {"manual": 1, "altctl": 2, "posctl": 3, "auto": 4, "acro": 5, "offboard": 6, "stabilized": 7}

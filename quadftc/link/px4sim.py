@@ -20,8 +20,8 @@ import math
 import socket
 import time
 
-from quadftc.airframe import Airframe, channels_to_motors
-from quadftc.link.codec import Encoder, mavlink
+from quadftc.common.airframe import Airframe, channels_to_motors
+from quadftc.common.mavlink.codec import Encoder, mavlink
 
 EARTH_RADIUS = 6378137.0  #: m, WGS-84 semi-major axis (the local frame is equirectangular)
 ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -187,7 +187,7 @@ class Px4SimLink:
                 self.request_state_interval(spacing)
 
     def state_ned(self, msg, out: list) -> None:
-        """HIL_STATE_QUATERNION -> the 12 NED/FRD values of quadftc.frames (position, velocity,
+        """HIL_STATE_QUATERNION -> the 12 NED/FRD values of quadftc.common.frames (position, velocity,
         Euler angles, body rates), position relative to the first sample."""
         sim = self.airframe.simulator
         if self.origin is None:

@@ -21,7 +21,7 @@ from textual.css.query import NoMatches
 from textual.screen import ModalScreen
 from textual.widgets import DataTable, Footer, Header, Input, Label, RichLog, Static
 
-from quadftc.link import conventions as conv
+from quadftc.common.mavlink import conventions as conv
 from quadftc.tui.plot import COLORS, LinePlot
 from quadftc.tui.model import (CHANNELS, DIAG_SERIES, SERIES, Snapshot, VehicleMonitor, group_of, group_title,
                                parse_assignments, parse_failure, reference_ned)

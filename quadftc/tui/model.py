@@ -19,9 +19,9 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from quadftc.control.contract import DiagnosticsLayout
-from quadftc.frames import ned_to_paper, paper_to_ned
-from quadftc.link import conventions as conv
-from quadftc.link.codec import mavlink
+from quadftc.common.frames import ned_to_paper, paper_to_ned
+from quadftc.common.mavlink import conventions as conv
+from quadftc.common.mavlink.codec import mavlink
 from quadftc.link.mavlink import ground_link
 
 HEARTBEAT_TIMEOUT = 3.0  #: s without the vehicle's heartbeat before the link counts as lost

@@ -4,7 +4,7 @@ An airframe is a TOML data file (``quadftc/data/airframes/NAME.toml`` or any pat
 at load time; every error names the file and the field. Both the vehicle (the truth) and the
 controller (its model of the vehicle) read the same :class:`Airframe`.
 
-Frame: the paper's, z up (see :mod:`quadftc.frames`); body x forward, y left, z up (FLU).
+Frame: the paper's, z up (see :mod:`quadftc.common.frames`); body x forward, y left, z up (FLU).
 
 Rotors: four, each at (x, y) in the body frame with a ``spin`` of +1 or -1, the sign of its
 reaction torque about body z, and an ``output``, the index of its command in a simulator's
@@ -23,7 +23,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from quadftc.datafiles import read_toml, shipped
+from quadftc.common.datafiles import read_toml, shipped
 
 AIRFRAME_DIR = "data/airframes"
 

@@ -4,7 +4,7 @@
   divided by the airframe's torque limits (-1..1), controls[3] = thrust / thrust limit (0..1).
 - Parameters (names of at most 16 characters): the airframe limits (read-only, ``QF_*``) and every
   fault of the vehicle (``SIM_*``, ArduPilot style). Fault parameters are in the MAVLink frames
-  (NED/FRD, SI units); the vehicle converts them to the paper frame with quadftc.frames.
+  (NED/FRD, SI units); the vehicle converts them to the paper frame with quadftc.common.frames.
 - Diagnostics: the controller node publishes DEBUG_FLOAT_ARRAY ``QFTC``: the loop's
   :data:`DIAG_LOOP_FIELDS` (paper frame), then the controller's own diagnostics. Their names are
   announced in a STATUSTEXT (:func:`layout_text`), and ``array_id`` names that announcement, so a
@@ -45,8 +45,8 @@ import math
 import zlib
 from dataclasses import dataclass
 
-from quadftc.frames import AXIS_SIGN, CHANNEL_SIGN, SIGNAL_SIGN
-from quadftc.waveform import Constant, Ramp, Sine, Sum, Waveform, Window, parse_waveform
+from quadftc.common.frames import AXIS_SIGN, CHANNEL_SIGN, SIGNAL_SIGN
+from quadftc.common.waveform import Constant, Ramp, Sine, Sum, Waveform, Window, parse_waveform
 
 CONTROL_GROUP = 0
 SENSOR_NAMES = ("X", "Y", "Z", "VX", "VY", "VZ", "ROLL", "PTCH", "YAW", "P", "Q", "R")
