@@ -19,9 +19,10 @@ import pytest
 
 from process_helpers import descendants, running
 from quadftc.campaign.executors import LocalExecutor
+from quadftc.campaign.model import CampaignError
 from quadftc.campaign.report import write_report
 from quadftc.campaign.runner import ResultStore, RunOutcome
-from quadftc.campaign.spec import CampaignError, campaign_from_dict
+from quadftc.campaign.spec import campaign_from_dict
 from quadftc.control.cascade import LAYOUT
 from quadftc.flight import fly as fly_inprocess
 from quadftc.loop import LOOP_LOG_COLUMNS

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from quadftc.campaign.spec import CampaignError, campaign_from_dict, load_campaign
+from quadftc.campaign.model import CampaignError
+from quadftc.campaign.spec import campaign_from_dict, load_campaign
 from quadftc.common.mavlink import conventions as conv
 from quadftc.common.mavlink.codec import mavlink
 from quadftc.common.mavlink.conventions import params_for_faults

@@ -213,9 +213,9 @@ def test_a_sweep_axis_that_overflows_is_one_clear_line(tmp_path, axis, message):
 
 
 def test_a_huge_num_range_keeps_its_ends(tmp_path):
-    from quadftc.campaign.spec import _axis_values
+    from quadftc.campaign.sweeps import axis_values
 
-    assert _axis_values({"range": [-1e308, 1e308], "num": 2}, "axis") == [-1e308, 1e308]
+    assert axis_values({"range": [-1e308, 1e308], "num": 2}, "axis") == [-1e308, 1e308]
 
 
 @pytest.mark.parametrize("record", ['[1, 2]', '{"status": "fine"}', '{"status": "ok", "spec": [], "error": ""}',

@@ -9,7 +9,8 @@ import pytest
 
 from quadftc.cli import main
 from quadftc.common.model import RigidBody, model_error_text, parse_model_error, perturbed
-from quadftc.campaign.spec import CampaignError, campaign_from_dict
+from quadftc.campaign.model import CampaignError
+from quadftc.campaign.spec import campaign_from_dict
 from quadftc.control.registry import build_controller
 from quadftc.flight import fly
 from quadftc.scenario import load_scenario

@@ -351,7 +351,7 @@ def _campaign(text: str):
 
 
 def test_a_px4_run_compiles_to_a_mission_with_its_fault_schedule():
-    from quadftc.campaign.spec import PX4_MISSION
+    from quadftc.campaign.model import PX4_MISSION
 
     runs = {r.name: r for r in _campaign(PX4_CAMPAIGN).runs}
     loss = runs["motor-loss"]
@@ -370,7 +370,7 @@ def test_a_px4_run_compiles_to_a_mission_with_its_fault_schedule():
     ("[[runs]]\nname = 'a'\ntarget = 'ardupilot'", "target: unknown"),
 ])
 def test_bad_px4_runs_are_refused_with_the_field(text, error):
-    from quadftc.campaign.spec import CampaignError
+    from quadftc.campaign.model import CampaignError
 
     with pytest.raises(CampaignError, match=error):
         _campaign("name = 'bad'\n" + text)

@@ -1,6 +1,11 @@
 """Scripted fault campaigns: many flights of real sim-vehicle and ``quadftc fly`` processes over UDP.
 
-- :mod:`quadftc.campaign.spec`: the campaign file (TOML), its validation and the sweep expansion;
+- :mod:`quadftc.campaign.spec`: loading a campaign file (TOML): the merge and validation of its runs;
+- :mod:`quadftc.campaign.model`: what it loads into: RunSpec, Sweep, Campaign, CampaignError, and
+  the run fields with their built-in values;
+- :mod:`quadftc.campaign.sweeps`: sweep axes (field paths, values) and their combination;
+- :mod:`quadftc.campaign.schedule`: a run's faults and events compiled into the fault schedule;
+- :mod:`quadftc.campaign.checks`: the value checks of the file's fields;
 - :mod:`quadftc.campaign.runner`: one run (a vehicle and a controller process), the results
   store and the campaign loop (skip what is done, commit each run as it ends);
 - :mod:`quadftc.campaign.executors`: where runs execute (a local process pool, or Dask);

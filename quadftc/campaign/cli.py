@@ -57,7 +57,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def _run(args) -> int:
     from quadftc.campaign.executors import make_executor
     from quadftc.campaign.runner import run_campaign
-    from quadftc.campaign.spec import CampaignError, load_campaign
+    from quadftc.campaign.model import CampaignError
+    from quadftc.campaign.spec import load_campaign
 
     campaign = load_campaign(args.file)
     if args.dry_run:

@@ -17,7 +17,7 @@ import multiprocessing
 import os
 import signal
 
-from quadftc.campaign.spec import CampaignError
+from quadftc.campaign.model import CampaignError
 from quadftc.common.processes import die_with_parent
 
 

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from quadftc.campaign.runner import RunOutcome
-from quadftc.campaign.spec import RunSpec
+from quadftc.campaign.model import RunSpec
 from quadftc.demo import ProcessError
 from quadftc.px4sitl import PX4_DIR_VARIABLE, Mission, find_px4, fly_mission
 

@@ -26,7 +26,7 @@ from pathlib import Path
 
 from quadftc.common.airframe import load_airframe
 from quadftc.campaign.runner import STATUSES, ResultStore
-from quadftc.campaign.spec import PX4_METRICS, Campaign, RunSpec, Sweep
+from quadftc.campaign.model import PX4_METRICS, Campaign, RunSpec, Sweep
 from quadftc.common.mavlink import conventions as conv
 from quadftc.metrics import ERROR_CHANNELS, INPUT_CHANNELS
 from quadftc.reproduce import TABLE2, TABLE3

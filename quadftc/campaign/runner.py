@@ -27,7 +27,7 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
-from quadftc.campaign.spec import METRIC_NAMES, Campaign, CampaignError, RunSpec
+from quadftc.campaign.model import METRIC_NAMES, Campaign, CampaignError, RunSpec
 from quadftc.common.model import model_error_text
 from quadftc.demo import ProcessError, run_child, start_vehicle, stats_line, stop_process
 from quadftc.px4sitl import mission_timeout
