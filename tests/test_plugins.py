@@ -1,6 +1,7 @@
 """A controller from a package outside quadftc: found by the registry (entry point and
-``module:Class``), flown in process, over MAVLink (sim-vehicle + quadftc fly processes) and in a
-campaign, and shown by the TUI's monitor with the layout it announces."""
+``module:Class``), flown in process, over MAVLink (sim-vehicle + quadftc fly processes), by
+``quadftc demo``, ``reproduce`` and a campaign, and shown by the TUI (its monitor and its
+controller plot) with the layout it announces."""
 
 from __future__ import annotations
 
@@ -87,6 +88,7 @@ def test_a_plugin_controller_flies_in_process_with_its_diagnostics_logged(user_p
 def test_a_plugin_controller_flies_over_mavlink_and_the_tui_shows_its_panels(user_package, tmp_path):
     """sim-vehicle and ``quadftc fly --controller userpd`` as processes; the TUI's monitor, one more
     peer, learns the plug-in's layout from its announcement and shows its series."""
+    from quadftc.tui.app import controller_panel
     from quadftc.tui.model import VehicleMonitor
 
     vehicle = VehicleProcess()
@@ -119,6 +121,30 @@ def test_a_plugin_controller_flies_over_mavlink_and_the_tui_shows_its_panels(use
     assert snap.controller == "pd fault-informed"
     assert [p.title for p in snap.layout.panels] == ["desired acceleration a_d"]
     assert len(snap.diag["a_z"]) == len(snap.diag["td"]) > 0 and any(v != 0.0 for v in snap.diag["a_x"])
+    title, lines = controller_panel(snap.layout, 0, 2, snap.diag)  # the TUI's controller plot, as it draws it
+    assert title == "desired acceleration a_d (m/s^2)" and [name for _, name in lines] == ["a_x", "a_y", "a_z"]
+    assert lines[2][0] is snap.diag["a_z"]
+
+
+@pytest.mark.slow
+def test_a_plugin_controller_in_the_demo(user_package, tmp_path):
+    """``quadftc demo --controller package.module:Class``: the plug-in flies case 3 over MAVLink (two
+    processes, the faults set as parameters first) as it does in process, beside a built-in."""
+    plugin = f"{PACKAGE}.ctl:PDController"
+    out = tmp_path / "demo"
+    demo = subprocess.run([sys.executable, "-m", "quadftc", "demo", "--controller", plugin, "--controller", "indi",
+                           "--duration", "2", "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert demo.returncode == 0, demo.stderr
+    doc = json.loads((out / "demo.json").read_text())
+    assert list(doc["controllers"]) == [plugin, "indi"] and doc["complete"]
+    stem = "qftc_userpkg.ctl_PDController"  # the name as a file name
+    assert (out / f"{stem}.csv").read_text().splitlines()[0].endswith("U1,U2,U3,U4,a_x,a_y,a_z")
+    assert (out / f"{stem}.tlog").stat().st_size > 0
+    local = fly(load_scenario("case3"), plugin, duration=2.0).metrics
+    over_udp = doc["controllers"][plugin]
+    for group in ("itae", "rmse"):
+        for key, value in local[group].items():
+            assert over_udp[group][key] == pytest.approx(value, rel=2e-3, abs=1e-6), (group, key)
 
 
 def test_a_plugin_controller_in_reproduce_and_a_campaign(user_package, tmp_path):
