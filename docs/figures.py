@@ -36,7 +36,8 @@ DHAT_UNITS = {"x": "m/s$^2$", "y": "m/s$^2$", "z": "m/s$^2$", "phi": "rad/s$^2$"
               "psi": "rad/s$^2$"}
 SYMBOL = {"x": "x", "y": "y", "z": "z", "phi": r"\phi", "theta": r"\theta", "psi": r"\psi"}
 STYLE = {"nlesoppftc": dict(color="tab:blue", lw=1.4, label="NLESOPPFTC"),
-         "smcftc": dict(color="tab:red", lw=1.1, label="SMCFTC")}
+         "smcftc": dict(color="tab:red", lw=1.1, label="SMCFTC"),
+         "indi": dict(color="tab:green", lw=1.2, label="INDI")}
 REF = dict(color="k", lw=1.0, ls="--", label="reference", zorder=3)
 FAULT_ONSET = 8.0
 
