@@ -2,8 +2,9 @@
 docs/reproduction.md, "Rotor-level allocation" and "Loss of a whole rotor".
 
 Part ``allocation``: flies case1/case3 and case1-motors/case3-motors in process
-(quadftc.flight.fly, 1 kHz) with and without ``Safeguards.allocate_rotors`` and prints one
-Markdown row per flight (ITAE x, y, z, phi, theta, psi; divergence time).
+(quadftc.flight.fly, 1 kHz), NLESOPPFTC and SMCFTC with and without
+``Safeguards.allocate_rotors``, INDI (which allocates by itself), and prints one Markdown row per
+flight (ITAE x, y, z, phi, theta, psi; divergence time).
 Part ``loss``: flies rotor-loss and rotor-loss-hover (rotor 1 off at 8 s, airframe
 paper-motors-8n) with NLESOPPFTC and allocation; the controller is told of the loss at once or
 later, and either gives up its torques (CascadeController.set_rotor_max) or keeps its attitude
@@ -54,6 +55,10 @@ def on_airframe(scenario_name: str, airframe: str):
 
 
 def flight(scenario, controller: str, informed: bool, allocate: bool):
+    """A cascade in its tuned gains, with or without rotor-level allocation; INDI in its default
+    configuration, which allocates whenever the airframe has rotor limits."""
+    if controller == "indi":
+        return fly(scenario, controller, informed=informed)
     return fly(scenario, controller, "tuned", informed, gains=ALLOCATE if allocate else None)
 
 
@@ -79,12 +84,14 @@ def table() -> dict:
         if case == "case3":
             runs.append(("case3 faults on paper-motors, rotor allocation", on_airframe("case3", "paper-motors"), True))
         for title, scenario, allocate in runs:
-            for controller in ("nlesoppftc", "smcftc"):
+            for controller in ("nlesoppftc", "smcftc", "indi"):
                 for informed in (True, False):
                     if case == "case1" and not informed:
                         continue  # no faults: blind and informed are the same flight
                     if scenario.airframe.motor_thrust_max is None and allocate:
                         continue
+                    if controller == "indi" and scenario.airframe.motor_thrust_max is not None and not allocate:
+                        continue  # INDI has no channel-clipping variant on rotor limits
                     r = flight(scenario, controller, informed, allocate)
                     mode = "" if case == "case1" else (" informed" if informed else " blind")
                     print(row(f"{title}: {controller}{mode}", r), flush=True)
