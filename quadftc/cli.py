@@ -9,6 +9,7 @@ import time
 
 from quadftc.common.airframe import AirframeError
 from quadftc.common.cliargs import NON_NEGATIVE, POSITIVE, output_file, output_folder
+from quadftc.control.registry import BUILTIN as BUILTIN_CONTROLLERS, DEFAULT_CONTROLLER
 from quadftc.reference import TRAJECTORIES
 from quadftc.scenario import ScenarioError
 
@@ -223,7 +224,7 @@ def _demo(args) -> int:
                     model_error=args.model_error)
 
 
-CONTROLLER_HELP = ("a controller: a built-in name (nlesoppftc, smcftc, indi), an installed plug-in's name (entry point group "
+CONTROLLER_HELP = (f"a controller: a built-in name ({', '.join(BUILTIN_CONTROLLERS)}), an installed plug-in's name (entry point group "
                    "quadftc.controllers) or package.module:Class (docs/controllers.md)")
 
 
@@ -303,7 +304,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="offboard: PX4's system id (MAV_SYS_ID; PX4 SITL instance N has N + 1; default 1)")
     fly.add_argument("--offboard-rate", type=POSITIVE, default=100.0, metavar="HZ",
                      help="offboard: position-loop rate, Hz of PX4's clock (it streams the state at it; default 100)")
-    fly.add_argument("--controller", default="nlesoppftc", type=_controller_name, metavar="NAME",
+    fly.add_argument("--controller", default=DEFAULT_CONTROLLER, type=_controller_name, metavar="NAME",
                      help=f"{CONTROLLER_HELP} (default %(default)s)")
     fly.add_argument("--config", default=None, help="named configuration of the controller (default: its own; "
                      "nlesoppftc and smcftc: tuned)")

@@ -165,7 +165,7 @@ def run_demo(out: Path, config: str | None = None, informed: bool = True, durati
 
 
 def run_demo_tui(out: Path, config: str | None = None, informed: bool = True, duration: float | None = None,
-                 scenario: str = "case3", watch=None, controller: str = "nlesoppftc", model_error: dict | None = None) -> int:
+                 scenario: str = "case3", watch=None, controller: str = CONTROLLERS[0], model_error: dict | None = None) -> int:
     """The demo at the wall clock's pace with the TUI attached: ``controller`` flies case 3 (faults
     at t = 8 s) while the TUI shows it; quitting the TUI stops the controller and the vehicle.
     ``watch``, given the vehicle's address, runs the TUI (default: in this terminal;

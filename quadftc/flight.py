@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from quadftc.common.model import perturbed
-from quadftc.control.registry import build_controller, configs
+from quadftc.control.registry import DEFAULT_CONTROLLER, build_controller, configs
 from quadftc.loop import ControlLoop, FlightLog
 from quadftc.metrics import Yardstick, load_yardstick
 from quadftc.scenario import Scenario
@@ -38,7 +38,7 @@ def vehicle_failure(vehicle: Vehicle) -> str:
     return f"vehicle crashed: touchdown at {vehicle.last_touchdown.speed:.2f} m/s"
 
 
-def fly(scenario: Scenario, controller: str = "nlesoppftc", config: str | None = None, informed: bool = True,
+def fly(scenario: Scenario, controller: str = DEFAULT_CONTROLLER, config: str | None = None, informed: bool = True,
         duration: float | None = None, rate_hz: float = 1000.0, control_divider: int = 1,
         log_rate_hz: float = 100.0, gains: dict | None = None, funnels: str | Yardstick | None = None,
         model_error: dict | None = None) -> FlightResult:

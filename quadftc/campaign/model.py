@@ -10,13 +10,14 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from quadftc.control.registry import DEFAULT_CONTROLLER
 from quadftc.metrics import ERROR_CHANNELS, INPUT_CHANNELS
 
 MAX_RUNS = 10_000  #: runs per campaign (and values per sweep axis)
 RUN_FIELDS = ("name", "group", "scenario", "target", "controller", "config", "gains", "informed", "airframe",
               "trajectory", "duration", "seed", "faults", "events", "funnels", "model_error", "px4")
 #: what a run is when nothing says otherwise (config None: the controller's default configuration)
-BUILTIN = {"target": "quadftc", "controller": "nlesoppftc", "config": None, "gains": {}, "informed": True,
+BUILTIN = {"target": "quadftc", "controller": DEFAULT_CONTROLLER, "config": None, "gains": {}, "informed": True,
            "airframe": "paper", "trajectory": "paper", "duration": 20.0, "seed": 1, "faults": [], "events": [],
            "funnels": "tuned", "model_error": {}, "px4": {}}
 #: who flies a run: a quadftc controller (``quadftc fly``), or PX4 SITL (quadftc.px4sitl)

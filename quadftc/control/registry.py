@@ -41,6 +41,7 @@ BUILTIN = {
     "indi": "quadftc.control.indi:CONTROLLER",
 }
 DEFAULT_CONFIG = "default"  #: the config given to a factory that declares no ``configs``
+DEFAULT_CONTROLLER = "nlesoppftc"  #: flown when nothing names a controller (fly, campaigns)
 
 
 class ControllerNotFound(ValueError):
