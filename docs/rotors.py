@@ -6,9 +6,9 @@ Part ``allocation``: flies case1/case3 and case1-motors/case3-motors in process
 ``Safeguards.allocate_rotors``, INDI (which allocates by itself), and prints one Markdown row per
 flight (ITAE x, y, z, phi, theta, psi; divergence time).
 Part ``loss``: flies rotor-loss and rotor-loss-hover (rotor 1 off at 8 s, airframe
-paper-motors-8n) with NLESOPPFTC and allocation; the controller is told of the loss at once or
-later, and either gives up its torques (CascadeController.set_rotor_max) or keeps its attitude
-law (only the allocator told). Prints one row per flight. Needs matplotlib (Agg backend).
+paper-motors-8n) with NLESOPPFTC and allocation, and with INDI; the controller is told of the
+loss at once or later, and either gives up its torques (CascadeController.set_rotor_max) or
+keeps its attitude law (only the allocator told; INDI's only way). Prints one row per flight. Needs matplotlib (Agg backend).
 
     python docs/rotors.py [--out docs/img] [--part allocation|loss|all]
 
@@ -35,7 +35,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from figures import HERE, REF, col, onset, save  # noqa: E402
-from quadftc.common.airframe import channels_to_motors, load_airframe  # noqa: E402
+from quadftc.common.airframe import channels_to_motors, load_airframe, motors_to_channels  # noqa: E402
 from quadftc.control.contract import ChannelFaults  # noqa: E402
 from quadftc.control.registry import build_controller  # noqa: E402
 from quadftc.flight import fly  # noqa: E402
@@ -147,15 +147,19 @@ def case3_figure(paper, off, on, out: Path) -> None:
 TILT_LIMIT = math.radians(85.0)  #: the divergence criterion of quadftc.metrics
 
 
-def fly_rotor_loss(scenario_name: str, told_after: float | None, give_up_torques: bool = True) -> dict:
-    """Fly a rotor-loss scenario with NLESOPPFTC (tuned, informed, allocation); the controller is
-    told ``told_after`` s after the rotor stops (None: never). Returns time series at 100 Hz."""
+def fly_rotor_loss(controller: str, scenario_name: str, told_after: float | None, give_up_torques: bool = True) -> dict:
+    """Fly a rotor-loss scenario with NLESOPPFTC (tuned, informed, allocation) or INDI (informed,
+    its own allocation); the controller is told ``told_after`` s after the rotor stops (None:
+    never): NLESOPPFTC gives up its torques, or only its allocator is told; INDI has only the
+    latter. Returns time series at 100 Hz."""
     scenario = load_scenario(scenario_name)
     af = scenario.airframe
     loss = next(f for f in scenario.faults() if isinstance(f, MotorFault) and f.kind == "off")
     vehicle = Vehicle(af, scenario.faults(), dt=1e-3, initial_state=scenario.initial_state)
-    ctl = build_controller("nlesoppftc", af, "tuned", True, ALLOCATE)
+    cascade = controller != "indi"
+    ctl = build_controller(controller, af, "tuned" if cascade else None, True, ALLOCATE if cascade else None)
     tell = ctl.set_rotor_max if give_up_torques else ctl.allocator.set_rotor_max
+    to_channels = (lambda c: motors_to_channels(af, *c)) if ctl.output == "rotors" else (lambda c: c)
     trajectory = scenario.trajectory()
     y, ref, faults = [0.0] * 12, [0.0] * 12, ChannelFaults.healthy()
     vehicle.measure(y)
@@ -172,7 +176,7 @@ def fly_rotor_loss(scenario_name: str, told_after: float | None, give_up_torques
         vehicle.measure(y)
         trajectory.sample(t, ref)
         vehicle.faults.channel_status(t, faults.tau, faults.bias)
-        vehicle.set_command(*ctl.step(t, y, ref, faults))
+        vehicle.set_command(*to_channels(ctl.step(t, y, ref, faults)))
         vehicle.step()
         s = vehicle.state
         if k % 10 == 0:
@@ -189,34 +193,39 @@ def fly_rotor_loss(scenario_name: str, told_after: float | None, give_up_torques
     return out
 
 
-LOSS_RUNS = (  # scenario, told after (s), torques given up, line style
-    ("rotor-loss-hover", 0.0, True, dict(color="tab:blue", lw=1.4)),
-    ("rotor-loss-hover", 0.02, True, dict(color="tab:green", lw=1.2)),
-    ("rotor-loss-hover", 0.1, True, dict(color="tab:olive", lw=1.0, ls="--")),
-    ("rotor-loss-hover", 0.02, False, dict(color="tab:red", lw=1.0)),
-    ("rotor-loss", 0.0, True, dict(color="tab:purple", lw=1.4)),
-    ("rotor-loss", 0.02, False, dict(color="tab:orange", lw=1.0)),
+LOSS_RUNS = (  # controller, scenario, told after (s), torques given up, line style
+    ("nlesoppftc", "rotor-loss-hover", 0.0, True, dict(color="tab:blue", lw=1.4)),
+    ("nlesoppftc", "rotor-loss-hover", 0.02, True, dict(color="tab:green", lw=1.2)),
+    ("nlesoppftc", "rotor-loss-hover", 0.1, True, dict(color="tab:olive", lw=1.0, ls="--")),
+    ("nlesoppftc", "rotor-loss-hover", 0.02, False, dict(color="tab:red", lw=1.0)),
+    ("indi", "rotor-loss-hover", 0.02, False, dict(color="tab:brown", lw=1.0, ls="-.")),
+    ("nlesoppftc", "rotor-loss", 0.0, True, dict(color="tab:purple", lw=1.4)),
+    ("nlesoppftc", "rotor-loss", 0.02, False, dict(color="tab:orange", lw=1.0)),
+    ("indi", "rotor-loss", 0.0, False, dict(color="tab:pink", lw=1.0, ls="-.")),
 )
+NAMES = {"nlesoppftc": "NLESOPPFTC", "indi": "INDI"}
 
 
-def loss_label(name: str, told_after: float, give_up: bool) -> str:
-    return f"{name}, told after {told_after * 1000:.0f} ms, {'torques given up' if give_up else 'attitude law kept'}"
+def loss_label(controller: str, name: str, told_after: float, give_up: bool) -> str:
+    return (f"{name}, {NAMES[controller]} told after {told_after * 1000:.0f} ms, "
+            f"{'torques given up' if give_up else 'attitude law kept'}")
 
 
 def loss_table() -> list:
-    print("| scenario, controller told after | torques | max distance 8-20 s (m) | first > 1 m (s) | "
+    print("| scenario, controller told after | controller | torques | max distance 8-20 s (m) | first > 1 m (s) | "
           "max abs e_z 8-20 s (m) | yaw rate at end (rad/s) | diverged |")
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     runs = []
-    for name, told_after, give_up, style in LOSS_RUNS:
-        r = fly_rotor_loss(name, told_after, give_up)
+    for controller, name, told_after, give_up, style in LOSS_RUNS:
+        r = fly_rotor_loss(controller, name, told_after, give_up)
         after = [i for i, t in enumerate(r["t"]) if t >= r["loss_time"]]
         beyond = next((f"{r['t'][i]:.2f}" for i in after if r["distance"][i] > 1.0), "-")
         end = "" if r["diverged"] is None else f"† {r['diverged']:.2f} s"
         torques = "given up" if give_up else "attitude law kept"
-        print(f"| {name}, {told_after * 1000:.0f} ms | {torques} | {max(r['distance'][i] for i in after):.3g} | "
+        print(f"| {name}, {told_after * 1000:.0f} ms | {NAMES[controller]} | {torques} | "
+              f"{max(r['distance'][i] for i in after):.3g} | "
               f"{beyond} | {max(abs(r['e_z'][i]) for i in after):.3g} | {r['r'][-1]:.1f} | {end} |", flush=True)
-        runs.append((loss_label(name, told_after, give_up), r, style))
+        runs.append((loss_label(controller, name, told_after, give_up), r, style))
     return runs
 
 
@@ -251,7 +260,7 @@ def loss_figure(runs, out: Path) -> None:
         ax.set_xlabel("t (s)")
         ax.set_xlim(6.0, 20.0)
         onset(ax)
-    fig.suptitle("Rotor 1 off at 8 s, paper-motors-8n, NLESOPPFTC tuned with rotor-level allocation "
+    fig.suptitle("Rotor 1 off at 8 s, paper-motors-8n, NLESOPPFTC tuned with rotor-level allocation and INDI "
                  "(the curves of a diverged flight end at the divergence)")
     save(fig, out, "rotor_loss.png")
 
