@@ -170,12 +170,15 @@ def test_the_shipped_yardsticks_are_the_funnels_of_the_gain_sets_they_are_named_
     assert yardstick_from_dict(yardstick.to_dict()) == yardstick
 
 
-def test_a_scenario_judges_every_controller_by_its_own_funnels():
+@pytest.mark.parametrize("controller", ["nlesoppftc", "smcftc", "indi", "quadftc.control.template:PDController"])
+def test_a_scenario_judges_every_controller_by_the_scenarios_funnels(controller):
+    """NLESOPPFTC's own prescribed funnels (its PPC) are the tuned yardstick's: a narrower yardstick
+    must judge it, and the others, more strictly without changing the flight."""
     narrow = load_yardstick("tuned").to_dict()
     narrow["x"] = {"rho0": 0.02, "rho_inf": 0.01, "rate": 1.0}
     base = {"name": "narrow", "trajectory": "paper", "duration": 2.0}
-    wide = fly(scenario_from_dict(base), "smcftc").metrics
-    judged = fly(scenario_from_dict({**base, "funnels": narrow}), "smcftc").metrics
+    wide = fly(scenario_from_dict(base), controller).metrics
+    judged = fly(scenario_from_dict({**base, "funnels": narrow}), controller).metrics
     assert judged["itae"] == wide["itae"]  # the same flight ...
     assert judged["funnel_inside_fraction"]["x"] < wide["funnel_inside_fraction"]["x"]  # ... judged more strictly
     assert judged["funnel_inside_fraction"]["y"] == wide["funnel_inside_fraction"]["y"]
