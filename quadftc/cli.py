@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 
@@ -70,6 +71,8 @@ def _fly(args) -> int:
     trajectory = make_trajectory(args.trajectory, **(_json_arg(args.trajectory_params, "--trajectory-params")
                                                      if args.trajectory_params else {}))
     try:
+        if args.latency_compensation is not None and args.link != "mavlink":
+            raise ValueError("--latency-compensation needs the quadftc MAVLink link (--link mavlink)")
         if args.link == "offboard":
             if schedule:
                 raise ValueError("--schedule needs the quadftc MAVLink link (set the vehicle's faults on its own hub)")
@@ -87,7 +90,9 @@ def _fly(args) -> int:
             link = VehicleLink(args.connect, key=load_key(args.signing_key) if args.signing_key else None)
             node = ControllerNode(link, controller, trajectory, args.duration, airframe, funnels,
                                   diag_rate=args.diag_rate, schedule=schedule,
-                                  log_rate=100.0 if args.csv else 0.0)  # keep rows only for the CSV
+                                  log_rate=100.0 if args.csv else 0.0,  # keep rows only for the CSV
+                                  compensation=args.latency_compensation,
+                                  model_airframe=perturbed(airframe, **(args.model_error or {})))
     except SimulatorLost as exc:
         print(f"quadftc fly: {exc}", file=sys.stderr)
         return 2
@@ -130,7 +135,12 @@ def _fly(args) -> int:
         stats.update(bad_frames=link.bad_frames, offboard_at=node.offboard_at, lag_ms_max=node.lag_ms_max,
                      lag_ms_mean=round(node.lag_ms_sum / max(node.samples, 1), 2))
     else:
-        stats.update(bad_frames=link.bad_frames, unknown_ids=link.parser.unknown, foreign_datagrams=link.foreign)
+        age = node.sample_age
+        predictor = node.loop.predictor
+        stats.update(bad_frames=link.bad_frames, unknown_ids=link.parser.unknown, foreign_datagrams=link.foreign,
+                     horizon_ms=round(predictor.horizon * 1000.0, 3) if predictor else 0.0,
+                     sample_age_ms_p50=age.percentile_ms(0.5), sample_age_ms_p99=age.percentile_ms(0.99),
+                     sample_age_ms_max=age.percentile_ms(1.0))
     print(f"stats: {json.dumps(stats, sort_keys=True)}", flush=True)
     document = {"case": args.trajectory, "config": config, "informed": not args.blind,
                 **({"model_error": args.model_error} if args.model_error else {}), "complete": not stopped,
@@ -244,6 +254,19 @@ def _add_controller(p, default: str) -> None:
                    help=f"{CONTROLLER_HELP}; repeat for several (default {default})")
 
 
+def _latency_compensation(text: str) -> float | str:
+    """``auto`` or a horizon in ms (> 0) -> "auto" or seconds."""
+    if text == "auto":
+        return text
+    try:
+        ms = float(text)
+    except ValueError:
+        ms = math.nan
+    if not 0.0 < ms < 1e4:
+        raise argparse.ArgumentTypeError(f"expected auto or a latency in ms (0 < MS < 10000), got {text!r}")
+    return ms / 1000.0
+
+
 def _model_error(text: str) -> dict[str, float]:
     from quadftc.common.model import parse_model_error
 
@@ -329,6 +352,10 @@ def build_parser() -> argparse.ArgumentParser:
                      "{\"t\": 9, \"inject\": {\"unit\": 101, \"type\": 1, \"instance\": 1}}]}")
     fly.add_argument("--signing-key", metavar="FILE", help="sign every frame with this MAVLink 2 key (and accept "
                      "only signed frames from the vehicle but its heartbeats)")
+    fly.add_argument("--latency-compensation", type=_latency_compensation, metavar="auto|MS", default=None,
+                     help="predict the state at the time the command acts, MS ms after the sample (auto: the "
+                          "vehicle's SIM_LINK_DELAY + SIM_LINK_JITTER/2), with the controller's model and the "
+                          "commands in flight (quadftc.latency; default off)")
     fly.add_argument("--json", metavar="PATH", type=output_file, help="write the metrics as JSON (the form of reproduce)")
     fly.add_argument("--csv", metavar="PATH", type=output_file, help="write the flight's time series as CSV")
     fly.add_argument("--quiet", action="store_true", help="print only the final stats line")

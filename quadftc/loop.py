@@ -12,6 +12,11 @@ Per control step the caller (which owns the vehicle or the link) does::
 loop's own (quadftc.metrics.tracking_errors, against the controller's attitude target), the funnels
 those of the scenario's yardstick; nothing but the contract is read from the controller.
 Everything is preallocated; :meth:`control` and :meth:`account` allocate nothing.
+
+With a ``predictor`` (quadftc.latency.StatePredictor, latency compensation) the controller is
+stepped at t + H on the state predicted for then and the reference of then, H the predictor's
+horizon; the metrics stay on the measured state at t, against the attitude target of the command
+acting at t (the one computed H earlier).
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from dataclasses import dataclass, field
 
 from quadftc.common.airframe import Airframe, motors_to_channels
 from quadftc.control.contract import AXES, ChannelFaults, Controller
+from quadftc.latency import StatePredictor
 from quadftc.metrics import FlightMetrics, Yardstick, tracking_errors
 from quadftc.reference import Trajectory
 
@@ -64,8 +70,13 @@ class ControlLoop:
     vehicle's, for the metrics' limits and the mixer of a rotor-output controller), judged by
     ``yardstick``."""
 
-    def __init__(self, controller: Controller, trajectory: Trajectory, airframe: Airframe, yardstick: Yardstick):
+    def __init__(self, controller: Controller, trajectory: Trajectory, airframe: Airframe, yardstick: Yardstick,
+                 predictor: StatePredictor | None = None):
         self.controller, self.trajectory, self.airframe = controller, trajectory, airframe
+        self.predictor = predictor  #: latency compensation (None: the controller sees the measurement)
+        self.predicted = [0.0] * 12  #: the state the predictor gives the controller
+        self.reference_ahead = [0.0] * 12  #: the reference at t + H, the controller's
+        self.effective = [0.0] * 4  #: U1..U4 the vehicle should feel, for the predictor
         self.funnels = yardstick.build()
         self.metrics = FlightMetrics(airframe, self.funnels)
         self.log = FlightLog(LOOP_LOG_COLUMNS + controller.layout.fields)
@@ -78,43 +89,67 @@ class ControlLoop:
 
     def start(self, t: float) -> None:
         """The first sample (``state`` filled) at time t (s): reset the controller, anchor the funnels."""
-        ctl, ref = self.controller, self.reference
+        ctl, ref, pred = self.controller, self.reference, self.predictor
         self.trajectory.sample(t, ref)
-        ctl.reset(t, self.state, ref)
-        tracking_errors(self.state, ref, ctl.attitude_target, self.errors)
+        if pred is None:
+            ctl.reset(t, self.state, ref)
+        else:
+            ahead = self.reference_ahead
+            self.trajectory.sample(t + pred.horizon, ahead)
+            pred.reset(t, self.state, (self.airframe.hover_thrust, 0.0, 0.0, 0.0), (0.0, 0.0, ahead[9]))
+            pred.predict(t, self.state, self.predicted)
+            ctl.reset(t + pred.horizon, self.predicted, ahead)
+        tracking_errors(self.state, ref, self.attitude_target(t), self.errors)
         self.metrics.start(t, self.errors)
+
+    def attitude_target(self, t: float):
+        """phi_d, theta_d, psi_d (rad) of the command acting at time t (s): the controller's last,
+        or with a predictor the one computed H before."""
+        return self.controller.attitude_target if self.predictor is None else self.predictor.target_at(t)
 
     def control(self, t: float) -> list:
         """The command for the state in ``state`` at time t (s): U1..U4 (N, N m), a list the loop
         reuses."""
-        ctl, cmd = self.controller, self.command
+        ctl, cmd, pred = self.controller, self.command, self.predictor
         self.trajectory.sample(t, self.reference)
-        out = ctl.step(t, self.state, self.reference, self.faults if ctl.informed else None)
+        faults = self.faults if ctl.informed else None
+        if pred is None:
+            out = ctl.step(t, self.state, self.reference, faults)
+        else:
+            pred.observe(t, self.state)
+            pred.predict(t, self.state, self.predicted)
+            self.trajectory.sample(t + pred.horizon, self.reference_ahead)
+            out = ctl.step(t + pred.horizon, self.predicted, self.reference_ahead, faults)
         if self._rotors:
             cmd[0], cmd[1], cmd[2], cmd[3] = motors_to_channels(self.airframe, out[0], out[1], out[2], out[3])
         else:
             cmd[0], cmd[1], cmd[2], cmd[3] = out[0], out[1], out[2], out[3]
+        if pred is not None:  # what the vehicle will feel: eq. (3) with the fault status if the controller knows it
+            eff = self.effective
+            for i in range(4):
+                eff[i] = cmd[i] if faults is None else (1.0 - faults.tau[i]) * cmd[i] + faults.bias[i]
+            pred.push(t, eff, ctl.attitude_target)
         return cmd
 
     def account(self, t: float, dt: float, truth=None) -> bool:
         """Record the step of length dt (s) in the metrics, with the errors of ``truth`` (the true
         state, in process) or of the measured state; False once the flight has diverged."""
         state = self.state if truth is None else truth
-        tracking_errors(state, self.reference, self.controller.attitude_target, self.errors)
+        tracking_errors(state, self.reference, self.attitude_target(t), self.errors)
         return self.metrics.record(t, dt, self.errors, self.command, (state[6], state[7]))
 
     def log_row(self, t: float, truth=None) -> None:
         """Append one row of the log for the step last accounted (``truth`` as in :meth:`account`)."""
         s, ref, ctl = self.state if truth is None else truth, self.reference, self.controller
         self.log.rows.append((t, s[0], s[1], s[2], s[6], s[7], s[8], ref[0], ref[1], ref[2],
-                              *ctl.attitude_target, *self.errors, *(f.prescribed(t) for f in self.funnels),
+                              *self.attitude_target(t), *self.errors, *(f.prescribed(t) for f in self.funnels),
                               *self.command, *self._diagnostics()))
 
     def diagnostics_array(self, t: float) -> list[float]:
         """The diagnostics of the step last accounted, as they travel in DEBUG_FLOAT_ARRAY
         (quadftc.common.mavlink.conventions.DIAG_LOOP_FIELDS, then the controller's layout)."""
         ctl = self.controller
-        return [*self.errors, *(f.prescribed(t) for f in self.funnels), *ctl.attitude_target, *self.command,
+        return [*self.errors, *(f.prescribed(t) for f in self.funnels), *self.attitude_target(t), *self.command,
                 *self._diagnostics()]
 
     def _diagnostics(self):

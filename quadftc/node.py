@@ -22,6 +22,11 @@ Diagnostics go out as DEBUG_FLOAT_ARRAY at ``diag_rate``: the loop's fields
 (quadftc.common.mavlink.conventions.DIAG_LOOP_FIELDS), then the controller's ``diagnostics()``; the names of
 the latter are announced by STATUSTEXT (conventions.layout_text) before the first array and then
 every LAYOUT_EVERY arrays, so that a viewer that joins late learns them.
+Latency compensation (``compensation``, quadftc.latency): the loop gets a state predictor over a
+horizon H, the seconds given or, with ``"auto"``, the latency of the vehicle's link fault
+(SIM_LINK_DELAY plus half SIM_LINK_JITTER, read at set-up; in lockstep the whole latency of a
+command is that, in simulated time). Every sample's age on arrival is measured on the
+controller's clock (quadftc.latency.SampleAge; meaningful in real time).
 A STATUSTEXT of severity EMERGENCY from the vehicle (it crashed or diverged) ends the flight as
 diverged.
 
@@ -44,6 +49,7 @@ from quadftc.common.mavlink import conventions as conv
 from quadftc.common.mavlink.codec import HotFrames, mavlink
 from quadftc.link.mavlink import LinkError, VehicleLink
 from quadftc.link.px4sim import SimulatorLost
+from quadftc.latency import SampleAge, StatePredictor, link_horizon
 from quadftc.loop import ControlLoop
 from quadftc.metrics import Yardstick, load_yardstick
 from quadftc.reference import Trajectory
@@ -102,11 +108,14 @@ class ControllerNode:
 
     ``airframe`` is the vehicle's (its limits judge saturation, its mixer turns a rotor-output
     controller's thrusts into channels); ``funnels`` the yardstick of funnel containment (None:
-    the shipped default)."""
+    the shipped default). ``compensation``: None, a horizon in s, or "auto" (module docstring);
+    the predictor uses ``model_airframe``, the controller's model of the vehicle (default
+    ``airframe``)."""
 
     def __init__(self, link: VehicleLink, controller: Controller, trajectory: Trajectory, duration: float,
                  airframe: Airframe, funnels: Yardstick | None = None, diag_rate: float = 20.0, log_rate: float = 100.0,
-                 sample_timeout: float = 5.0, schedule: list[dict] | None = None):
+                 sample_timeout: float = 5.0, schedule: list[dict] | None = None,
+                 compensation: float | str | None = None, model_airframe: Airframe | None = None):
         self.link, self.ctl, self.trajectory, self.duration = link, controller, trajectory, duration
         self.diag_rate, self.log_rate, self.sample_timeout = diag_rate, log_rate, sample_timeout
         self.loop = ControlLoop(controller, trajectory, airframe, funnels or load_yardstick())
@@ -131,6 +140,8 @@ class ControllerNode:
         self.schedule = list(schedule or [])
         self.executed: list[dict] = []  #: schedule events done: {t, sim_time, event, result}
         self.first_period = 1e-3
+        self.compensation, self.model_airframe = compensation, model_airframe or airframe
+        self.sample_age = SampleAge()
 
     def setup(self, heartbeat_timeout: float = 10.0, arm: bool = True) -> None:
         """Wait for the vehicle, read its limits and fault parameters, arm it."""
@@ -143,10 +154,18 @@ class ControllerNode:
         if not all(v > 0 and math.isfinite(v) for v in self.limits):
             raise LinkError(f"the vehicle publishes unusable limits {self.limits}")
         self.fault_windows = conv.channel_fault_windows(self._fault_values())
+        self.compensate(self.compensation)
         if arm:
             self.link.arm(True)
         self.link.only((LPN, ATT, mavlink.MAVLINK_MSG_ID_PARAM_VALUE, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
                         mavlink.MAVLINK_MSG_ID_STATUSTEXT))
+
+    def compensate(self, compensation: float | str | None) -> None:
+        """Give the loop a state predictor (quadftc.latency) over ``compensation`` s, or over the
+        latency of the vehicle's link fault for "auto"; none for None or a zero horizon."""
+        horizon = link_horizon(self.params) if compensation == "auto" else compensation or 0.0
+        period = 1.0 / self.params.get("QF_TLM_HZ", 1000.0)
+        self.loop.predictor = StatePredictor(self.model_airframe, horizon, period) if horizon > 0.0 else None
 
     def _fault_values(self) -> dict[str, float]:
         values = conv.default_values()
@@ -276,9 +295,10 @@ class ControllerNode:
 
     def on_state(self, time_usec: int, ned: list) -> None:
         """The state at ``time_usec`` (vehicle clock) as 12 NED/FRD values: control and answer."""
-        self._last_sample_wall = time.monotonic()
+        self._last_sample_wall = now = time.monotonic()
         loop = self.loop
         ms = time_usec // 1000
+        self.sample_age.record(now, time_usec / 1e6)
         if not math.isfinite(sum(ned)):
             self.bad_samples += 1
             return

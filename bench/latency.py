@@ -1,0 +1,107 @@
+"""Case 3 over a slow, lossy link: latency x control rate x controller, with and without compensation.
+
+Each cell is one lockstep flight over MAVLink (sim-vehicle at 1 kHz physics, telemetry and control
+at the rate, SIM_LINK_LOSS and SIM_LINK_JITTER as given, seed 1; SIM_LINK_DELAY twice the one-way
+latency: lockstep's link fault delays the commands only, so the round trip of both ways is put on
+the uplink) of `quadftc fly` with the rate's gain file, without and with `--latency-compensation
+auto`. Cells: worst position RMSE (m) / worst attitude RMSE (rad), then the last time (s) an error
+was outside its funnel (`-`: never after the transient), or the divergence time.
+Usage: python bench/latency.py [--seconds 20] [--cells small|full] [--loss 0.1] [--jitter 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from quadftc.common.mavlink.conventions import params_for_faults
+from quadftc.control.contract import AXES
+from quadftc.demo import fly_arguments, start_vehicle, stop_process
+from quadftc.link.mavlink import ground_link
+from quadftc.scenario import load_scenario
+
+#: the gain file of each (controller, control rate in Hz) (quadftc/data/gains; docs/control.md)
+GAINS = {("nlesoppftc", 250): "nlesoppftc-250hz", ("nlesoppftc", 100): "nlesoppftc-100hz",
+         ("smcftc", 250): "smcftc-250hz", ("smcftc", 100): "smcftc-100hz"}
+#: (rate Hz, one-way latency ms) per table size; "small" is the issue's two required cases
+CELLS = {"small": ((250, 25.0), (100, 50.0)),
+         "full": ((250, 0.0), (250, 10.0), (250, 25.0), (100, 0.0), (100, 25.0), (100, 50.0))}
+
+
+def fly(controller: str, rate: int, one_way_ms: float, compensate: bool, seconds: float, loss: float = 0.1,
+        jitter_ms: float = 5.0, seed: int = 1, scenario: str = "case3", csv_path: Path | None = None) -> dict:
+    """One lockstep flight of ``scenario``; returns the metrics, with ``last_exit`` (s, per axis: the
+    last logged time an error was outside its funnel, None if never) and the fly stats."""
+    sc = load_scenario(scenario)
+    vehicle, port = start_vehicle(sc.airframe.name, None, ("--telemetry-rate", str(rate)))
+    try:
+        link = ground_link(f"udpout:127.0.0.1:{port}")
+        link.wait_heartbeat(10.0)
+        link.set_params({**params_for_faults(sc.fault_specs), "SIM_LINK_LOSS": loss, "SIM_LINK_DELAY": 2 * one_way_ms,
+                         "SIM_LINK_JITTER": jitter_ms, "SIM_LINK_SEED": seed})
+        link.close()
+        with tempfile.TemporaryDirectory() as tmp:
+            out, log = Path(tmp) / "fly.json", csv_path or Path(tmp) / "fly.csv"
+            cmd = [sys.executable, "-m", "quadftc", "fly", "--connect", f"udpout:127.0.0.1:{port}",
+                   *fly_arguments(controller, None, True, sc), "--duration", str(seconds), "--json", str(out),
+                   "--csv", str(log), "--quiet", "--gains", GAINS[(controller, rate)],
+                   *(["--latency-compensation", "auto"] if compensate else [])]
+            result = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+            if result.returncode not in (0, 1):
+                raise RuntimeError(result.stderr)
+            metrics = json.loads(out.read_text())["controllers"][controller]
+            metrics["last_exit"] = last_funnel_exits(log)
+            metrics["stats"] = json.loads(result.stdout.split("stats: ", 1)[1].splitlines()[0])
+            return metrics
+    finally:
+        stop_process(vehicle)
+
+
+def last_funnel_exits(path: Path) -> dict:
+    """Per axis, the last time (s) of the flight log at which |e| exceeded its funnel rho (None: never)."""
+    last = dict.fromkeys(AXES)
+    with open(path, newline="") as fh:
+        for row in csv.DictReader(line for line in fh if not line.startswith("#")):
+            for a in AXES:
+                if abs(float(row[f"e_{a}"])) > float(row[f"rho_{a}"]):
+                    last[a] = float(row["t"])
+    return last
+
+
+def cell(m: dict, transient: float) -> str:
+    pos = max(m["rmse"][k] for k in ("x", "y", "z"))
+    att = max(m["rmse"][k] for k in ("phi", "theta", "psi"))
+    if m["diverged"]:
+        return f"{pos:.3f} / {att:.4f} **div {m['divergence_time']:.2f} s**"
+    late = {a: t for a, t in m["last_exit"].items() if t is not None and t > transient}
+    exits = ", ".join(f"{a} {t:.2f}" for a, t in late.items()) or "-"
+    return f"{pos:.3f} / {att:.4f}, {exits}"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--cells", choices=tuple(CELLS), default="small")
+    ap.add_argument("--loss", type=float, default=0.1, help="SIM_LINK_LOSS (default 0.1)")
+    ap.add_argument("--jitter", type=float, default=5.0, help="SIM_LINK_JITTER, ms (default 5)")
+    ap.add_argument("--transient", type=float, default=3.0, help="s of start-up transient the funnel column ignores")
+    ap.add_argument("--controller", action="append", choices=("nlesoppftc", "smcftc"))
+    args = ap.parse_args()
+    print(f"case 3, {args.seconds:g} s, lockstep, loss {100 * args.loss:g} % each way, jitter {args.jitter:g} ms; "
+          f"worst position RMSE (m) / worst attitude RMSE (rad), funnel exits after {args.transient:g} s\n")
+    print("| rate | one-way latency | controller | without compensation | with compensation |")
+    print("|---|---|---|---|---|")
+    for rate, one_way in CELLS[args.cells]:
+        for controller in args.controller or ("nlesoppftc", "smcftc"):
+            row = [cell(fly(controller, rate, one_way, compensate, args.seconds, args.loss, args.jitter), args.transient)
+                   for compensate in (False, True)]
+            print(f"| {rate} Hz | {one_way:g} ms | {controller} | " + " | ".join(row) + " |", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,199 @@
+"""Latency compensation for a controller on the far side of a link (a Smith predictor).
+
+A command computed from the sample of time t acts on the vehicle at t + H, H the loop's latency
+(the sample's way down, the computation, the command's way up). :class:`StatePredictor` gives the
+controller, instead of the measured state x(t), its prediction of x(t + H): the controller's model
+of the vehicle (quadftc.common.model.RigidBody, the controller's airframe) integrated from the
+measurement over [t, t + H] under the commands already in flight, each acting from the time it was
+sent plus H. This is Smith's predictor (O. J. M. Smith, "Closer control of loops with dead time",
+Chem. Eng. Prog. 53, 1957) in the state-predictor form used for networked and delayed control
+(the "predictor-based" compensation of e.g. Z. Artstein, "Linear systems with delayed controls: a
+reduction", IEEE TAC 27, 1982; and, for UAVs over networks, the model-based prediction of the
+state at the time the command acts).
+
+The model misses what the vehicle has and the controller's model has not (disturbances, a fault
+the controller is not told, model errors). Over H they would make the prediction drift, so the
+predictor also estimates, per axis, the residual acceleration: the measured change of the six
+velocities between two samples minus what the model gives under the command in effect, low-passed
+with time constant ``residual_tau``; the prediction carries it as a constant d. This is a crude
+disturbance observer of its own, so that a controller without one (SMCFTC) is predicted as well.
+
+Everything is preallocated at construction: the ring of commands in flight holds the newest
+``capacity`` commands (the send time, U1..U4 the vehicle should feel, N and N m, and the attitude
+target that went with it); :meth:`predict` and :meth:`push` allocate nothing.
+"""
+
+from __future__ import annotations
+
+import math
+
+from quadftc.common.airframe import Airframe, channels_to_motors, rotor_speed_residual
+from quadftc.common.model import RigidBody
+
+
+class StatePredictor:
+    """x(t + horizon) from x(t) and the commands in flight, in the model of ``airframe``.
+
+    ``min_period``: the shortest time between two commands (s), which sizes the ring; ``max_step``:
+    the longest Euler sub-step of the prediction (s); ``residual_tau``: the time constant of the
+    residual acceleration's low-pass (s; 0 leaves the residual out).
+    """
+
+    def __init__(self, airframe: Airframe, horizon: float, min_period: float, max_step: float = 1e-3,
+                 residual_tau: float = 0.05):
+        if not (0.0 < horizon < math.inf and 0.0 < min_period < math.inf and max_step > 0.0 and residual_tau >= 0.0):
+            raise ValueError("StatePredictor needs horizon > 0, min_period > 0, max_step > 0 (s), residual_tau >= 0")
+        self.airframe, self.horizon, self.max_step, self.residual_tau = airframe, horizon, max_step, residual_tau
+        self.model = RigidBody(airframe)
+        self.capacity = int(math.ceil(horizon / min_period)) + 2
+        n = self.capacity
+        self.sent = [-math.inf] * n  #: s, vehicle time of the sample each command answered
+        self.u1, self.u2, self.u3, self.u4 = [0.0] * n, [0.0] * n, [0.0] * n, [0.0] * n
+        self.varpi = [0.0] * n  #: rad/s, the rotor speed residual of each command (gyroscopic term)
+        self.targets = [[0.0, 0.0, 0.0] for _ in range(n)]  #: the attitude target sent with each command
+        self.newest = 0  #: ring index of the newest command
+        self.residual = [0.0] * 6  #: low-passed residual acceleration, m/s^2 and rad/s^2
+        self._previous = [0.0] * 12  #: the last measured state
+        self._t_previous = None
+        self._acc = [0.0] * 6
+        self._s = [0.0] * 12
+
+    def reset(self, t: float, state, command, target) -> None:
+        """Start at time t (s) on the measured ``state``: ``command`` (U1..U4, N and N m) has been in
+        effect for ever, with attitude target ``target`` (rad); no residual yet."""
+        for k in range(self.capacity):
+            self.sent[k] = -math.inf
+        self.newest = 0
+        self.push(t - self.horizon, command, target)
+        self.residual[:] = (0.0,) * 6
+        self._previous[:] = state
+        self._t_previous = t
+
+    def push(self, t: float, command, target) -> None:
+        """The command (U1..U4 the vehicle should feel) sent for the sample of time t (s), acting
+        from t + horizon, with the attitude target (rad) the controller steered to."""
+        k = (self.newest + 1) % self.capacity
+        self.newest = k
+        u1, u2, u3, u4 = command[0], command[1], command[2], command[3]
+        self.sent[k] = t
+        self.u1[k], self.u2[k], self.u3[k], self.u4[k] = u1, u2, u3, u4
+        self.varpi[k] = rotor_speed_residual(self.airframe, *channels_to_motors(self.airframe, u1, u2, u3, u4))
+        tk = self.targets[k]
+        tk[0], tk[1], tk[2] = target[0], target[1], target[2]
+
+    def _in_effect(self, t: float) -> int:
+        """Ring index of the command acting at time t (s): the newest sent at or before t - horizon
+        (the oldest kept if none)."""
+        k, cap, due = self.newest, self.capacity, t - self.horizon + 1e-9
+        for _ in range(cap - 1):
+            if self.sent[k] <= due:
+                return k
+            previous = (k - 1) % cap
+            if self.sent[previous] == -math.inf:
+                return k
+            k = previous
+        return k
+
+    def target_at(self, t: float):
+        """The attitude target (rad) sent with the command acting at time t (s)."""
+        return self.targets[self._in_effect(t)]
+
+    def observe(self, t: float, state) -> None:
+        """A new measured state at time t (s): update the residual acceleration."""
+        previous, dt = self._previous, t - self._t_previous if self._t_previous is not None else 0.0
+        if dt > 0.0 and self.residual_tau > 0.0:
+            k = self._in_effect(self._t_previous)
+            acc = self._acc
+            self.model.accelerations(previous, self.u1[k], self.u2[k], self.u3[k], self.u4[k], self.varpi[k], acc)
+            gain = dt / (self.residual_tau + dt)
+            residual = self.residual
+            for i in range(6):
+                j = 3 + i if i < 3 else 6 + i
+                measured = (state[j] - previous[j]) / dt
+                residual[i] += gain * (measured - acc[i] - residual[i])
+        for i in range(12):
+            previous[i] = state[i]
+        self._t_previous = t
+
+    def predict(self, t: float, state, out: list) -> None:
+        """The state at t + horizon (12 floats into ``out``) from the measured ``state`` at t (s)."""
+        s, acc, d, model = self._s, self._acc, self.residual, self.model
+        for i in range(12):
+            s[i] = state[i]
+        cap, horizon, h_max = self.capacity, self.horizon, self.max_step
+        k = self._in_effect(t)
+        tau = t
+        end = t + horizon
+        while tau < end - 1e-12:
+            nxt = (k + 1) % cap
+            change = self.sent[nxt] + horizon if k != self.newest else end
+            seg_end = min(max(change, tau), end)
+            span = seg_end - tau
+            if span > 0.0:
+                n = int(math.ceil(span / h_max - 1e-9))
+                h = span / n
+                u1, u2, u3, u4, varpi = self.u1[k], self.u2[k], self.u3[k], self.u4[k], self.varpi[k]
+                for _ in range(n):  # semi-implicit Euler: velocities first, positions with the new ones
+                    model.accelerations(s, u1, u2, u3, u4, varpi, acc)
+                    s[3] += h * (acc[0] + d[0])
+                    s[4] += h * (acc[1] + d[1])
+                    s[5] += h * (acc[2] + d[2])
+                    s[9] += h * (acc[3] + d[3])
+                    s[10] += h * (acc[4] + d[4])
+                    s[11] += h * (acc[5] + d[5])
+                    s[0] += h * s[3]
+                    s[1] += h * s[4]
+                    s[2] += h * s[5]
+                    s[6] += h * s[9]
+                    s[7] += h * s[10]
+                    s[8] += h * s[11]
+            tau = seg_end
+            if seg_end >= end or change >= end:
+                break
+            k = nxt
+        for i in range(12):
+            out[i] = s[i]
+
+
+class SampleAge:
+    """The age of each sample on arrival, from its time_usec (the vehicle's clock) and the
+    controller's clock (time.monotonic), in a fixed histogram of ``bin`` s up to ``span`` s.
+
+    The two clocks have an unknown offset; it is taken as the smallest difference seen (the
+    least-delayed sample counts as age 0), the usual one-way estimate without clock
+    synchronisation. Meaningful where the vehicle's clock runs at the wall clock's pace (real
+    time); in lockstep a sample leaves at its own time and the vehicle's clock waits for its
+    command, so its age in simulated time is 0 and the link's latency is what the vehicle adds to
+    the command (SIM_LINK_DELAY + U(0, SIM_LINK_JITTER), the horizon of ``auto``).
+    """
+
+    def __init__(self, bin: float = 1e-4, span: float = 1.0):
+        self.bin = bin
+        self.counts = [0] * (int(span / bin) + 1)
+        self.offset = math.inf  #: s, the smallest controller-minus-vehicle clock difference seen
+        self.samples = 0
+
+    def record(self, now: float, t: float) -> None:
+        """A sample of vehicle time t (s) arrived at controller time ``now`` (s)."""
+        difference = now - t
+        if difference < self.offset:
+            self.offset = difference
+        self.counts[min(int((difference - self.offset) / self.bin), len(self.counts) - 1)] += 1
+        self.samples += 1
+
+    def percentile_ms(self, q: float) -> float:
+        """The age (ms) below which a fraction q of the samples arrived (upper edge of its bin)."""
+        if not self.samples:
+            return math.nan
+        need, seen = q * self.samples, 0
+        for k, count in enumerate(self.counts):
+            seen += count
+            if seen >= need:
+                return round((k + 1) * self.bin * 1000.0, 3)
+        return round(len(self.counts) * self.bin * 1000.0, 3)
+
+
+def link_horizon(params) -> float:
+    """The latency (s) a command sees in the vehicle's link fault: SIM_LINK_DELAY plus the mean of
+    its jitter, from the vehicle's parameters (ms)."""
+    return (params.get("SIM_LINK_DELAY", 0.0) + 0.5 * params.get("SIM_LINK_JITTER", 0.0)) / 1000.0

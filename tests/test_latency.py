@@ -1,0 +1,158 @@
+"""Latency compensation (quadftc.latency): the state predictor, the sample-age meter, and case 3
+flown over a slow lossy link in lockstep (SIM_LINK_* faults, seeded) at 250 and 100 Hz."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+from quadftc.common.airframe import load_airframe
+from quadftc.common.model import RigidBody
+from quadftc.latency import SampleAge, StatePredictor, link_horizon
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+import latency as bench  # noqa: E402  (bench/latency.py: the flights of the table in docs/robustness.md)
+
+AF = load_airframe("paper")
+HOVER = (AF.hover_thrust, 0.0, 0.0, 0.0)
+LEVEL = (0.0, 0.0, 0.0)
+
+
+def rest(z: float = 1.0) -> list:
+    return [0.0, 0.0, z] + [0.0] * 9
+
+
+def test_a_command_in_flight_acts_from_its_send_time_plus_the_horizon():
+    """At rest and hovering, 10 N more thrust sent H/2 before the sample acts over the last half of
+    the horizon only: the predicted climb rate is dU1/m * H/2 (drag makes it a hair less)."""
+    horizon, period = 0.05, 0.004
+    for sent_before, acting in ((horizon / 2, horizon / 2), (horizon, horizon), (0.0, 0.0)):
+        p = StatePredictor(AF, horizon, period, residual_tau=0.0)
+        p.reset(0.0, rest(), HOVER, LEVEL)
+        if sent_before:
+            p.push(1.0 - sent_before, (AF.hover_thrust + 10.0, 0.0, 0.0, 0.0), LEVEL)
+        out = [0.0] * 12
+        p.predict(1.0, rest(), out)
+        assert out[5] == pytest.approx(10.0 / AF.mass * acting, rel=0.02, abs=1e-9)
+        assert out[2] == pytest.approx(1.0 + 0.5 * 10.0 / AF.mass * acting ** 2, rel=0.02)
+
+
+def test_the_prediction_follows_the_model_under_a_sequence_of_commands():
+    """Roll torques sent every 4 ms: the prediction over 50 ms equals the model integrated finely
+    (RK4 at 0.1 ms) under the same commands, each from its send time + 50 ms."""
+    horizon, period = 0.05, 0.004
+    p = StatePredictor(AF, horizon, period, residual_tau=0.0)
+    start = rest()
+    p.reset(0.0, start, HOVER, LEVEL)
+    sends = [0.004 * k for k in range(1, 25)]  # 4 ms .. 96 ms
+    torque = {t: 0.02 * math.sin(40.0 * t) for t in sends}
+    for t in sends:
+        p.push(t, (AF.hover_thrust, torque[t], 0.0, 0.0), (t, 0.0, 0.0))  # its send time as its target
+    t_now = 0.1
+    out = [0.0] * 12
+    p.predict(t_now, start, out)
+    body, s, tau, h = RigidBody(AF), list(start), t_now, 1e-4
+    while tau < t_now + horizon - 1e-12:
+        acting = [t for t in sends if t + horizon <= tau + 1e-9]
+        u2 = torque[acting[-1]] if acting else 0.0
+        body.rk4_step(s, h, AF.hover_thrust, u2, 0.0, 0.0, 0.0, (0.0,) * 6)
+        tau += h
+    assert out[9] == pytest.approx(s[9], rel=0.02, abs=1e-4)  # roll rate
+    assert out[6] == pytest.approx(s[6], rel=0.03, abs=1e-5)  # roll angle
+    assert p.target_at(t_now) == pytest.approx([0.048, 0.0, 0.0])  # the command acting now was sent at 48 ms
+    assert p.target_at(0.095) == pytest.approx([0.044, 0.0, 0.0])
+
+
+def test_the_residual_learns_a_disturbance_the_model_does_not_have():
+    """Measurements of a vehicle with d_z = 2 m/s^2 under hover thrust: the residual reaches 2 and
+    the prediction climbs with it (a predictor without the residual would predict rest)."""
+    period, horizon = 0.004, 0.05
+    body = RigidBody(AF)
+    p = StatePredictor(AF, horizon, period, residual_tau=0.05)
+    s = rest()
+    p.reset(0.0, s, HOVER, LEVEL)
+    d = (0.0, 0.0, 2.0, 0.0, 0.0, 0.0)
+    t = 0.0
+    for _ in range(250):  # 1 s: 20 time constants
+        for _ in range(4):
+            body.rk4_step(s, 0.001, *HOVER, 0.0, d)
+        t += period
+        p.observe(t, s)
+        p.push(t, HOVER, LEVEL)
+    assert p.residual[2] == pytest.approx(2.0, rel=0.02)
+    assert max(abs(p.residual[i]) for i in (0, 1, 3, 4, 5)) < 1e-3
+    out = [0.0] * 12
+    p.predict(t, s, out)
+    assert out[5] - s[5] == pytest.approx(2.0 * horizon, rel=0.05)
+
+
+def test_the_ring_keeps_what_is_in_flight_and_allocates_nothing_more():
+    p = StatePredictor(AF, 0.1, 0.01)
+    assert p.capacity == 12  # 10 commands within the horizon, the one acting before them, one spare
+    sizes = (len(p.sent), len(p.u1), len(p.targets))
+    p.reset(0.0, rest(), HOVER, LEVEL)
+    out = [0.0] * 12
+    for k in range(1, 500):
+        p.observe(0.01 * k, rest())
+        p.predict(0.01 * k, rest(), out)
+        p.push(0.01 * k, HOVER, LEVEL)
+    assert (len(p.sent), len(p.u1), len(p.targets)) == sizes
+    assert out == pytest.approx(rest(), abs=1e-9)  # hovering at rest stays at rest
+
+
+@pytest.mark.parametrize("bad", [dict(horizon=0.0), dict(horizon=math.inf), dict(min_period=0.0),
+                                 dict(residual_tau=-1.0)])
+def test_bad_predictor_settings_are_refused(bad):
+    with pytest.raises(ValueError):
+        StatePredictor(AF, **{"horizon": 0.05, "min_period": 0.004, **bad})
+
+
+def test_sample_age_counts_from_the_least_delayed_sample():
+    age = SampleAge()
+    for k in range(100):  # vehicle clock 1000 s behind ours; every tenth sample 5 ms late
+        age.record(1000.0 + 0.01 * k + (0.005 if k % 10 == 9 else 0.0), 0.01 * k)
+    assert age.percentile_ms(0.5) == pytest.approx(0.1)
+    assert age.percentile_ms(1.0) == pytest.approx(5.1, abs=0.11)
+    assert math.isnan(SampleAge().percentile_ms(0.5))
+
+
+def test_auto_horizon_is_the_link_delay_plus_half_its_jitter():
+    assert link_horizon({"SIM_LINK_DELAY": 50.0, "SIM_LINK_JITTER": 5.0}) == pytest.approx(0.0525)
+    assert link_horizon({}) == 0.0
+
+
+def _inside_after(metrics: dict, transient: float) -> dict:
+    return {a: t for a, t in metrics["last_exit"].items() if t is not None and t > transient}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["nlesoppftc", "smcftc"])
+def test_case3_at_250hz_over_25ms_each_way_with_jitter_and_loss(controller):
+    """The issue's case: 250 Hz, 25 ms one way each way (50 ms from sample to command), 5 ms of
+    jitter and 10 % loss each way, seeded. Compensated: no divergence, and after the 3 s start-up
+    every error stays inside its funnel (simulated-time quantities from the flight log)."""
+    flown = bench.fly(controller, 250, 25.0, True, 20.0)
+    assert not flown["diverged"], flown["divergence_reason"]
+    assert flown["duration"] == pytest.approx(20.0, abs=0.01)
+    assert flown["stats"]["horizon_ms"] == pytest.approx(52.5)
+    assert _inside_after(flown, 3.0) == {}
+
+
+@pytest.mark.slow
+def test_without_compensation_the_same_link_diverges():
+    """The premise: uncompensated, NLESOPPFTC diverges on this link within the first second."""
+    flown = bench.fly("nlesoppftc", 250, 25.0, False, 3.0)
+    assert flown["diverged"] and flown["divergence_time"] < 1.0
+    assert flown["stats"]["horizon_ms"] == 0.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["nlesoppftc", "smcftc"])
+def test_case3_at_100hz_over_50ms_each_way_with_jitter_and_loss(controller):
+    flown = bench.fly(controller, 100, 50.0, True, 20.0)
+    assert not flown["diverged"], flown["divergence_reason"]
+    assert flown["duration"] == pytest.approx(20.0, abs=0.02)
+    assert flown["stats"]["horizon_ms"] == pytest.approx(102.5)
