@@ -16,7 +16,9 @@ Everything is preallocated; :meth:`control` and :meth:`account` allocate nothing
 With a ``predictor`` (quadftc.latency.StatePredictor, latency compensation) the controller is
 stepped at t + H on the state predicted for then and the reference of then, H the predictor's
 horizon; the metrics stay on the measured state at t, against the attitude target of the command
-acting at t (the one computed H earlier).
+acting at t (the one computed H earlier; its yaw kept relative to the reference's psi_d, so that a
+lost sample, which leaves an older command acting, does not count the reference's turn since as
+a yaw error).
 """
 
 from __future__ import annotations
@@ -77,6 +79,8 @@ class ControlLoop:
         self.predicted = [0.0] * 12  #: the state the predictor gives the controller
         self.reference_ahead = [0.0] * 12  #: the reference at t + H, the controller's
         self.effective = [0.0] * 4  #: U1..U4 the vehicle should feel, for the predictor
+        self._target_sent = [0.0] * 3  #: phi_d, theta_d, psi_d - psi_d(reference) of a command sent
+        self._target_acting = [0.0] * 3  #: the attitude target of the command acting, for the metrics
         self.funnels = yardstick.build()
         self.metrics = FlightMetrics(airframe, self.funnels)
         self.log = FlightLog(LOOP_LOG_COLUMNS + controller.layout.fields)
@@ -96,16 +100,20 @@ class ControlLoop:
         else:
             ahead = self.reference_ahead
             self.trajectory.sample(t + pred.horizon, ahead)
-            pred.reset(t, self.state, (self.airframe.hover_thrust, 0.0, 0.0, 0.0), (0.0, 0.0, ahead[9]))
+            pred.reset(t, self.state, (self.airframe.hover_thrust, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
             pred.predict(t, self.state, self.predicted)
             ctl.reset(t + pred.horizon, self.predicted, ahead)
         tracking_errors(self.state, ref, self.attitude_target(t), self.errors)
         self.metrics.start(t, self.errors)
 
     def attitude_target(self, t: float):
-        """phi_d, theta_d, psi_d (rad) of the command acting at time t (s): the controller's last,
-        or with a predictor the one computed H before."""
-        return self.controller.attitude_target if self.predictor is None else self.predictor.target_at(t)
+        """phi_d, theta_d, psi_d (rad) of the command acting at time t (s, the time of the last
+        :meth:`control`): the controller's last, or with a predictor the one computed H before."""
+        if self.predictor is None:
+            return self.controller.attitude_target
+        sent, acting = self.predictor.target_at(t), self._target_acting
+        acting[0], acting[1], acting[2] = sent[0], sent[1], sent[2] + self.reference[9]
+        return acting
 
     def control(self, t: float) -> list:
         """The command for the state in ``state`` at time t (s): U1..U4 (N, N m), a list the loop
@@ -128,7 +136,9 @@ class ControlLoop:
             eff = self.effective
             for i in range(4):
                 eff[i] = cmd[i] if faults is None else (1.0 - faults.tau[i]) * cmd[i] + faults.bias[i]
-            pred.push(t, eff, ctl.attitude_target)
+            target, sent = ctl.attitude_target, self._target_sent
+            sent[0], sent[1], sent[2] = target[0], target[1], target[2] - self.reference_ahead[9]
+            pred.push(t, eff, sent)
         return cmd
 
     def account(self, t: float, dt: float, truth=None) -> bool:
