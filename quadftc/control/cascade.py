@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from math import atan, cos, sin
 
 from quadftc.common.airframe import Airframe, channels_to_motors, rotor_speed_residual
 from quadftc.common.model import RigidBody
@@ -115,8 +116,11 @@ class CascadeController:
         self.attitude_target = [0.0] * 3  #: filtered phi_d, theta_d and psi_d, rad
         self.virtual = [0.0] * 3  #: virtual controls U1x, U1y, U1z of eq. (5), m/s^2
         self._known = [0.0] * 6  #: model acceleration per observer channel (reused every step)
+        self._inv_inertia = self.model.inv_inertia  #: 1/I_x, 1/I_y, 1/I_z: the torques' share of eq. (1)
         self._terms = [0.0] * 6  #: model acceleration without torques: f_i of eqs. (46)-(48) in [3:6]
-        self._rates = [0.0] * 6  #: measured rate per observer channel
+        #: (channel, observer, index of its measured rate in the state) of each channel observed
+        self._observed = tuple((i, obs, (3, 4, 5, 9, 10, 11)[i]) for i, obs in enumerate(self.observers)
+                               if obs is not None)
         self.t_prev = None
         self._diagnostics = Diagnostics(LAYOUT)
 
@@ -165,50 +169,57 @@ class CascadeController:
         if dt < 0.0:
             dt = 0.0
         self.t_prev = t
-        status_tau, status_bias = self.tau, self.bias
-        told = self.informed and faults is not None
-        for i in range(4):
-            status_tau[i] = faults.tau[i] if told else 0.0
-            status_bias[i] = faults.bias[i] if told else 0.0
+        tau, bias = self.tau, self.bias
+        if self.informed and faults is not None:
+            told = faults.tau
+            tau[0], tau[1], tau[2], tau[3] = told[0], told[1], told[2], told[3]
+            told = faults.bias
+            bias[0], bias[1], bias[2], bias[3] = told[0], told[1], told[2], told[3]
+        else:
+            tau[0] = tau[1] = tau[2] = tau[3] = bias[0] = bias[1] = bias[2] = bias[3] = 0.0
 
         phi, theta, psi = y[6], y[7], y[8]
         p, q, r = y[9], y[10], y[11]
-        cph, cth = math.cos(phi), math.cos(theta)
-        cps, sps = math.cos(psi), math.sin(psi)
-        ix, iy, iz = self.inertia
-        model, eff = self.model, self.effective
+        cph, cth = cos(phi), cos(theta)
+        cps, sps = cos(psi), sin(psi)
+        eff = self.effective
         t1, t2, t3, t4 = channels_to_motors(af, eff[0], eff[1], eff[2], eff[3])
-        varpi = rotor_speed_residual(af, t1, t2, t3, t4)
         terms = self._terms
-        model.accelerations(y, eff[0], 0.0, 0.0, 0.0, varpi, terms)
+        self.model.accelerations(y, eff[0], 0.0, 0.0, 0.0, rotor_speed_residual(af, t1, t2, t3, t4), terms)
         f_phi, f_theta, f_psi = terms[3], terms[4], terms[5]
 
-        # 1. observers, on the acceleration the last effective command gives in the model
-        obs, d_hat = self.observers, self.d_hat
-        if dt > 0.0:
-            known, rates = self._known, self._rates
-            model.accelerations(y, eff[0], eff[1], eff[2], eff[3], varpi, known)
-            rates[0], rates[1], rates[2], rates[3], rates[4], rates[5] = y[3], y[4], y[5], p, q, r
-            for i in range(6):
-                if obs[i] is not None:
-                    d_hat[i] = obs[i].update(dt, rates[i], known[i])
+        # 1. observers, on the acceleration the last effective command gives in the model: the
+        # terms above plus the torques' share U_i/I_i (the same sum eq. (1) makes)
+        d_hat = self.d_hat
+        if dt > 0.0 and self._observed:
+            known, (jx, jy, jz) = self._known, self._inv_inertia
+            known[0], known[1], known[2] = terms[0], terms[1], terms[2]
+            known[3], known[4], known[5] = f_phi + eff[1] * jx, f_theta + eff[2] * jy, f_psi + eff[3] * jz
+            for i, obs, k in self._observed:
+                d_hat[i] = obs.update(dt, y[k], known[i])
 
         # 2. position loop: virtual controls (m/s^2)
-        laws, err = self.laws, self.error
-        virtual = self.virtual
+        laws, err, virtual, drag = self.laws, self.error, self.virtual, self.drag
         for i in range(3):
             e = y[i] - ref[i]
-            e_dot = y[3 + i] - ref[3 + i]
+            v = y[3 + i]
             err[i] = e
-            virtual[i] = ref[6 + i] + laws[i].accel(t, e, e_dot) + self.drag[i] * y[3 + i] - d_hat[i]
+            virtual[i] = ref[6 + i] + laws[i].accel(t, e, v - ref[3 + i]) + drag[i] * v - d_hat[i]
         ux, uy = virtual[0], virtual[1]
-        lift = max(virtual[2] + af.gravity, safe.lift_floor * af.gravity)
+        gravity = af.gravity
+        lift = virtual[2] + gravity
+        floor = safe.lift_floor * gravity
+        if lift < floor:
+            lift = floor
 
         # 3. eq. (6) with the tilt limit, then the command filter
         tilt = safe.tilt_max
-        theta_d = min(max(math.atan((ux * cps + uy * sps) / lift), -tilt), tilt)
-        phi_d = min(max(math.atan(math.cos(theta_d) * (ux * sps - uy * cps) / lift), -tilt), tilt)
-        thrust = af.mass * lift / max(cph * cth, safe.cos_floor)
+        theta_d = min(max(atan((ux * cps + uy * sps) / lift), -tilt), tilt)
+        phi_d = min(max(atan(cos(theta_d) * (ux * sps - uy * cps) / lift), -tilt), tilt)
+        tilt = cph * cth
+        if tilt < safe.cos_floor:
+            tilt = safe.cos_floor
+        thrust = af.mass * lift / tilt
         fphi, ftheta = self.filters
         if dt > 0.0:
             fphi.update(dt, phi_d)
@@ -217,9 +228,11 @@ class CascadeController:
         # 4. attitude loop: torques the vehicle should feel (N m)
         psi_d = ref[9]
         targets = self.attitude_target
-        targets[0], targets[1], targets[2] = fphi.x, ftheta.x, psi_d
-        e_phi, e_theta, e_psi = phi - fphi.x, theta - ftheta.x, wrap_angle(psi - psi_d)
+        phi_d, theta_d = fphi.x, ftheta.x
+        targets[0], targets[1], targets[2] = phi_d, theta_d, psi_d
+        e_phi, e_theta, e_psi = phi - phi_d, theta - theta_d, wrap_angle(psi - psi_d)
         err[3], err[4], err[5] = e_phi, e_theta, e_psi
+        ix, iy, iz = self.inertia
         eff[0] = thrust
         eff[1] = ix * (fphi.a + laws[3].accel(t, e_phi, p - fphi.v) - f_phi - d_hat[3])
         eff[2] = iy * (ftheta.a + laws[4].accel(t, e_theta, q - ftheta.v) - f_theta - d_hat[4])
@@ -234,11 +247,14 @@ class CascadeController:
         cmd = self.command
         floor = safe.effectiveness_floor
         for i in range(4):
-            cmd[i] = (eff[i] - status_bias[i]) / max(1.0 - status_tau[i], floor)
+            share = 1.0 - tau[i]
+            if share < floor:
+                share = floor
+            cmd[i] = (eff[i] - bias[i]) / share
         if safe.saturate:
             cmd[0], cmd[1], cmd[2], cmd[3] = af.clip_channels(cmd[0], cmd[1], cmd[2], cmd[3])
         for i in range(4):
-            eff[i] = cmd[i] * (1.0 - status_tau[i]) + status_bias[i]
+            eff[i] = cmd[i] * (1.0 - tau[i]) + bias[i]
         return cmd
 
     def diagnostics(self) -> Diagnostics:

@@ -25,6 +25,7 @@ Safeguards (documented options):
 from __future__ import annotations
 
 import math
+from math import exp, log
 
 
 class Funnel:
@@ -45,6 +46,8 @@ class Funnel:
         self.on_exit = on_exit
         self.rho0_nominal, self.rho_inf, self.rate = rho0, rho_inf, rate
         self.m_factor, self.init_fill, self.v_limit = m_factor, init_fill, v_limit
+        self._neg_rate, self._rate_sq = -rate, rate * rate  # constants of rho', rho'' (bound)
+        self._rebase = on_exit == "rebase" and init_fill is not None
         self.start(0.0, 0.0)
 
     def start(self, t0: float, e0: float) -> None:
@@ -70,11 +73,13 @@ class Funnel:
             if self.init_fill is None:
                 raise ValueError(f"|e(0)| = {abs(e0):g} is outside the funnel mouth {bound * self.rho0:g}")
             self.rho0 = max(abs(e0) / (self.init_fill * bound), self.rho_inf * 1.0001)
+        self._span = self.rho0 - self.rho_inf
+        self._v_lo, self._v_hi = -self.a * self.v_limit, self.b * self.v_limit
 
     def bound(self, t: float) -> tuple[float, float, float]:
         """rho, rho', rho'' at time t (s) of the funnel in force."""
-        decay = (self.rho0 - self.rho_inf) * math.exp(-self.rate * max(t - self.t0, 0.0))
-        return decay + self.rho_inf, -self.rate * decay, self.rate * self.rate * decay
+        decay = self._span * exp(self._neg_rate * max(t - self.t0, 0.0))
+        return decay + self.rho_inf, self._neg_rate * decay, self._rate_sq * decay
 
     def prescribed(self, t: float) -> float:
         """rho(t) of the funnel prescribed at the first anchoring (for containment metrics)."""
@@ -92,39 +97,51 @@ class Funnel:
     def transform(self, t: float, e: float, e_dot: float) -> float:
         """Update eps, eps', chi, chi' for error e and its rate at time t; returns the error used.
 
-        The returned error equals e inside the funnel and the clamped error outside it.
+        The returned error equals e inside the funnel and the clamped error outside it. The hot
+        path of every PPC law: :meth:`bound` is written out here (the same operations), not called.
         """
-        rho, rho_d, self.rho_ddot = self.bound(t)
+        elapsed = t - self.t0
+        if elapsed < 0.0:
+            elapsed = 0.0
+        decay = self._span * exp(self._neg_rate * elapsed)
+        rho = decay + self.rho_inf
         a, b = self.a, self.b
         v = e / rho
-        was_inside, self.inside = self.inside, -a < v < b
-        if not self.inside:
-            if was_inside:
-                self.exits += 1
-            if t < self.first_exit:
-                self.first_exit = t
-            if self.on_exit == "rebase" and self.init_fill is not None:
-                self._anchor(t, e)
-                a, b = self.a, self.b
-                rho, rho_d, self.rho_ddot = self.bound(t)
-                v = e / rho
-        self.rho, self.rho_dot = rho, rho_d
-        lo, hi = -a * self.v_limit, b * self.v_limit
-        if v < lo:
-            v = lo
-        elif v > hi:
-            v = hi
+        inside = -a < v < b
+        if not inside and self.exited(t, e):
+            a, b = self.a, self.b
+            decay = self._span  # anchored at t: exp(0) = 1
+            rho = decay + self.rho_inf
+            v = e / rho
+        self.inside = inside
+        rho_d = self._neg_rate * decay
+        self.rho, self.rho_dot, self.rho_ddot = rho, rho_d, self._rate_sq * decay
+        if v < self._v_lo:
+            v = self._v_lo
+        elif v > self._v_hi:
+            v = self._v_hi
         e = v * rho
         w = e_dot - e * rho_d / rho
-        inv_lo, inv_hi = 1.0 / (v + a), 1.0 / (b - v)
+        low, high = v + a, b - v
+        inv_lo, inv_hi = 1.0 / low, 1.0 / high
         xi = 0.5 * (inv_lo + inv_hi)
-        xi_prime = 0.5 * (inv_hi * inv_hi - inv_lo * inv_lo)
-        self.eps = 0.5 * math.log((v + a) / (b - v))
-        self.chi = xi / rho
-        self.chi_dot = (xi_prime * w - xi * rho_d) / (rho * rho)
-        self.eps_dot = self.chi * w
+        self.eps = 0.5 * log(low / high)
+        self.chi = chi = xi / rho
+        self.chi_dot = (0.5 * (inv_hi * inv_hi - inv_lo * inv_lo) * w - xi * rho_d) / (rho * rho)
+        self.eps_dot = chi * w
         self.w = w
         return e
+
+    def exited(self, t: float, e: float) -> bool:
+        """Count an exit of error e at time t; with ``on_exit="rebase"`` re-anchor (returns True)."""
+        if self.inside:
+            self.exits += 1
+        if t < self.first_exit:
+            self.first_exit = t
+        if self._rebase:
+            self._anchor(t, e)
+            return True
+        return False
 
     def error_accel(self, e: float, e_dot: float, eps_ddot: float) -> float:
         """e'' that makes eps'' equal ``eps_ddot`` (eq. 16 solved for e'').

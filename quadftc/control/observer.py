@@ -21,6 +21,7 @@ about 2, so a call with a longer dt (a slower controller) is split into sub-step
 from __future__ import annotations
 
 import math
+from math import copysign
 
 
 def fal(sigma: float, alpha: float, h: float) -> float:
@@ -38,6 +39,8 @@ class NLESO:
             raise ValueError("NLESO needs beta1, beta2 > 0, 0 < alpha < 1, h > 0, max_step > 0")
         self.beta1, self.beta2, self.alpha, self.h = beta1, beta2, alpha, h
         self.max_step = max_step
+        self._one_step = max_step * 1.000001  #: dt up to this is one Euler step
+        self._linear = h ** (1.0 - alpha)  #: fal's divisor inside |sigma| <= h
         self.z1 = 0.0  #: estimate of the rate v
         self.z2 = 0.0  #: estimate of the lumped unknown D
 
@@ -47,11 +50,16 @@ class NLESO:
 
     def update(self, dt: float, rate: float, a_known: float) -> float:
         """Advance dt (s) on the measured rate (Euler sub-steps of at most max_step); returns D_hat."""
-        if dt <= self.max_step * 1.000001:  # the usual case: one step
-            fe = fal(self.z1 - rate, self.alpha, self.h)
-            self.z1 += dt * (a_known + self.z2 - self.beta1 * fe)
-            self.z2 -= dt * self.beta2 * fe
-            return self.z2
+        if dt <= self._one_step:  # the usual case: one step, fal written out
+            z1, z2, h = self.z1, self.z2, self.h
+            sigma = z1 - rate
+            if -h <= sigma <= h:
+                fe = sigma / self._linear
+            else:
+                fe = copysign(abs(sigma) ** self.alpha, sigma)
+            self.z1 = z1 + dt * (a_known + z2 - self.beta1 * fe)
+            self.z2 = z2 = z2 - dt * self.beta2 * fe
+            return z2
         n = math.ceil(dt / self.max_step - 1e-6)
         h = dt / n
         alpha, width, beta1, beta2 = self.alpha, self.h, self.beta1, self.beta2

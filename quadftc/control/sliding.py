@@ -22,6 +22,7 @@ thrust and torques. Two laws share that interface:
 from __future__ import annotations
 
 import math
+from math import atan, copysign
 
 from quadftc.control.funnel import Funnel
 
@@ -52,21 +53,24 @@ class TerminalPPCLaw:
         self.b, self.c, self.p, self.k1, self.k2 = b, c, n / m, k1, k2
         self.eps_floor = eps_floor
         self.s = 0.0  #: sliding variable at the last call
+        self._cp, self._p1, self._neg_k1 = c * self.p, self.p - 1.0, -k1  # constants of accel
 
     def start(self, t0: float, e0: float) -> None:
         """Anchor the funnel on the initial error."""
         self.funnel.start(t0, e0)
 
     def accel(self, t: float, e: float, e_dot: float) -> float:
-        """Error acceleration e'' demanded at time t for error e, rate e_dot."""
+        """Error acceleration e'' demanded at time t for error e, rate e_dot (sig and delta
+        written out: the hot path)."""
         f = self.funnel
         e = f.transform(t, e, e_dot)
         eps, eps_dot = f.eps, f.eps_dot
-        p = self.p
-        s = eps_dot + self.b * eps + self.c * sig(eps, p)
-        self.s = s
-        terminal_rate = self.c * p * max(abs(eps), self.eps_floor) ** (p - 1.0) * eps_dot
-        eps_ddot = -self.k1 * s - self.k2 * delta(s) - self.b * eps_dot - terminal_rate
+        size = abs(eps)
+        b = self.b
+        self.s = s = eps_dot + b * eps + self.c * copysign(size ** self.p, eps)
+        if size < self.eps_floor:
+            size = self.eps_floor
+        eps_ddot = self._neg_k1 * s - self.k2 * (TWO_OVER_PI * atan(s)) - b * eps_dot - self._cp * size ** self._p1 * eps_dot
         return f.error_accel(e, e_dot, eps_ddot)
 
 

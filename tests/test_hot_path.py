@@ -1,0 +1,82 @@
+"""The control loop's hot path keeps no memory per step (the team's standard; bench/ times it).
+
+Case 3 (faults from 8 s) is flown in process: after a warm-up, thousands more control cycles
+(the loop's control, that is the controller's step, and its account) must leave the traced
+memory where it was. A list, dict or object kept per step (a log that grows, a cache, a buffer
+made anew and stored) shows as at least 24 bytes a step; the bound allows a few hundred bytes in
+all for the interpreter's own free lists. Nothing here is timed.
+"""
+
+from __future__ import annotations
+
+import tracemalloc
+
+import pytest
+
+from quadftc.control.registry import BUILTIN, build_controller
+from quadftc.loop import ControlLoop
+from quadftc.scenario import load_scenario
+from sim_vehicle.vehicle import Vehicle
+
+WARM_UP = 9000  #: steps before measuring: past the fault onset at 8 s, so every branch has run once
+MEASURED = 4000  #: steps measured (4 s of flight at 1 kHz, faults active)
+SLACK = 512  #: bytes the interpreter may keep for itself in all (free lists, caches), not per step
+SCENARIOS = {name: "case3" for name in ("nlesoppftc", "smcftc", "indi")}  #: what each built-in flies
+
+
+def retained_bytes(steps, count: int) -> int:
+    """Bytes still allocated after ``count`` calls of ``steps()`` (tracemalloc, whole process but
+    for the snapshots themselves)."""
+    tracemalloc.start()
+    try:
+        before = tracemalloc.take_snapshot()
+        for _ in range(count):
+            steps()
+        after = tracemalloc.take_snapshot()
+    finally:
+        tracemalloc.stop()
+    own = (tracemalloc.Filter(False, tracemalloc.__file__),)
+    before, after = before.filter_traces(own), after.filter_traces(own)
+    return sum(stat.size_diff for stat in after.compare_to(before, "filename"))
+
+
+def flight(name: str, scenario: str):
+    """A flight of controller ``name`` in ``scenario`` on the in-process vehicle, one control cycle
+    per call: the loop's control (the controller's step) and account (the metrics); returns the
+    cycle and the vehicle."""
+    scenario = load_scenario(scenario)
+    af = scenario.airframe
+    vehicle = Vehicle(af, scenario.faults(), initial_state=scenario.initial_state)
+    loop = ControlLoop(build_controller(name, af, informed=True), scenario.trajectory(), af, scenario.funnels)
+    vehicle.measure(loop.state)
+    loop.start(0.0)
+
+    def cycle():
+        t = vehicle.t
+        vehicle.measure(loop.state)
+        vehicle.faults.channel_status(t, loop.faults.tau, loop.faults.bias)
+        cmd = loop.control(t)
+        vehicle.set_command(cmd[0], cmd[1], cmd[2], cmd[3])
+        vehicle.step()
+        assert loop.account(t, vehicle.dt)
+
+    return cycle, vehicle
+
+
+def test_every_builtin_controller_is_measured():
+    assert set(SCENARIOS) == set(BUILTIN)
+
+
+@pytest.mark.parametrize("name", sorted(SCENARIOS))
+def test_a_control_cycle_keeps_no_memory(name):
+    cycle, vehicle = flight(name, SCENARIOS[name])
+    for _ in range(WARM_UP):
+        cycle()
+    assert not vehicle.halted  # the measured steps are flown ones, not a vehicle at rest
+    assert retained_bytes(cycle, MEASURED) < SLACK
+
+
+def test_a_step_that_keeps_memory_is_caught():
+    """The measurement itself: one float list kept per step is seen."""
+    kept = []
+    assert retained_bytes(lambda: kept.append([0.0] * 4), MEASURED) > MEASURED * 24
