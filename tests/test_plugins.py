@@ -165,3 +165,27 @@ def test_a_plugin_controller_in_reproduce_and_a_campaign(user_package, tmp_path)
     assert counts["ok"] == 1, counts
     record = json.loads((tmp_path / "campaign" / "runs" / "pd.json").read_text())
     assert record["metrics"]["duration"] == pytest.approx(1.0, abs=2e-3)
+
+
+def test_the_campaign_report_finds_a_plugins_disturbance_estimate_by_its_layout(user_package):
+    """The report's observer figure draws the fields a controller's layout marks as estimating the
+    injected disturbance, whatever their names; a controller without such a panel, or one that
+    cannot be built here (a PX4 run), has none."""
+    from quadftc.campaign.model import RunSpec
+    from quadftc.campaign.report import _disturbance_estimate
+    from quadftc.control.contract import AXES
+
+    (user_package / PACKAGE / "estimating.py").write_text(
+        "from quadftc.control.contract import DiagnosticsLayout, Panel\n"
+        f"from {PACKAGE}.ctl import PDController\n\n"
+        "class Estimating(PDController):\n"
+        "    layout = DiagnosticsLayout((Panel('d estimate', tuple(f'est_{a}' for a in "
+        "('x', 'y', 'z', 'phi', 'theta', 'psi')), per_axis=True, truth='disturbance'),))\n")
+
+    def run(controller, config="default", **fields):
+        return RunSpec("r", "g", controller, config, {}, True, "paper", "paper", 1.0, 1, [], **fields)
+
+    assert _disturbance_estimate(run(f"{PACKAGE}.estimating:Estimating")) == tuple(f"est_{a}" for a in AXES)
+    assert _disturbance_estimate(run("nlesoppftc", "tuned")) == tuple(f"dhat_{a}" for a in AXES)
+    assert _disturbance_estimate(run(ENTRY)) == () and _disturbance_estimate(run("indi")) == ()
+    assert _disturbance_estimate(run("px4", "", target="px4")) == ()

@@ -28,6 +28,7 @@ from quadftc.common.airframe import load_airframe
 from quadftc.campaign.runner import STATUSES, ResultStore
 from quadftc.campaign.model import PX4_METRICS, Campaign, RunSpec, Sweep
 from quadftc.common.mavlink import conventions as conv
+from quadftc.control.registry import build_controller
 from quadftc.metrics import ERROR_CHANNELS, INPUT_CHANNELS
 from quadftc.reproduce import TABLE2, TABLE3
 from sim_vehicle.faults import parse_faults
@@ -360,17 +361,31 @@ def _errors(plt, group, runs):
     return _panels(plt, runs, ERROR_CHANNELS, title, draw, lambda ch: f"$e_{{{_symbol(ch)}}}$ ({UNITS[ch]})")[0]
 
 
+def _disturbance_estimate(run: RunSpec) -> tuple[str, ...]:
+    """The six diagnostics (x..psi) in which the run's controller estimates the injected
+    disturbance: the per-axis panel of its layout marked ``truth = "disturbance"``
+    (quadftc.control.contract.Panel); () if it has none or cannot be built here."""
+    try:
+        controller = build_controller(run.controller, load_airframe(run.airframe), run.config, run.informed, run.gains)
+    except ValueError:  # a PX4 run, a plug-in not installed here, an airframe file gone (AirframeError)
+        return ()
+    return next((p.fields for p in controller.layout.panels if p.per_axis and p.truth == "disturbance"), ())
+
+
 def _observer(plt, group, runs):
-    """D_hat - d of the runs with an observer (a controller whose diagnostics hold a D_hat, as the
-    cascade's do); the y ranges leave out the first 20 % (at most 1 s)."""
-    observed = [(r, s) for r, s in runs if any(v for ch in ERROR_CHANNELS for v in s.get(f"dhat_{ch}", ()))]
+    """D_hat - d of the runs whose controller estimates the disturbance (its layout says in which
+    fields) and did (SMCFTC's layout has the cascade's D_hat, all zero); the y ranges leave out the
+    first 20 % (at most 1 s)."""
+    estimates = {r.spec.name: _disturbance_estimate(r.spec) for r, _ in runs}
+    observed = [(r, s) for r, s in runs
+                if estimates[r.spec.name] and any(v for name in estimates[r.spec.name] for v in s.get(name, ()))]
     if not observed:
         return None
     errors = {}
     for r, s in observed:
         d = _injected_disturbance(r.spec, s["t"])
-        errors[r.spec.name] = {ch: [dh - row[i] for dh, row in zip(s[f"dhat_{ch}"], d)]
-                               for i, ch in enumerate(ERROR_CHANNELS)}
+        errors[r.spec.name] = {ch: [dh - row[i] for dh, row in zip(s[name], d)]
+                               for i, (ch, name) in enumerate(zip(ERROR_CHANNELS, estimates[r.spec.name]))}
 
     def draw(ax, ch, k, r, s):
         ax.plot(s["t"], errors[r.spec.name][ch], color=_color(k), lw=1.1, label=r.spec.name)
