@@ -45,6 +45,10 @@ def _reproduce(args) -> int:
 
 
 def _fly(args) -> int:
+    if args.serve:
+        from quadftc.campaign.warm import serve
+
+        return serve()
     from quadftc.common.airframe import load_airframe
     from quadftc.common.model import perturbed
     from quadftc.control.registry import build_controller, configs
@@ -359,6 +363,11 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--json", metavar="PATH", type=output_file, help="write the metrics as JSON (the form of reproduce)")
     fly.add_argument("--csv", metavar="PATH", type=output_file, help="write the flight's time series as CSV")
     fly.add_argument("--quiet", action="store_true", help="print only the final stats line")
+    fly.add_argument("--serve", action="store_true",
+                     help="fly many flights from one warm process (a campaign's warm pool): read one JSON request "
+                          "per line on stdin, {\"argv\": [fly options], \"stdout\": PATH, \"stderr\": PATH}, and "
+                          "fly each in a forked copy of this process; the other options are ignored "
+                          "(docs/campaigns.md, The warm pool)")
     fly.set_defaults(func=_fly)
 
     demo = sub.add_parser("demo", help="the demo flight: case 3 over MAVLink, both controllers, two processes each",

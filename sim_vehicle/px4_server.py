@@ -50,6 +50,7 @@ class Px4ApiServer:
     def __init__(self, hub: VehicleServer, listen: tuple[str, int], sensors: SensorModel | None = None,
                  truth_log=None):
         self.hub, self.vehicle = hub, hub.vehicle
+        hub.rebootable = False  # a reboot would replace the vehicle this server steps, not its own state
         self.sensors = sensors if sensors is not None else SensorModel()
         self.truth_log = truth_log  #: a TruthLog the true state of every step goes to (or None)
         self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)

@@ -1,6 +1,7 @@
 """sim-vehicle's MAVLink side: a hub on one UDP socket that serves every peer at once.
 
-- Telemetry: HEARTBEAT (1 Hz wall clock), and per sample LOCAL_POSITION_NED, ATTITUDE and
+- Telemetry: HEARTBEAT (1 Hz wall clock; a boot's first as soon as it has a peer), and per sample
+  LOCAL_POSITION_NED, ATTITUDE and
   ATTITUDE_QUATERNION (NED/FRD, time_boot_ms = simulated time), sent to every peer and
   ``--out`` target in one datagram.
 - Commands: SET_ACTUATOR_CONTROL_TARGET group 0 (quadftc.common.mavlink.conventions); COMMAND_LONG and
@@ -25,6 +26,7 @@
 
 from __future__ import annotations
 
+import copy
 import heapq
 import json
 import math
@@ -119,41 +121,67 @@ class VehicleServer(Routing, Telemetry, Parameters):
         rate = 1.0 / vehicle.dt
         if not (0 < telemetry_rate <= min(rate, 1000.0)):
             raise ValueError(f"telemetry rate must lie in (0, {min(rate, 1000.0):g}] Hz (time_boot_ms resolution)")
-        self.vehicle, self.mode, self.armed = vehicle, mode, armed
+        self.mode, self.rate = mode, rate
         self.steps_per_sample = max(1, int(round(rate / telemetry_rate)))
         self.failsafe, self.failsafe_timeout = failsafe, failsafe_timeout
         self.resend_interval = resend_interval
-        self.resend_wait = resend_interval  #: lockstep: s from the last (re-)send of a sample to the next re-send
         self.speed = speed  #: paced lockstep: simulated seconds per wall second at most (None: unpaced)
-        self.pace_anchor = None  #: (wall s, simulated s) the pace counts from; moved on after a stall
-        self.flight_start = self.last_step_wall = None  #: (wall s, simulated s) of the first step; wall s of the last
         self.system, self.component = system, component
         self.key = key
-        #: with a key: PARAM_SET, COMMAND_* and actuator commands only when signed (replays refused);
-        #: heartbeats and other read-only traffic may stay unsigned. One state for all peers, both
-        #: ways: one stream table, and one clock that signs what every peer receives
-        self.signing = signing_state(key, accept_unsigned=lambda msg_id: msg_id not in PROTECTED) if key else None
         #: the clock and the streams' last timestamps survive a restart (saved each second and at exit)
         self.signing_store = signing_store if key else None
-        if self.signing_store is not None:
-            self.signing_store.load(self.signing)
         self.allow_sysids = frozenset(allow_sysids) if allow_sysids else None
         self.sock = udp_socket(*listen)
         self.poller = select.poll()  #: lockstep waits on this (to the millisecond; SO_RCVTIMEO is coarser)
         self.poller.register(self.sock, select.POLLIN)
         self.address = self.sock.getsockname()
+        self.outs = tuple(outs)
+        self.tlog_path = tlog_path
+        self.tlog = None
+        self.armed_at_boot = armed
+        #: the vehicle as it starts, never stepped: a reboot flies a copy of it
+        self.pristine_vehicle = copy.deepcopy(vehicle)
+        self.rebootable = True  #: MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN allowed (not with a PX4-API autopilot attached)
+        self.reboot_requested = False  #: cmd_reboot accepted: reboot once its COMMAND_ACK is sent
+        #: lockstep: stop when no command came for this many s of wall time, 0 never (--idle-timeout);
+        #: ``idled`` tells that this is why run() returned
+        self.idle_timeout = 0.0
+        self.idled = False
+        self.running = True
+        self.signing_save_warned = False
+        self.boot(vehicle)
+
+    def boot(self, vehicle: Vehicle) -> None:
+        """Every state a flight changes, as a fresh start has it: the vehicle (its faults, clock,
+        ground and random streams), parameters, link faults, peers, counters, signing state, tlog,
+        sample and lockstep state. The constructor and a reboot (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN) call it."""
+        self.vehicle, self.armed = vehicle, self.armed_at_boot
+        #: wall times of the start or the last reboot (the idle timeout's origin), of the next
+        #: heartbeat (1 Hz, the first as soon as there is a peer) and of the next real-time tick:
+        #: set by start_serving
+        self.boot_wall = self.next_beat = self.next_tick = math.inf
+        self.resend_wait = self.resend_interval  #: lockstep: s from the last (re-)send of a sample to the next re-send
+        self.pace_anchor = None  #: (wall s, simulated s) the pace counts from; moved on after a stall
+        self.flight_start = self.last_step_wall = None  #: (wall s, simulated s) of the first step; wall s of the last
+        #: with a key: PARAM_SET, COMMAND_* and actuator commands only when signed (replays refused);
+        #: heartbeats and other read-only traffic may stay unsigned. One state for all peers, both
+        #: ways: one stream table, and one clock that signs what every peer receives
+        key = self.key
+        self.signing = signing_state(key, accept_unsigned=lambda msg_id: msg_id not in PROTECTED) if key else None
+        if self.signing_store is not None:
+            self.signing_store.load(self.signing)
         self.peers: dict[tuple, Peer] = {}
         self.id_owners: dict[tuple, tuple] = {}  #: (system, component) -> address of the peer that uses it
-        for host_port in outs:
+        for host_port in self.outs:
             self.peers[host_port] = self._new_peer(host_port, pinned=True)
         self.counters = Counters()
-        self.tlog = TlogWriter(tlog_path) if tlog_path else None
+        self.tlog = TlogWriter(self.tlog_path) if self.tlog_path else None
         af = vehicle.airframe
         self.limits = (af.thrust_max, *af.torque_max)
         self.params = conv.default_values()
         self.params.update({"QF_THR_MIN": af.thrust_min, "QF_THR_MAX": af.thrust_max, "QF_TRQ_ROLL": af.torque_max[0],
-                            "QF_TRQ_PITCH": af.torque_max[1], "QF_TRQ_YAW": af.torque_max[2], "QF_RATE_HZ": rate,
-                            "QF_TLM_HZ": rate / self.steps_per_sample})
+                            "QF_TRQ_PITCH": af.torque_max[1], "QF_TRQ_YAW": af.torque_max[2], "QF_RATE_HZ": self.rate,
+                            "QF_TLM_HZ": self.rate / self.steps_per_sample})
         self.group_faults: dict[str, tuple] = {}
         self.link = LinkFault()
         self.pending: list = []  #: delayed commands: heap of (simulated time due, order, U1..U4)
@@ -170,19 +198,13 @@ class VehicleServer(Routing, Telemetry, Parameters):
         self.divergences_seen = vehicle.divergences
         self.first_crash = None  #: the first crash (sim_vehicle.ground.Touchdown), for the stats
         self.first_divergence = None  #: (time s, reason) of the first divergence, for the stats
-        self.running = True
-        self.signing_save_warned = False
         #: the peer whose datagram is being handled pays for every frame sent meanwhile (None: a key
         #: holder, or the vehicle's own traffic: not limited)
         self.payer: Peer | None = None
         #: bytes of a whole parameter list to one peer: a PARAM_REQUEST_LIST is handled only when its
         #: sender's budget holds all of it (a list cut short is of no use to anyone)
         self.list_cost = len(conv.PARAMS) * (len(self.param_value(conv.PARAMS[0].name).pack(
-            mavlink.MAVLink(None, system, component))) + (13 if key else 0))
-        #: lockstep: stop when no command came for this many s of wall time, 0 never (--idle-timeout);
-        #: ``idled`` tells that this is why run() returned
-        self.idle_timeout = 0.0
-        self.idled = False
+            mavlink.MAVLink(None, self.system, self.component))) + (13 if key else 0))
 
     # -- physics ----------------------------------------------------------------------------------
 
@@ -331,8 +353,13 @@ class VehicleServer(Routing, Telemetry, Parameters):
                     if self.tlog:
                         self.tlog.write(msg.get_msgbuf())
                     self.dispatch(msg, address)
+                    if self.reboot_requested:  # the rest of the datagram was sent to the old boot
+                        break
             finally:
                 self.payer = None
+            if self.reboot_requested:  # its COMMAND_ACK is out
+                self.reboot_requested = False
+                self.reboot()
             if block:
                 return
 
@@ -509,6 +536,37 @@ class VehicleServer(Routing, Telemetry, Parameters):
         self.send_statustext(f"failure injected: unit {unit} type {kind} instance {instance}")
         return mavlink.MAV_RESULT_ACCEPTED
 
+    def cmd_reboot(self, msg, address) -> int:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN param1 = 1: start again exactly as this process started.
+
+        Nothing is kept (no parameter is persistent), so the vehicle is then what a fresh start with
+        the same command line is: parameters at their defaults, no faults, t = 0, the random streams
+        at their seeds, no peers but the ``--out`` targets, the counters at zero, at rest where it
+        started, armed only with ``--armed``. As a landed autopilot only, unless param6 is
+        REBOOT_SHUTDOWN_CONDITIONS_FORCE (20190226): armed and in the air it is TEMPORARILY_REJECTED.
+        The boot that ends prints its ``stats:`` line on stdout and closes its tlog; the COMMAND_ACK
+        (ACCEPTED) goes out before the reboot, as ArduPilot's does, and the new boot writes a new
+        tlog at the same path (move the old one away first to keep it). Other actions are UNSUPPORTED.
+        """
+        if msg.param1 != mavlink.REBOOT_SHUTDOWN_ACTION_REBOOT or msg.param2 or msg.param3 or not self.rebootable:
+            return mavlink.MAV_RESULT_UNSUPPORTED
+        forced = msg.param6 == mavlink.REBOOT_SHUTDOWN_CONDITIONS_FORCE
+        if self.armed and not self.vehicle.landed and not forced:
+            self.send_statustext("reboot refused: armed in the air (param6 20190226 forces)",
+                                 mavlink.MAV_SEVERITY_WARNING, address)
+            return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+        self.reboot_requested = True
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def reboot(self) -> None:
+        """End this boot (its stats on stdout, its tlog closed) and start a fresh one (cmd_reboot)."""
+        print(f"stats: {self.stats_json()}", flush=True)
+        self._save_signing(now=True)
+        if self.tlog:
+            self.tlog.close()
+        self.boot(copy.deepcopy(self.pristine_vehicle))
+        self.start_serving()
+
     HANDLERS = {
         mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET: on_actuator_target,
         mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: Parameters.on_param_request_list,
@@ -523,6 +581,7 @@ class VehicleServer(Routing, Telemetry, Parameters):
         mavlink.MAV_CMD_REQUEST_MESSAGE: cmd_request_message,
         mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: cmd_request_message,
         mavlink.MAV_CMD_INJECT_FAILURE: cmd_inject_failure,
+        mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: cmd_reboot,
     }
 
     # -- main loop --------------------------------------------------------------------------------
@@ -534,18 +593,17 @@ class VehicleServer(Routing, Telemetry, Parameters):
 
     def run(self, until_sim_time: float = math.inf) -> None:
         """Serve until :meth:`stop`, or until the simulated time reaches ``until_sim_time`` s."""
-        self.publish_sample()
-        next_beat = started = time.monotonic()
+        self.start_serving()
         tick = self.vehicle.dt * self.steps_per_sample
-        next_tick = time.monotonic() + tick
         try:
             while self.running and self.vehicle.t < until_sim_time:
                 now = time.monotonic()
-                if now >= next_beat:
+                beat = self.next_beat if self.peers else math.inf  # a boot's first heartbeat waits for a peer
+                if now >= beat:
                     self._housekeeping(now)
-                    next_beat = now + 1.0
+                    self.next_beat = beat = now + 1.0
                 if self.mode == "lockstep":
-                    if self.idle_timeout and now - (self.last_command_wall or started) > self.idle_timeout:
+                    if self.idle_timeout and now - (self.last_command_wall or self.boot_wall) > self.idle_timeout:
                         self.idled = True  # no controller: nobody will ever answer (an orphan)
                         break
                     if self.awaiting:  # wait for the command, re-sending the sample when it is late
@@ -559,23 +617,31 @@ class VehicleServer(Routing, Telemetry, Parameters):
                         wait = self.pace_wait(now)
                         if wait <= 0.0:
                             self.advance()
-                        elif self.poller.poll(min(wait, next_beat - now) * 1000.0):
+                        elif self.poller.poll(min(wait, beat - now) * 1000.0):
                             self.receive(block=False)
                 else:
-                    if now >= next_tick:
-                        late = now - next_tick
+                    if now >= self.next_tick:
+                        late = now - self.next_tick
                         if late > tick:
                             self.counters.deadline_misses += 1
                             if late > 0.1:
-                                next_tick = now  # resynchronise after a long stall
+                                self.next_tick = now  # resynchronise after a long stall
                         self.watchdog(now)
                         self.advance()
-                        next_tick += tick
-                    timeout = min(next_beat, next_tick) - time.monotonic()
+                        self.next_tick += tick
+                    timeout = min(beat, self.next_tick) - time.monotonic()
                     if select.select([self.sock], [], [], max(timeout, 0.0))[0]:
                         self.receive(block=False)
         finally:
             self.close()
+
+    def start_serving(self) -> None:
+        """The first moments of a boot: the clocks of the heartbeat, the idle timeout and the real-time
+        ticks start now, and the sample of t = 0 is published (to the ``outs`` targets: no one else
+        is a peer yet)."""
+        self.boot_wall = self.next_beat = time.monotonic()
+        self.next_tick = self.boot_wall + self.vehicle.dt * self.steps_per_sample
+        self.publish_sample()
 
     def watchdog(self, now: float) -> None:
         if not self.armed or self.last_command_wall is None or self.failsafe == "hold":

@@ -169,21 +169,21 @@ LONG_CAMPAIGN = """
 """
 
 
-def _campaign(tmp_path) -> subprocess.Popen:
+def _campaign(tmp_path, pool: str = "warm") -> subprocess.Popen:
     path = tmp_path / "long.toml"
     path.write_text(textwrap.dedent(LONG_CAMPAIGN))
     return subprocess.Popen([sys.executable, "-m", "quadftc.campaign", "run", str(path), "--out", str(tmp_path / "out"),
-                             "--workers", "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--workers", "1", "--pool", pool], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 @pytest.mark.slow
-def test_killing_a_campaign_worker_leaves_no_vehicle_or_controller(tmp_path):
-    campaign = _campaign(tmp_path)
+@pytest.mark.parametrize("pool, processes", [("cold", 2), ("warm", 3)])  # warm: the fly server and its forked flight
+def test_killing_a_campaign_worker_leaves_no_vehicle_or_controller(tmp_path, pool, processes):
+    campaign = _campaign(tmp_path, pool)
     try:
         children = _wait_children(campaign.pid, ("sim_vehicle", "quadftc fly"))
         worker = next(pid for pid, cmd in children if "multiprocessing" in cmd)
-        runs = [(pid, cmd) for pid, cmd in descendants(worker)]
-        assert len(runs) == 2
+        runs = wait_for(lambda: len(found := descendants(worker)) == processes and found, f"{processes} run processes")
         subprocess.run(["kill", "-9", str(worker)], check=True)
         assert not still_running(runs)  # the lockstep vehicle was orphaned for ever before
         _, err = campaign.communicate(timeout=120)  # the lost worker stops the campaign, with one line

@@ -38,6 +38,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                           "(needs the 'dask' extra)")
     run.add_argument("--scheduler", metavar="ADDR", help="with --executor dask: the scheduler of an existing "
                      "cluster (tcp://HOST:PORT); default: a LocalCluster on 127.0.0.1")
+    run.add_argument("--pool", choices=("warm", "cold"), default="warm",
+                     help="warm: each worker keeps one sim-vehicle and one quadftc fly --serve process and reboots "
+                          "the vehicle between runs (default); cold: two new processes for every run")
     run.add_argument("--timeout", type=POSITIVE, default=None, metavar="S",
                      help="wall-clock seconds a run may take (default: 60 + 5 per simulated second)")
     run.add_argument("--retry-failed", action="store_true", help="fly the runs recorded as failed again")
@@ -74,7 +77,8 @@ def _run(args) -> int:
     executor = make_executor(args.executor, args.workers, args.scheduler)
     try:
         with executor:
-            counts = run_campaign(campaign, args.out, executor, args.timeout, args.retry_failed)
+            counts = run_campaign(campaign, args.out, executor, args.timeout, args.retry_failed,
+                                  warm=args.pool == "warm")
     except KeyboardInterrupt:  # Ctrl-C, SIGTERM, SIGHUP (quadftc.common.processes)
         print(f"campaign {campaign.name}: interrupted; the finished runs are kept in {args.out}, run the same "
               "command again to fly the rest", file=sys.stderr)

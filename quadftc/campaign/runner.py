@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from quadftc.campaign.model import METRIC_NAMES, Campaign, CampaignError, RunSpec
+from quadftc.campaign.warm import discard_pair, warm_pair
 from quadftc.common.model import model_error_text
 from quadftc.demo import ProcessError, run_child, start_vehicle, stats_line, stop_process
 from quadftc.px4sitl import mission_timeout
@@ -57,12 +58,15 @@ def default_timeout(run: RunSpec) -> float:
     return 60.0 + 5.0 * run.duration
 
 
-def fly_run(run: RunSpec, timeout: float | None = None) -> RunOutcome:
+def fly_run(run: RunSpec, timeout: float | None = None, warm: bool = True) -> RunOutcome:
     """Fly one run: sim-vehicle (lockstep, free loopback port) and ``quadftc fly`` with the run's
-    schedule, which the controller sends over MAVLink at the exact simulated times.
+    schedule, which the controller sends over MAVLink at the exact simulated times. ``warm``: on
+    this worker's warm pair (quadftc.campaign.warm), rebooted after the run; else on two new
+    processes, stopped after it.
 
-    Never raises for a failed run: the outcome records the failure and its error. A run with
-    target = "px4" is flown by PX4 SITL instead (quadftc.campaign.px4_target).
+    Never raises for a failed run: the outcome records the failure and its error (and a warm pair
+    is discarded, so that the next run starts a new one). A run with target = "px4" is flown by
+    PX4 SITL instead (quadftc.campaign.px4_target).
     """
     if run.target == "px4":
         from quadftc.campaign.px4_target import fly_px4_run  # it builds on this module
@@ -74,30 +78,40 @@ def fly_run(run: RunSpec, timeout: float | None = None) -> RunOutcome:
     with tempfile.TemporaryDirectory(prefix=f"quadftc-{run.name}-") as folder:
         tmp = Path(folder)
         try:
-            record.update(_fly(run, tmp, timeout or default_timeout(run)))
+            record.update(_fly(run, tmp, timeout or default_timeout(run), warm))
         except (RunError, ProcessError, OSError) as exc:
             record["error"] = str(exc)
+        finally:
+            if warm and record["status"] == "failed":
+                discard_pair()  # whatever went wrong must not reach the next run
         files = {name: (tmp / name).read_bytes() for name in RUN_FILES if (tmp / name).exists()}
     record["wall_s"] = round(time.monotonic() - started, 3)
     return RunOutcome(record, files)
 
 
-def _fly(run: RunSpec, tmp: Path, timeout: float) -> dict:
+def fly_options(run: RunSpec, tmp: Path) -> list[str]:
+    """The ``quadftc fly`` options of ``run`` but --connect, its input and output files in ``tmp``."""
     (tmp / "schedule.json").write_text(json.dumps({"events": run.schedule}))
     (tmp / "gains.json").write_text(json.dumps(run.gains))
-    vehicle, port = start_vehicle(run.airframe, tmp / "vehicle.tlog")
-    try:
-        fly = run_child(
-            [sys.executable, "-m", "quadftc", "fly", "--connect", f"udpout:127.0.0.1:{port}",
-             "--controller", run.controller, "--config", run.config, "--informed" if run.informed else "--blind",
-             "--trajectory", run.trajectory, "--airframe", run.airframe, "--duration", repr(run.duration),
-             "--gains", f"@{tmp / 'gains.json'}", "--schedule", f"@{tmp / 'schedule.json'}",
-             "--funnels", run.funnels if isinstance(run.funnels, str) else json.dumps(run.funnels),
-             *(["--model-error", model_error_text(run.model_error)] if run.model_error else []),
-             "--json", str(tmp / "flight.json"), "--csv", str(tmp / "series.csv"), "--quiet"],
-            timeout, "quadftc fly")
-    finally:
-        vehicle_out = stop_process(vehicle)
+    return ["--controller", run.controller, "--config", run.config, "--informed" if run.informed else "--blind",
+            "--trajectory", run.trajectory, "--airframe", run.airframe, "--duration", repr(run.duration),
+            "--gains", f"@{tmp / 'gains.json'}", "--schedule", f"@{tmp / 'schedule.json'}",
+            "--funnels", run.funnels if isinstance(run.funnels, str) else json.dumps(run.funnels),
+            *(["--model-error", model_error_text(run.model_error)] if run.model_error else []),
+            "--json", str(tmp / "flight.json"), "--csv", str(tmp / "series.csv"), "--quiet"]
+
+
+def _fly(run: RunSpec, tmp: Path, timeout: float, warm: bool) -> dict:
+    options = fly_options(run, tmp)
+    if warm:
+        fly, vehicle_out = warm_pair(run.airframe).fly(options, tmp, timeout)
+    else:
+        vehicle, port = start_vehicle(run.airframe, tmp / "vehicle.tlog")
+        try:
+            fly = run_child([sys.executable, "-m", "quadftc", "fly", "--connect", f"udpout:127.0.0.1:{port}", *options],
+                            timeout, "quadftc fly")
+        finally:
+            vehicle_out = stop_process(vehicle)
     out, err = fly.stdout, fly.stderr
     if fly.returncode not in (0, 1) or not (tmp / "flight.json").exists():
         lines = (err or out).strip().splitlines()
@@ -206,9 +220,10 @@ def check_resumable(campaign: Campaign, records: dict[str, dict], root: Path) ->
 # --- the campaign loop ---------------------------------------------------------------------------------
 
 def run_campaign(campaign: Campaign, out: str | Path, executor, timeout: float | None = None,
-                 retry_failed: bool = False, progress: bool = True) -> Counter:
+                 retry_failed: bool = False, progress: bool = True, warm: bool = True) -> Counter:
     """Fly every run of ``campaign`` that ``out`` has no record of, on ``executor``
-    (quadftc.campaign.executors), committing each as it ends.
+    (quadftc.campaign.executors), committing each as it ends; ``warm``: each worker reuses its
+    warm pair of processes (quadftc.campaign.warm), else every run starts two new ones.
 
     Returns the count of the campaign's runs per status, plus ``skipped`` (finished before) and
     ``flown``. ``retry_failed`` flies the failed runs again.
@@ -225,7 +240,7 @@ def run_campaign(campaign: Campaign, out: str | Path, executor, timeout: float |
     bar = Progress(campaign.name, len(todo), enabled=progress)
     try:
         patience = max((timeout or default_timeout(r) for r in todo), default=0.0) + 60.0  # runs stop themselves
-        for outcome in executor.map(functools.partial(fly_run, timeout=timeout), todo, patience):
+        for outcome in executor.map(functools.partial(fly_run, timeout=timeout, warm=warm), todo, patience):
             store.commit(outcome)
             counts[outcome.record["status"]] += 1
             counts["flown"] += 1

@@ -1,0 +1,189 @@
+"""The warm pool (quadftc.campaign.warm): a worker's sim-vehicle rebooted with
+MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN and its ``quadftc fly --serve`` reused from run to run give
+exactly the flights of two fresh processes per run. Real processes over UDP on 127.0.0.1."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from mavlink_helpers import VehicleProcess
+from process_helpers import running, still_running, wait_for
+from quadftc.campaign import warm
+from quadftc.campaign.runner import ResultStore, fly_run
+from quadftc.campaign.spec import campaign_from_dict
+from quadftc.common.mavlink.codec import mavlink
+from quadftc.link.mavlink import ground_link
+
+LINK_FAULTS = {"SIM_LINK_LOSS": 0.05, "SIM_LINK_DELAY": 4.0, "SIM_LINK_JITTER": 2.0, "SIM_LINK_SEED": 3}
+NOISE = {"kind": "sensor", "signal": "phi", "type": "noise", "value": 0.01, "start": 0.2}
+RUNS = campaign_from_dict({"name": "warm", "defaults": {"duration": 2.0}, "runs": [
+    # the run every other one must not disturb: random streams (sensor noise, link loss and jitter), a fault
+    {"name": "reference", "trajectory": "paper", "faults": [NOISE],
+     "events": [{"t": 0.0, "params": LINK_FAULTS},
+                {"t": 0.8, "set": [{"kind": "channel", "channel": "roll", "tau": 0.2}]}]},
+    # everything a flight can leave behind: parameters, faults, link faults and their streams, a crash
+    {"name": "crash", "trajectory": "hover", "controller": "smcftc", "gains": {"z": {"k1": 3.0}},
+     "faults": [NOISE, {"kind": "disturbance", "axis": "x", "value": 0.5, "start": 0.1}],
+     "events": [{"t": 0.1, "params": {**LINK_FAULTS, "SIM_LINK_SEED": 9, "SIM_ENGINE_FAIL": 2, "SIM_ENGINE_MUL": 0.8}},
+                {"t": 0.5, "set": [{"kind": "motor", "motor": 3, "type": "loe", "value": 0.3}]},
+                {"t": 0.9, "inject": {"unit": "SYSTEM_MOTOR", "type": "OFF", "instance": 0}}]},
+    {"name": "long", "trajectory": "hover", "duration": 600.0},
+]}).runs
+REFERENCE, CRASH, LONG = RUNS
+
+
+@pytest.fixture
+def pair():
+    """This test process as a campaign worker: its warm pair is stopped afterwards."""
+    warm.discard_pair()
+    yield
+    warm.discard_pair()
+
+
+def _flight(outcome) -> tuple[bytes, bytes]:
+    assert outcome.record["error"] == "" and outcome.record["status"] in ("ok", "diverged"), outcome.record
+    return outcome.files["flight.json"], outcome.files["series.csv"]
+
+
+@pytest.mark.slow
+def test_a_rebooted_pair_flies_bit_for_bit_what_fresh_processes_fly(pair):
+    fresh = _flight(fly_run(REFERENCE, warm=False))
+    first = warm.warm_pair(REFERENCE.airframe)
+    assert _flight(fly_run(REFERENCE)) == fresh  # a new pair
+    crash = fly_run(CRASH)
+    assert crash.record["status"] == "diverged" and crash.record["vehicle_stats"]["crashed"], crash.record
+    assert _flight(fly_run(REFERENCE)) == fresh  # after link faults, faults, parameters and a crash
+    again = warm.warm_pair(REFERENCE.airframe)
+    assert again is first and again.runs == 3 and again.alive()  # three runs on the same two processes
+    flight = json.loads(fresh[0])
+    assert len(flight["events"]) == 3 and flight["complete"]  # the faults before the flight, then two events
+
+
+@pytest.mark.slow
+def test_a_run_that_times_out_does_not_reach_the_next(pair):
+    fresh = _flight(fly_run(REFERENCE, warm=False))
+    first = warm.warm_pair(REFERENCE.airframe)
+    stopped = fly_run(LONG, timeout=1.0)  # 600 s of flight cannot end within a second of wall time
+    assert stopped.record["status"] == "failed" and "did not finish within 1 s" in stopped.record["error"]
+    assert b'"complete": false' in stopped.files["flight.json"]  # what it flew, as a cold run keeps it
+    assert not first.alive()  # the pair was stopped
+    assert _flight(fly_run(REFERENCE)) == fresh
+    assert warm.warm_pair(REFERENCE.airframe) is not first
+
+
+def test_a_run_of_another_airframe_gets_a_pair_of_its_own(pair):
+    paper = warm.warm_pair("paper")
+    motors = warm.warm_pair("paper-motors")
+    assert motors is not paper and not paper.alive() and motors.alive() and motors.airframe == "paper-motors"
+
+
+def test_the_reboot_restores_a_fresh_start_and_refuses_in_flight_unless_forced(tmp_path):
+    """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN on a vehicle started armed 5 m up (docs/mavlink.md, Commands)."""
+    vehicle = VehicleProcess("--armed", "--initial", "0", "0", "-5", tlog=tmp_path / "vehicle.tlog")
+    link = ground_link(vehicle.address)
+    try:
+        link.wait_heartbeat()
+        fresh = link.fetch_params()
+        assert link.set_param("SIM_LINK_DELAY", 7.0) == 7.0 and link.set_param("SIM_CF2_TAU", 0.4) == pytest.approx(0.4)
+        reboot = mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN
+        assert link.command(reboot, 2) == mavlink.MAV_RESULT_UNSUPPORTED  # shutdown: not offered
+        assert link.command(reboot, 1) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # armed in the air
+        assert link.fetch_params()["SIM_LINK_DELAY"] == 7.0  # nothing happened
+        os.replace(tmp_path / "vehicle.tlog", tmp_path / "first.tlog")
+        assert link.command(reboot, 1, 0, 0, 0, 0, mavlink.REBOOT_SHUTDOWN_CONDITIONS_FORCE) == mavlink.MAV_RESULT_ACCEPTED
+        boot = vehicle.proc.stdout.readline()  # the finished boot's stats
+        assert boot.startswith("stats: ") and json.loads(boot[7:])["param_sets"] == 2
+        link.heartbeat()  # a new peer of the new boot
+        hb = wait_for(lambda: next((m for m in link.receive(0.1) if m.get_type() == "HEARTBEAT"), None), "heartbeat")
+        assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # --armed, as at the start
+        assert link.fetch_params() == fresh
+    finally:
+        link.close()
+    stats = vehicle.stats()
+    assert stats["param_sets"] == 0 and stats["sim_time"] == 0.0 and stats["command_acks"] == 0
+    assert (tmp_path / "first.tlog").stat().st_size > 0 and (tmp_path / "vehicle.tlog").stat().st_size > 0
+
+
+def test_the_fly_server_answers_a_bad_request_and_goes_on(tmp_path):
+    server = subprocess.Popen([sys.executable, "-m", "quadftc", "fly", "--serve"], stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert server.stdout.readline().strip() == warm.READY
+        server.stdin.write("not json\n")
+        server.stdin.write(json.dumps({"argv": ["--controller", "nope"], "stdout": str(tmp_path / "o"),
+                                       "stderr": str(tmp_path / "e")}) + "\n")
+        server.stdin.flush()
+        assert "bad request" in json.loads(server.stdout.readline())["error"]
+        assert "pid" in json.loads(server.stdout.readline())
+        assert json.loads(server.stdout.readline())["status"] == 2  # the flight's own exit status
+        assert "unknown controller 'nope'" in (tmp_path / "e").read_text()
+        server.stdin.close()
+        assert server.wait(timeout=30) == 0
+    finally:
+        if server.poll() is None:
+            server.kill()
+            server.wait()
+
+
+SMALL = """
+    name = "small-warm"
+    [defaults]
+    duration = 1.5
+    trajectory = "hover"
+    [[runs]]
+    name = "faults"
+    events = [{t = 0.5, set = [{kind = "channel", channel = "thrust", tau = 0.3}]},
+              {t = 1.0, params = {SIM_LINK_LOSS = 0.1, SIM_LINK_JITTER = 3.0}}]
+    [[runs]]
+    name = "blackout"       # every sample lost from 0.5 s: the controller gives up, the run fails
+    faults = [{kind = "sensor", signal = "x", type = "dropout", value = 1.0, start = 0.5}]
+    [[runs]]
+    name = "flips"          # diverges
+    events = [{t = 0.5, set = [{kind = "disturbance", axis = "phi", value = 3000.0}]}]
+    [[sweeps]]
+    name = "loe"
+    template = {controller = "smcftc", faults = [{kind = "channel", channel = "thrust", tau = 0.0, start = 0.5}]}
+    axes = {"faults[0].tau" = [0.0, 0.2, 0.4]}
+"""
+
+
+def _campaign(path, out, *options):
+    return subprocess.run([sys.executable, "-m", "quadftc.campaign", "run", str(path), "--out", str(out), *options],
+                          capture_output=True, text=True, timeout=600)
+
+
+def _results(out) -> dict[str, tuple]:
+    return {name: (r["status"], r["metrics"], r["events"], (out / "runs" / name / "series.csv").read_bytes())
+            for name, r in ResultStore(out).records().items()}
+
+
+@pytest.mark.slow
+def test_a_warm_campaign_gives_the_results_of_a_cold_one(tmp_path):
+    path = tmp_path / "small.toml"
+    path.write_text(textwrap.dedent(SMALL))
+    cold = _campaign(path, tmp_path / "cold", "--pool", "cold", "--workers", "2")
+    hot = _campaign(path, tmp_path / "warm", "--workers", "2")  # warm is the default
+    assert cold.returncode == hot.returncode == 1, (cold.stderr, hot.stderr)  # blackout fails in both
+    assert "6 runs, 4 ok, 1 diverged, 1 failed" in hot.stdout
+    assert _results(tmp_path / "warm") == _results(tmp_path / "cold")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_a_killed_fly_server_takes_its_flight_with_it(tmp_path, pair):
+    """kill -9 of ``quadftc fly --serve`` in the middle of a flight: the forked flight stops too."""
+    p = warm.warm_pair("paper")
+    request = {"argv": ["--connect", f"udpout:127.0.0.1:{p.port}", "--trajectory", "hover", "--duration", "600"],
+               "stdout": str(tmp_path / "out"), "stderr": str(tmp_path / "err")}
+    p.server.stdin.write(json.dumps(request) + "\n")
+    p.server.stdin.flush()
+    child = json.loads(p.server_lines.next(60, "fly server"))["pid"]
+    wait_for(lambda: "controller on" in (tmp_path / "out").read_text(), "the flight's start")
+    p.server.kill()
+    assert not still_running([(child, "flight")])
+    assert not running(child)
