@@ -1,64 +1,65 @@
-"""Campaign throughput: simulated seconds per wall second and runs per minute, by worker count.
+"""Campaign throughput: runs per minute of a campaign with a cold start per run and with the warm pool.
 
-    python bench/bench_campaign.py [--runs 8] [--duration 10] [--workers 1 2] [--dask] [--repeat 1]
+    python bench/bench_campaign.py [--campaign paper] [--workers 2] [--repeat 1] [--dask]
 
-Flies a campaign of ``--runs`` runs of the paper's case 3 (NLESOPPFTC and SMCFTC alternately,
-``--duration`` simulated seconds each, the faults from 8 s) with the local process pool at each
-``--workers`` count (and with ``--dask`` on a LocalCluster of the largest count), each time into
-a fresh results folder, and prints the figures. Every run is a sim-vehicle and a quadftc fly
-process in lockstep over UDP, with their start-up (about 1 s of Python imports per run).
+Flies the campaign (default: the shipped paper campaign, 8 runs of 20 s) into a fresh results
+folder with the local process pool of ``--workers`` workers, once with ``--pool cold`` (two new
+processes per run: a sim-vehicle and a quadftc fly, about a second of start-up each run) and once
+with the warm pool (each worker reuses one pair, the vehicle rebooted between runs), ``--repeat``
+times in alternation, and prints the figures side by side with the machine's load average
+before and after. ``--dask`` adds both on a Dask LocalCluster of as many workers.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 import time
 
 from quadftc.campaign.executors import DaskExecutor, LocalExecutor
 from quadftc.campaign.runner import run_campaign
-from quadftc.campaign.spec import campaign_from_dict
+from quadftc.campaign.spec import load_campaign
 
 
-def bench_campaign(runs: int, duration: float):
-    return campaign_from_dict({"name": "bench", "runs": [
-        {"name": f"case3-{i:03d}", "scenario": "case3", "duration": duration,
-         "controller": ("nlesoppftc", "smcftc")[i % 2]} for i in range(runs)]})
-
-
-def measure(campaign, executor) -> float:
-    """Wall seconds to fly the whole campaign on ``executor``."""
-    with tempfile.TemporaryDirectory(prefix="bench-campaign-") as out, executor:
+def measure(campaign, executor, warm: bool) -> float:
+    """Wall seconds to fly the whole campaign on ``executor`` (its start-up included)."""
+    with tempfile.TemporaryDirectory(prefix="bench-campaign-") as out:
         started = time.monotonic()
-        counts = run_campaign(campaign, out, executor, progress=False)
+        with executor:
+            counts = run_campaign(campaign, out, executor, progress=False, warm=warm)
         wall = time.monotonic() - started
-    if counts["ok"] != len(campaign.runs):
-        raise SystemExit(f"bench: not every run flew: {dict(counts)}")
+    if counts["failed"]:
+        raise SystemExit(f"bench: a run failed: {dict(counts)}")
     return wall
+
+
+def load() -> str:
+    return " ".join(f"{v:.2f}" for v in os.getloadavg())
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--runs", type=int, default=8, help="runs per campaign (default 8)")
-    ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run (default 10)")
-    ap.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="worker counts (default 1 2)")
-    ap.add_argument("--dask", action="store_true", help="also the Dask executor on a LocalCluster")
+    ap.add_argument("--campaign", default="paper", help="a campaign file or shipped name (default paper)")
+    ap.add_argument("--workers", type=int, default=2, help="workers (default 2)")
     ap.add_argument("--repeat", type=int, default=1, help="measurements per configuration (default 1)")
+    ap.add_argument("--dask", action="store_true", help="also on a Dask LocalCluster")
     args = ap.parse_args()
-    campaign = bench_campaign(args.runs, args.duration)
-    simulated = args.runs * args.duration
-    configs = [(f"local, {w} worker{'s' if w > 1 else ''}", LocalExecutor, w) for w in args.workers]
-    if args.dask:
-        configs.append((f"dask LocalCluster, {max(args.workers)} workers", DaskExecutor, max(args.workers)))
-    print(f"{args.runs} runs of case 3, {args.duration:g} s each ({simulated:g} s simulated), lockstep over UDP")
-    print(f"{'executor':32} {'wall s':>8} {'sim s / wall s':>15} {'runs / min':>11} {'speed-up':>9}")
-    base = None
-    for label, kind, workers in configs:
+    campaign = load_campaign(args.campaign)
+    runs, simulated = len(campaign.runs), sum(r.duration for r in campaign.runs)
+    executors = [("local", LocalExecutor)] + ([("dask LocalCluster", DaskExecutor)] if args.dask else [])
+    print(f"campaign {campaign.name}: {runs} runs, {simulated:g} s simulated, {args.workers} workers, "
+          f"{os.cpu_count()} cores; load average (1, 5, 15 min) before: {load()}")
+    print(f"{'executor':18} {'pool':5} {'wall s':>8} {'sim s / wall s':>15} {'runs / min':>11} {'warm / cold':>12}")
+    for label, kind in executors:
         for _ in range(args.repeat):
-            wall = measure(campaign, kind(workers))
-            base = base or wall
-            print(f"{label:32} {wall:8.1f} {simulated / wall:15.2f} {60 * args.runs / wall:11.1f} "
-                  f"{base / wall:9.2f}", flush=True)
+            cold = None
+            for pool in ("cold", "warm"):
+                wall = measure(campaign, kind(args.workers), warm=pool == "warm")
+                cold = cold or wall
+                print(f"{label:18} {pool:5} {wall:8.1f} {simulated / wall:15.2f} {60 * runs / wall:11.1f} "
+                      f"{cold / wall:12.2f}", flush=True)
+    print(f"load average after: {load()}")
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@ parts of it, fly parts of it again on Dask, or report on it.
 from __future__ import annotations
 
 import csv
+import json
 import os
 import shutil
 import subprocess
@@ -17,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from process_helpers import descendants, running
+from process_helpers import descendants, running, still_running, wait_for
 from quadftc.campaign.executors import LocalExecutor
 from quadftc.campaign.model import CampaignError
 from quadftc.campaign.report import write_report
@@ -235,6 +236,47 @@ def test_dask_runs_on_an_existing_cluster(small, tmp_path):
                               "--scheduler", cluster.scheduler_address)
     assert "(7 finished before, 1 flown now)" in result.stdout, result.stderr
     assert records(copy)["flips"]["metrics"] == records(out)["flips"]["metrics"]  # diverged the same way
+
+
+def _dask(*args: str) -> subprocess.Popen:
+    """``dask scheduler`` or ``dask worker`` as a real process on 127.0.0.1 (free ports)."""
+    return subprocess.Popen([sys.executable, "-m", f"distributed.cli.dask_{args[0]}", *args[1:]],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+@pytest.mark.slow
+def test_dask_runs_on_an_external_scheduler_and_worker_processes(small, tmp_path):
+    pytest.importorskip("distributed")
+    path, out, _ = small
+    names = ("faults", "flips", "loe-003")
+    copy = _without(out, tmp_path, names)
+    address = tmp_path / "scheduler.json"
+    scheduler = _dask("scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file",
+                      str(address))
+    worker = left = None
+    try:
+        wait_for(lambda: address.exists() and address.stat().st_size, "the scheduler's address")
+        worker = _dask("worker", "--scheduler-file", str(address), "--host", "127.0.0.1", "--nworkers", "2",
+                       "--nthreads", "1", "--no-dashboard")
+        scheduler_address = json.loads(address.read_text())["address"]
+        result = campaign_cli("run", str(path), "--out", str(copy), "--executor", "dask",
+                              "--scheduler", scheduler_address)
+        left = [p for p in descendants(worker.pid) if "sim_vehicle" in p[1] or "fly --serve" in p[1]]
+    finally:
+        for process in (worker, scheduler):  # by their own PIDs
+            if process is not None:
+                process.terminate()
+                try:
+                    process.wait(timeout=60)
+                except subprocess.TimeoutExpired:
+                    process.kill()
+                    process.wait()
+    assert "(5 finished before, 3 flown now)" in result.stdout, result.stderr
+    assert scheduler_address.startswith("tcp://127.0.0.1:")
+    local, dask = records(out), records(copy)
+    for name in names:
+        assert dask[name]["metrics"] == local[name]["metrics"] and dask[name]["events"] == local[name]["events"]
+    assert left and not still_running(left)  # the workers' warm pairs stop with them
 
 
 @pytest.mark.slow

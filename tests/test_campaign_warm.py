@@ -183,7 +183,8 @@ def test_a_killed_fly_server_takes_its_flight_with_it(tmp_path, pair):
     p.server.stdin.write(json.dumps(request) + "\n")
     p.server.stdin.flush()
     child = json.loads(p.server_lines.next(60, "fly server"))["pid"]
-    wait_for(lambda: "controller on" in (tmp_path / "out").read_text(), "the flight's start")
+    out = tmp_path / "out"
+    wait_for(lambda: out.exists() and "controller on" in out.read_text(), "the flight's start")
     p.server.kill()
     assert not still_running([(child, "flight")])
     assert not running(child)

@@ -33,8 +33,10 @@ import time
 from multiprocessing.util import Finalize
 from pathlib import Path
 
+from quadftc.common.mavlink.codec import mavlink
 from quadftc.common.processes import child_env, die_with_parent
-from quadftc.demo import ProcessError, start_vehicle, stats_line, stop_process
+from quadftc.demo import ProcessError, start_vehicle
+from quadftc.link.mavlink import LinkError, ground_link
 
 READY = "fly server ready"  #: the first line ``quadftc fly --serve`` prints once it can fork flights
 REBOOT_TIMEOUT = 10.0  #: s of wall time for the vehicle to acknowledge a reboot and print its stats
@@ -132,18 +134,17 @@ class WarmPair:
         self.folder = Path(tempfile.mkdtemp(prefix="quadftc-pair-"))
         self.tlog = self.folder / "vehicle.tlog"
         self.server = self.vehicle = self.link = None
+        self.vehicle_output: str | None = None  #: all the vehicle printed after its last reboot, once stopped
         try:
             self.server = subprocess.Popen([sys.executable, "-m", "quadftc", "fly", "--serve"], stdin=subprocess.PIPE,
                                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
                                            env=child_env())
             self.server_lines = Lines(self.server.stdout)
-            self.vehicle, self.port = start_vehicle(airframe, self.tlog)
-            self.vehicle_lines = Lines(self.vehicle.stdout)
+            vehicle, self.port = start_vehicle(airframe, self.tlog)
+            self.vehicle_lines, self.vehicle = Lines(vehicle.stdout), vehicle
             line = self.server_lines.next(START_TIMEOUT, "quadftc fly --serve")
             if line.strip() != READY:
                 raise ProcessError(f"quadftc fly --serve did not start: {line.strip()}")
-            from quadftc.link.mavlink import ground_link
-
             self.link = ground_link(f"udpout:127.0.0.1:{self.port}")
         except BaseException:
             self.stop()
@@ -153,10 +154,11 @@ class WarmPair:
         return self.server.poll() is None and self.vehicle.poll() is None
 
     def fly(self, argv: list[str], folder: Path, timeout: float) -> tuple[subprocess.CompletedProcess, str]:
-        """Fly ``quadftc fly`` with ``argv`` (and --connect to this vehicle), its files in
-        ``folder``, then reboot the vehicle; returns the flight's exit status and output (as
-        demo.run_child) and what the vehicle printed for it. ProcessError when the pair is no
-        longer of use: stop it."""
+        """Fly ``quadftc fly`` with ``argv`` (and --connect to this vehicle), its files and the
+        vehicle's tlog in ``folder``, then reboot the vehicle; returns the flight's exit status and
+        output (as demo.run_child) and what the vehicle printed for it. After a flight that failed,
+        or a reboot that did not happen, the vehicle is stopped instead (the pair is then no longer
+        alive). ProcessError on a timeout: stop the pair."""
         argv = ["--connect", f"udpout:127.0.0.1:{self.port}", *argv]
         out, err = folder / "fly.out", folder / "fly.err"
         self.server.stdin.write(json.dumps({"argv": argv, "stdout": str(out), "stderr": str(err)}) + "\n")
@@ -167,15 +169,21 @@ class WarmPair:
             reply = json.loads(self.server_lines.next(timeout, "quadftc fly"))
         except ProcessError:
             _stop_pid(child)  # SIGTERM: it writes its partial flight
+            os.replace(self.tlog, folder / "vehicle.tlog")
             raise ProcessError(f"quadftc fly did not finish within {timeout:g} s") from None
         flight = subprocess.CompletedProcess(argv, reply["status"], out.read_text(), err.read_text())
-        return flight, self._reboot(folder / "vehicle.tlog")
+        os.replace(self.tlog, folder / "vehicle.tlog")  # the vehicle writes on into it until it closes it
+        if flight.returncode in (0, 1):  # flown (1: diverged): the vehicle answered to the end
+            try:
+                return flight, self._reboot()
+            except (LinkError, ProcessError):
+                pass
+        # a flight that failed (its vehicle may not even read its socket: every sample lost), or a
+        # reboot that did not happen: the vehicle stops as in a cold run, and prints its stats
+        return flight, self._stop_vehicle()
 
-    def _reboot(self, tlog: Path) -> str:
-        """Move this boot's tlog to ``tlog``, reboot the vehicle, return the stats line it printed."""
-        from quadftc.common.mavlink.codec import mavlink
-
-        os.replace(self.tlog, tlog)  # the vehicle writes on into the moved file until the reboot closes it
+    def _reboot(self) -> str:
+        """Reboot the vehicle; the stats line it printed for the boot that ended."""
         result = self.link.command(mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, mavlink.REBOOT_SHUTDOWN_ACTION_REBOOT,
                                    0, 0, 0, 0, mavlink.REBOOT_SHUTDOWN_CONDITIONS_FORCE,
                                    timeout=REBOOT_TIMEOUT, retries=1)  # one try: a repeated reboot would print twice
@@ -185,6 +193,19 @@ class WarmPair:
         if not line.startswith("stats: "):
             raise ProcessError(f"sim-vehicle printed {line.strip()!r} at its reboot, not its stats")
         return line
+
+    def _stop_vehicle(self) -> str:
+        """SIGTERM to the vehicle (SIGKILL if it lingers); what it printed since the last reboot."""
+        if self.vehicle_output is None:
+            if self.vehicle.poll() is None:
+                self.vehicle.terminate()
+            try:
+                self.vehicle.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                self.vehicle.kill()
+                self.vehicle.wait()
+            self.vehicle_output = "".join(iter(self.vehicle_lines.queue.get, None))  # to the end of its output
+        return self.vehicle_output
 
     def stop(self) -> None:
         """Stop both processes (SIGTERM, then SIGKILL) and remove the pair's folder."""
@@ -198,7 +219,7 @@ class WarmPair:
                 self.server.kill()
                 self.server.wait()
         if self.vehicle is not None:
-            stop_process(self.vehicle)
+            self._stop_vehicle()
         for leftover in self.folder.iterdir():
             leftover.unlink()
         self.folder.rmdir()
