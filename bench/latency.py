@@ -6,7 +6,9 @@ latency: lockstep's link fault delays the commands only, so the round trip of bo
 the uplink) of `quadftc fly` with the rate's gain file, without and with `--latency-compensation
 auto`. Cells: worst position RMSE (m) / worst attitude RMSE (rad), then the last time (s) an error
 was outside its funnel (`-`: never after the transient), or the divergence time.
-Usage: python bench/latency.py [--seconds 20] [--cells small|full] [--loss 0.1] [--jitter 5]
+`--cost` prints instead the compute cost of the predictor per control step (observe, predict,
+push: median of 2,000 steps on a hovering state, in microseconds) at each rate and horizon.
+Usage: python bench/latency.py [--seconds 20] [--cells small|full] [--loss 0.1] [--jitter 5] [--cost]
 """
 
 from __future__ import annotations
@@ -17,11 +19,14 @@ import json
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 from quadftc.common.mavlink.conventions import params_for_faults
+from quadftc.common.airframe import load_airframe
 from quadftc.control.contract import AXES
 from quadftc.demo import fly_arguments, start_vehicle, stop_process
+from quadftc.latency import StatePredictor
 from quadftc.link.mavlink import ground_link
 from quadftc.scenario import load_scenario
 
@@ -34,9 +39,11 @@ CELLS = {"small": ((250, 25.0), (100, 50.0)),
 
 
 def fly(controller: str, rate: int, one_way_ms: float, compensate: bool, seconds: float, loss: float = 0.1,
-        jitter_ms: float = 5.0, seed: int = 1, scenario: str = "case3", csv_path: Path | None = None) -> dict:
+        jitter_ms: float = 5.0, seed: int = 1, scenario: str = "case3", gains: str | None = None) -> dict:
     """One lockstep flight of ``scenario``; returns the metrics, with ``last_exit`` (s, per axis: the
-    last logged time an error was outside its funnel, None if never) and the fly stats."""
+    last logged time an error was outside its funnel, None if never) and the fly stats. ``gains``:
+    the gain file (default: the rate's, :data:`GAINS`; "" for the controller's own gains)."""
+    gains = GAINS[(controller, rate)] if gains is None else gains
     sc = load_scenario(scenario)
     vehicle, port = start_vehicle(sc.airframe.name, None, ("--telemetry-rate", str(rate)))
     try:
@@ -46,10 +53,10 @@ def fly(controller: str, rate: int, one_way_ms: float, compensate: bool, seconds
                          "SIM_LINK_JITTER": jitter_ms, "SIM_LINK_SEED": seed})
         link.close()
         with tempfile.TemporaryDirectory() as tmp:
-            out, log = Path(tmp) / "fly.json", csv_path or Path(tmp) / "fly.csv"
+            out, log = Path(tmp) / "fly.json", Path(tmp) / "fly.csv"
             cmd = [sys.executable, "-m", "quadftc", "fly", "--connect", f"udpout:127.0.0.1:{port}",
                    *fly_arguments(controller, None, True, sc), "--duration", str(seconds), "--json", str(out),
-                   "--csv", str(log), "--quiet", "--gains", GAINS[(controller, rate)],
+                   "--csv", str(log), "--quiet", *(["--gains", gains] if gains else []),
                    *(["--latency-compensation", "auto"] if compensate else [])]
             result = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
             if result.returncode not in (0, 1):
@@ -73,6 +80,23 @@ def last_funnel_exits(path: Path) -> dict:
     return last
 
 
+def predictor_cost_us(rate: float, horizon: float, steps: int = 2000) -> float:
+    """Median wall time (us) of one control step's observe + predict + push, hovering."""
+    af = load_airframe("paper")
+    p = StatePredictor(af, horizon, 1.0 / rate)
+    state, out, hover, level = [0.0, 0.0, 1.0] + [0.0] * 9, [0.0] * 12, (af.hover_thrust, 0.0, 0.0, 0.0), (0.0,) * 3
+    p.reset(0.0, state, hover, level)
+    times = []
+    for k in range(1, steps + 1):
+        t = k / rate
+        start = time.perf_counter()
+        p.observe(t, state)
+        p.predict(t, state, out)
+        p.push(t, hover, level)
+        times.append(time.perf_counter() - start)
+    return sorted(times)[len(times) // 2] * 1e6
+
+
 def cell(m: dict, transient: float) -> str:
     pos = max(m["rmse"][k] for k in ("x", "y", "z"))
     att = max(m["rmse"][k] for k in ("phi", "theta", "psi"))
@@ -91,7 +115,13 @@ def main() -> None:
     ap.add_argument("--jitter", type=float, default=5.0, help="SIM_LINK_JITTER, ms (default 5)")
     ap.add_argument("--transient", type=float, default=3.0, help="s of start-up transient the funnel column ignores")
     ap.add_argument("--controller", action="append", choices=("nlesoppftc", "smcftc"))
+    ap.add_argument("--cost", action="store_true", help="print the predictor's cost per step instead")
     args = ap.parse_args()
+    if args.cost:
+        print("| rate | horizon | predictor per control step (median) |\n|---|---|---|")
+        for rate, horizon in ((1000, 0.005), (250, 0.0525), (100, 0.1025)):
+            print(f"| {rate} Hz | {1000 * horizon:g} ms | {predictor_cost_us(rate, horizon):.0f} us |")
+        return
     print(f"case 3, {args.seconds:g} s, lockstep, loss {100 * args.loss:g} % each way, jitter {args.jitter:g} ms; "
           f"worst position RMSE (m) / worst attitude RMSE (rad), funnel exits after {args.transient:g} s\n")
     print("| rate | one-way latency | controller | without compensation | with compensation |")

@@ -6,10 +6,10 @@ controller, instead of the measured state x(t), its prediction of x(t + H): the 
 of the vehicle (quadftc.common.model.RigidBody, the controller's airframe) integrated from the
 measurement over [t, t + H] under the commands already in flight, each acting from the time it was
 sent plus H. This is Smith's predictor (O. J. M. Smith, "Closer control of loops with dead time",
-Chem. Eng. Prog. 53, 1957) in the state-predictor form used for networked and delayed control
-(the "predictor-based" compensation of e.g. Z. Artstein, "Linear systems with delayed controls: a
-reduction", IEEE TAC 27, 1982; and, for UAVs over networks, the model-based prediction of the
-state at the time the command acts).
+Chem. Eng. Prog. 53, 1957) in the state-prediction form of predictor-based control of systems with
+input delay (Z. Artstein, "Linear systems with delayed controls: a reduction", IEEE TAC 27, 1982;
+M. Krstic, "Delay Compensation for Nonlinear, Adaptive, and PDE Systems", Birkhaeuser, 2009): the
+controller acts on the state predicted for the instant its command will act.
 
 The model misses what the vehicle has and the controller's model has not (disturbances, a fault
 the controller is not told, model errors). Over H they would make the prediction drift, so the
@@ -20,7 +20,8 @@ disturbance observer of its own, so that a controller without one (SMCFTC) is pr
 
 Everything is preallocated at construction: the ring of commands in flight holds the newest
 ``capacity`` commands (the send time, U1..U4 the vehicle should feel, N and N m, and the attitude
-target that went with it); :meth:`predict` and :meth:`push` allocate nothing.
+target that went with it); :meth:`observe` and :meth:`predict` allocate nothing, :meth:`push`
+only the 4-tuple of ``channels_to_motors`` (as the cascade's own step does).
 """
 
 from __future__ import annotations
@@ -159,26 +160,33 @@ class SampleAge:
     """The age of each sample on arrival, from its time_usec (the vehicle's clock) and the
     controller's clock (time.monotonic), in a fixed histogram of ``bin`` s up to ``span`` s.
 
-    The two clocks have an unknown offset; it is taken as the smallest difference seen (the
-    least-delayed sample counts as age 0), the usual one-way estimate without clock
-    synchronisation. Meaningful where the vehicle's clock runs at the wall clock's pace (real
-    time); in lockstep a sample leaves at its own time and the vehicle's clock waits for its
-    command, so its age in simulated time is 0 and the link's latency is what the vehicle adds to
-    the command (SIM_LINK_DELAY + U(0, SIM_LINK_JITTER), the horizon of ``auto``).
+    The two clocks have an unknown offset; it is taken as the smallest difference seen over the
+    last one to two ``window`` s of vehicle time (two blocks: the least-delayed sample of a window
+    counts as age 0), the usual one-way estimate without clock synchronisation, which follows a
+    vehicle clock that drifts from ours (a real-time vehicle that falls behind on a busy machine)
+    to within the drift over two windows. Meaningful where the vehicle's clock runs at about the
+    wall clock's pace (real time); in lockstep a sample leaves at its own time and the vehicle's
+    clock waits for its command, so its age in simulated time is 0 and the link's latency is what
+    the vehicle adds to the command (SIM_LINK_DELAY + U(0, SIM_LINK_JITTER), the horizon of
+    ``auto``).
     """
 
-    def __init__(self, bin: float = 1e-4, span: float = 1.0):
-        self.bin = bin
+    def __init__(self, bin: float = 1e-4, span: float = 1.0, window: float = 0.2):
+        self.bin, self.window = bin, window
         self.counts = [0] * (int(span / bin) + 1)
-        self.offset = math.inf  #: s, the smallest controller-minus-vehicle clock difference seen
         self.samples = 0
+        self._block_start = -math.inf  #: vehicle time (s) the current block began
+        self._block_min = self._previous_min = math.inf  #: smallest clock difference of each block, s
 
     def record(self, now: float, t: float) -> None:
         """A sample of vehicle time t (s) arrived at controller time ``now`` (s)."""
         difference = now - t
-        if difference < self.offset:
-            self.offset = difference
-        self.counts[min(int((difference - self.offset) / self.bin), len(self.counts) - 1)] += 1
+        if t - self._block_start >= self.window:
+            self._block_start, self._previous_min, self._block_min = t, self._block_min, math.inf
+        if difference < self._block_min:
+            self._block_min = difference
+        offset = min(self._block_min, self._previous_min)
+        self.counts[min(int((difference - offset) / self.bin), len(self.counts) - 1)] += 1
         self.samples += 1
 
     def percentile_ms(self, q: float) -> float:

@@ -119,13 +119,30 @@ def test_sample_age_counts_from_the_least_delayed_sample():
     assert math.isnan(SampleAge().percentile_ms(0.5))
 
 
+def test_sample_age_follows_a_vehicle_clock_that_drifts():
+    """A real-time vehicle 5 % slower than the wall clock (its real_time_factor 0.95), every sample
+    1 ms in transit: with one offset for the whole flight the age would grow to 500 ms after 10 s;
+    the two-block minimum keeps it within the drift over two windows (each 0.2 s and at most one
+    sample more) and a bin."""
+    age = SampleAge(window=0.2)
+    for k in range(2500):  # 10 s at 250 Hz
+        t = 0.004 * k
+        age.record(1000.0 + t / 0.95 + 0.001, t)
+    assert age.percentile_ms(1.0) <= 1000.0 * (1 / 0.95 - 1) * 2 * (0.2 + 0.004) + 0.2
+    assert age.percentile_ms(0.5) > 1.0  # the drift within a window is not hidden either
+
+
 def test_auto_horizon_is_the_link_delay_plus_half_its_jitter():
     assert link_horizon({"SIM_LINK_DELAY": 50.0, "SIM_LINK_JITTER": 5.0}) == pytest.approx(0.0525)
     assert link_horizon({}) == 0.0
 
 
 def _inside_after(metrics: dict, transient: float) -> dict:
+    """The axes whose error was outside its funnel after ``transient`` s: their last time outside."""
     return {a: t for a, t in metrics["last_exit"].items() if t is not None and t > transient}
+
+
+FAULT_ONSET = 8.0  #: s, case 3's faults start (quadftc/data/scenarios/case3.toml)
 
 
 @pytest.mark.slow
@@ -152,7 +169,28 @@ def test_without_compensation_the_same_link_diverges():
 @pytest.mark.slow
 @pytest.mark.parametrize("controller", ["nlesoppftc", "smcftc"])
 def test_case3_at_100hz_over_50ms_each_way_with_jitter_and_loss(controller):
+    """100 Hz, 50 ms one way each way (100 ms from sample to command), 5 ms of jitter, 10 % loss:
+    no divergence, and outside the start-up the errors leave their funnels only within 1.5 s of
+    the faults' onset (the vehicle feels them at once, the commands acting in the next 100 ms were
+    computed without them)."""
     flown = bench.fly(controller, 100, 50.0, True, 20.0)
     assert not flown["diverged"], flown["divergence_reason"]
     assert flown["duration"] == pytest.approx(20.0, abs=0.02)
     assert flown["stats"]["horizon_ms"] == pytest.approx(102.5)
+    assert _inside_after(flown, FAULT_ONSET + 1.5) == {}
+    assert all(t < 3.0 or FAULT_ONSET <= t for t in _inside_after(flown, 0.0).values())
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--latency-compensation", "0"], "expected auto or a latency in ms"),
+    (["--latency-compensation", "soon"], "expected auto or a latency in ms"),
+    (["--latency-compensation", "auto", "--link", "px4-sim"], "needs the quadftc MAVLink link"),
+])
+def test_bad_latency_compensation_options_are_one_line_errors(args, message, capsys):
+    from quadftc.cli import main
+    try:
+        status = main(["fly", "--timeout", "0.1", *args])
+    except SystemExit as exc:  # argparse's own refusal
+        status = exc.code
+    assert status == 2
+    assert message in capsys.readouterr().err
