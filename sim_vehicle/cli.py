@@ -64,10 +64,15 @@ def build_parser() -> argparse.ArgumentParser:
                         "(PX4 SITL, quadftc fly --link px4-sim) on this TCP address and run in lockstep with it "
                         "(HIL_SENSOR + HIL_STATE_QUATERNION out, HIL_ACTUATOR_CONTROLS in, at --telemetry-rate); "
                         "port 0 picks a free one")
+    p.add_argument("--ardupilot-json", metavar="udpin:HOST:PORT",
+                   help="be the physics of ArduPilot SITL over its JSON interface instead: answer each servo packet "
+                        "(arducopter --model JSON:127.0.0.1 sends them to port 9002) with one step and the JSON state, "
+                        "in lockstep at ArduPilot's frame rate; the airframe's rotors set the ArduPilot quad frame "
+                        "(printed at start-up); the UDP telemetry at --telemetry-rate (default 250); port 0 picks a free one")
     p.add_argument("--sensor-seed", type=int, default=0, metavar="N",
                    help="--px4-sim: seed of the sensors' noise and biases (HIL_SENSOR, HIL_GPS; default %(default)s)")
     p.add_argument("--truth-log", metavar="FILE.csv", type=output_file,
-                   help="--px4-sim: write the true state of every sample (NED, rotor thrusts, armed, landed) to a CSV")
+                   help="--px4-sim, --ardupilot-json: write the true state of every sample (NED, rotor thrusts, armed, landed) to a CSV")
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing key (64 hex digits, 'quadftc keygen FILE'): then PARAM_SET, COMMAND_LONG/INT "
                         "and actuator commands are accepted only signed with it, replays are refused, and every frame "
@@ -76,10 +81,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--allow-sysid", metavar="ID,ID", help="only these system ids may set parameters, send commands or "
                    "command the actuators (e.g. 1,255)")
     p.add_argument("--allow-remote", action="store_true",
-                   help="allow --listen / --px4-sim on an address other than 127.0.0.1: anyone who can reach it can then "
+                   help="allow --listen / --px4-sim / --ardupilot-json on an address other than 127.0.0.1: anyone who can reach it can then "
                         "read the telemetry and, without --signing-key, inject faults and fly the vehicle")
     p.add_argument("--list-params", action="store_true", help="print every parameter as a Markdown table and exit")
     return p
+
+
+def _autopilot_address(args) -> tuple:
+    """(option, host, port) of --px4-sim (tcpin:) or --ardupilot-json (udpin:), () for neither."""
+    for where, text, scheme in (("--px4-sim", args.px4_sim, "tcpin"), ("--ardupilot-json", args.ardupilot_json, "udpin")):
+        if text:
+            mode, _, rest = text.partition(":")
+            host, _, port = rest.partition(":")
+            if mode != scheme or not host or not port.isdigit() or int(port) > 65535:
+                raise ValueError(f"{where} takes {scheme}:HOST:PORT, got '{text}'")
+            return where, host, int(port)
+    return ()
 
 
 def params_table() -> str:
@@ -108,8 +125,11 @@ def main(argv=None) -> int:
             outs.append((out_host, out_port))
         if mode != "udpin":
             raise ValueError("--listen takes a udpin: address")
+        if args.px4_sim and args.ardupilot_json:
+            raise ValueError("--px4-sim and --ardupilot-json: one autopilot API at a time")
+        autopilot = _autopilot_address(args)
         if not args.allow_remote:
-            for where, addr_host in (("--listen", host), ("--px4-sim", (args.px4_sim or "tcpin:127.0.0.1:0").split(":")[1])):
+            for where, addr_host in [("--listen", host)] + ([autopilot[:2]] if autopilot else []):
                 if addr_host not in ("127.0.0.1", "localhost"):
                     raise ValueError(f"{where} on {addr_host} exposes the vehicle beyond this machine; "
                                      "add --allow-remote if that is what you want (see docs/mavlink.md, Security)")
@@ -125,8 +145,11 @@ def main(argv=None) -> int:
         airframe = load_airframe(args.airframe)
         n, e, d = args.initial
         ground = Ground(args.ground_altitude, args.crash_speed)
-        vehicle = Vehicle(airframe, dt=1.0 / args.rate, initial_state=[n, -e, -d] + [0.0] * 9, ground=ground)
-        telemetry_rate = args.telemetry_rate or min(args.rate, 250.0 if args.px4_sim else 1000.0)
+        # --ardupilot-json: one step per servo packet (the hub publishes a sample per step, the server
+        # thins them out); ArduPilot's frame rate sets the step
+        rate = min(args.rate, 1000.0) if args.ardupilot_json else args.rate
+        vehicle = Vehicle(airframe, dt=1.0 / rate, initial_state=[n, -e, -d] + [0.0] * 9, ground=ground)
+        telemetry_rate = rate if args.ardupilot_json else args.telemetry_rate or min(args.rate, 250.0 if args.px4_sim else 1000.0)
         server = VehicleServer(vehicle, (host, port), outs, args.mode, telemetry_rate, args.armed, args.failsafe,
                                args.failsafe_timeout, args.log, key=key, allow_sysids=allow,
                                signing_store=SigningStore(args.signing_key) if key else None, speed=args.speed)
@@ -141,27 +164,38 @@ def main(argv=None) -> int:
         print(f"sim-vehicle: {exc}", file=sys.stderr)
         return 2
     px4 = None
-    if args.px4_sim:
-        from sim_vehicle.px4_server import Px4ApiServer
-        from sim_vehicle.sensors import SensorModel
+    if autopilot:
         from sim_vehicle.truth_log import TruthLog
 
+        where, autopilot_host, autopilot_port = autopilot
+        truth_log = None
         try:
-            mode, px4_host, px4_port = args.px4_sim.partition(":")[0], *args.px4_sim.split(":")[1:3]
-            if mode != "tcpin" or not px4_port.isdigit():
-                raise ValueError(f"--px4-sim takes tcpin:HOST:PORT, got '{args.px4_sim}'")
-            px4 = Px4ApiServer(server, (px4_host, int(px4_port)), SensorModel(seed=args.sensor_seed),
-                               TruthLog(args.truth_log) if args.truth_log else None)
+            truth_log = TruthLog(args.truth_log) if args.truth_log else None
+            if args.px4_sim:
+                from sim_vehicle.px4_server import Px4ApiServer
+                from sim_vehicle.sensors import SensorModel
+
+                px4 = Px4ApiServer(server, (autopilot_host, autopilot_port), SensorModel(seed=args.sensor_seed),
+                                   truth_log)
+            else:
+                from sim_vehicle.ardupilot_server import TELEMETRY_RATE, ArduPilotJsonServer
+
+                px4 = ArduPilotJsonServer(server, (autopilot_host, autopilot_port), truth_log,
+                                          min(args.telemetry_rate or TELEMETRY_RATE, 1000.0))
         except (ValueError, OSError) as exc:
-            print(f"sim-vehicle: {exc}", file=sys.stderr)
+            print(f"sim-vehicle: {where}: {exc}", file=sys.stderr)
+            if truth_log is not None:
+                truth_log.close()
             server.close()
             return 2
     server.idle_timeout = args.idle_timeout
     for signum in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(signum, lambda *_: server.stop())
     print(f"sim-vehicle listening on {server.address[0]}:{server.address[1]} ({args.mode}, {airframe.name})", flush=True)
-    if px4 is not None:
+    if args.px4_sim:
         print(f"px4-sim listening on tcp:{px4.address[0]}:{px4.address[1]}", flush=True)
+    elif args.ardupilot_json:
+        print(f"ardupilot-json listening on udp:{px4.address[0]}:{px4.address[1]} ({px4.describe()})", flush=True)
     until = args.duration if args.duration is not None else float("inf")
     try:
         (px4 or server).run(until)
@@ -169,7 +203,7 @@ def main(argv=None) -> int:
         pass
     stats = server.stats()
     if px4 is not None:
-        stats["px4_sim"] = px4.counters
+        stats["px4_sim" if args.px4_sim else "ardupilot_json"] = px4.counters
     print(f"stats: {json.dumps(stats, sort_keys=True)}", flush=True)
     if server.idled:
         print(f"sim-vehicle: no command for {args.idle_timeout:g} s in lockstep: stopped (--idle-timeout)",

@@ -24,18 +24,17 @@ the vehicle on both sides of the link.
 
 from __future__ import annotations
 
-import heapq
 import math
 import select
 import socket
 import sys
 import time
 
-from quadftc.common.airframe import motors_to_channels
 from quadftc.common.frames import euler_to_quaternion, paper_to_ned
 from quadftc.common.mavlink.codec import Encoder, mavlink
 from sim_vehicle.sensors import SensorModel, local_to_global
 from sim_vehicle.server import VehicleServer
+from sim_vehicle.simulator_side import SimulatorSide, rotate_ned_to_body, specific_force_frd
 
 ORIGIN = (47.397742, 8.545594, 488.0)  #: lat, lon (deg), altitude (m) of the local origin (PX4's default)
 MAG_NED = (0.21, 0.01, 0.43)  #: Earth field, gauss (Zurich: 0.48 G, inclination 64 deg, declination 3 deg)
@@ -44,15 +43,13 @@ STARTUP_WAIT = 0.02  #: s of wall time to wait for each step's answer until the 
 ANSWER_PATIENCE = 5.0  #: s of wall time to wait for an answer once the autopilot answers (then step on, counted)
 
 
-class Px4ApiServer:
+class Px4ApiServer(SimulatorSide):
     """Serve one PX4-API autopilot over TCP next to the vehicle's UDP hub."""
 
     def __init__(self, hub: VehicleServer, listen: tuple[str, int], sensors: SensorModel | None = None,
                  truth_log=None):
-        self.hub, self.vehicle = hub, hub.vehicle
-        hub.rebootable = False  # a reboot would replace the vehicle this server steps, not its own state
+        super().__init__(hub, truth_log)
         self.sensors = sensors if sensors is not None else SensorModel()
-        self.truth_log = truth_log  #: a TruthLog the true state of every step goes to (or None)
         self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.listener.bind(listen)
@@ -96,14 +93,14 @@ class Px4ApiServer:
         if sim.altitude == "ned_z":
             alt = n[2]
         flip = -1.0 if sim.body_rates == "flu" else 1.0
-        accel = self._specific_force_frd(n[6], n[7], n[8])
+        accel = specific_force_frd(v, n[6], n[7], n[8])
         self._send(mavlink.MAVLink_hil_state_quaternion_message(
             usec, q, n[9], flip * n[10], flip * n[11], _int32(lat * 1e7), _int32(lon * 1e7),
             _int32(alt * 1000.0), *(_int16(100.0 * n[i]) for i in (3, 4, 5)), 0, 0,
             *(_int16(a / 9.80665 * 1000.0) for a in accel)))
         if fix is not None:
             self._send_gps(fix)
-        mag = _rotate_ned_to_body(MAG_NED, n[6], n[7], n[8])
+        mag = rotate_ned_to_body(MAG_NED, n[6], n[7], n[8])
         self._send(mavlink.MAVLink_hil_sensor_message(
             usec, *self.sensors.hil_sensor(accel, (n[9], n[10], n[11]), mag, -n[2]), SENSOR_FIELDS, 0))
         return True
@@ -119,44 +116,22 @@ class Px4ApiServer:
             s.gps_satellites))
         self.counters["gps_fixes"] += 1
 
-    def _specific_force_frd(self, roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
-        """What an accelerometer measures, m/s^2, FRD: R^T (a - g) in the measured attitude (NED,
-        rad); +1 g up at rest on the ground."""
-        v = self.vehicle
-        ax, ay, az = v.acceleration()
-        az += v.airframe.gravity  # paper world frame, z up
-        return _rotate_ned_to_body((ax, -ay, -az), roll, pitch, yaw)
-
     # -- receiving --------------------------------------------------------------------------------
 
     def apply(self, msg) -> bool:
         """A HIL_ACTUATOR_CONTROLS: per-motor outputs -> rotor thrusts -> the vehicle's command
         (through the link's loss and delay, SIM_LINK_*). False for non-finite outputs (refused,
         counted: the last command holds)."""
-        af, sim, hub = self.vehicle.airframe, self.vehicle.airframe.simulator, self.hub
-        top = af.motor_thrust_max if af.motor_thrust_max is not None else af.thrust_max / 4.0
-        thrusts = []
-        for rotor in af.rotors:
-            c = msg.controls[rotor.output]
-            if not math.isfinite(c):
-                self.counters["bad_controls"] += 1
-                return False
-            c = min(max(c, 0.0), 1.0)
-            thrusts.append(af.thrust_coefficient * (c * sim.rotor_speed_max) ** 2 if sim.command == "speed" else c * top)
+        outputs = [msg.controls[rotor.output] for rotor in self.vehicle.airframe.rotors]
+        if not all(math.isfinite(c) for c in outputs):
+            self.counters["bad_controls"] += 1
+            return False
         armed = bool(msg.mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)  # the autopilot arms through its mode
         if armed != self.autopilot_armed:  # its changes only: a crash stays until it disarms and arms again
             self.autopilot_armed = armed
-            hub.set_armed(armed, "armed by the PX4-API autopilot" if armed else "disarmed by the PX4-API autopilot")
-        if hub.link.active and hub.link.lost("up"):
+            self.hub.set_armed(armed, "armed by the PX4-API autopilot" if armed else "disarmed by the PX4-API autopilot")
+        if not self.drive(self.rotor_thrusts(outputs)):
             self.counters["lost_controls"] += 1  # dropped: the last command holds
-            return True
-        u = motors_to_channels(af, *thrusts) if hub.armed else (0.0, 0.0, 0.0, 0.0)
-        delay = hub.link.latency() if hub.link.active else 0.0
-        if delay > 0.0:
-            hub.counters.commands_applied += 1
-            heapq.heappush(hub.pending, (self.vehicle.t + delay, hub.counters.commands_applied, u))
-        else:
-            self.vehicle.set_command(*u)
         return True
 
     def _messages(self, timeout: float) -> list:
@@ -207,24 +182,12 @@ class Px4ApiServer:
             self.hub.send_statustext(text[:50], mavlink.MAV_SEVERITY_WARNING)
             print(f"sim-vehicle: {text}", file=sys.stderr, flush=True)
 
-    def _pace(self) -> None:
-        """Paced lockstep (sim-vehicle --speed X): wait until the next step is due, serving the hub."""
-        while self.hub.running:
-            wait = self.hub.pace_wait(time.monotonic())
-            if wait <= 0.0:
-                return
-            if select.select([self.hub.sock], [], [], wait)[0]:
-                self.hub.receive(block=False)
-
     def run(self, until_sim_time: float = math.inf) -> None:
         """Accept an autopilot, then lockstep until it leaves or ``until_sim_time`` is reached."""
         hub = self.hub
-        next_beat = 0.0
         try:
             while self.conn is None and hub.running:  # wait for an autopilot, serving the hub meanwhile
-                if time.monotonic() > next_beat:
-                    hub._housekeeping(time.monotonic())
-                    next_beat = time.monotonic() + 1.0
+                self.housekeeping()
                 readable = select.select([self.listener, hub.sock], [], [], 0.2)[0]
                 if hub.sock in readable:
                     hub.receive(block=False)
@@ -236,28 +199,18 @@ class Px4ApiServer:
             hub.send_statustext("px4-sim: autopilot connected")
             hub.publish_sample()  # the UDP peers (TUI, tools) see the flight too
             while hub.running and self.vehicle.t < until_sim_time:
-                now = time.monotonic()
-                if now > next_beat:
-                    hub._housekeeping(now)
-                    if self.truth_log is not None:
-                        self.truth_log.flush()
-                    next_beat = now + 1.0
+                self.housekeeping()
                 if self.publish():
                     self.await_answer()
-                self._pace()
-                hub.advance()  # delayed commands, the physics, the ground, the UDP telemetry
-                hub.awaiting = False  # the autopilot answers the samples here, not a UDP peer
-                if self.truth_log is not None:
-                    self.truth_log.write(self.vehicle, hub.armed)
+                self.pace()
+                self.step()
         except (ConnectionError, OSError) as exc:
             hub.send_statustext(f"px4-sim: {exc}")
         finally:
             if self.conn is not None:
                 self.conn.close()
             self.listener.close()
-            if self.truth_log is not None:
-                self.truth_log.close()
-            hub.close()
+            self.close()
 
 
 def _int16(value: float) -> int:
@@ -271,13 +224,3 @@ def _uint16(value: float) -> int:
 def _int32(value: float) -> int:
     """A field of int32 (lat, lon, alt): saturated, so that no sensor fault makes packing fail."""
     return int(max(-2147483648, min(2147483647, round(value))))
-
-
-def _rotate_ned_to_body(vec, roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
-    """A world (NED) vector in the body (FRD) frame of the ZYX attitude (roll, pitch, yaw)."""
-    cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
-    x, y, z = vec
-    # R^T with R = Rz(yaw) Ry(pitch) Rx(roll)
-    return (cp * cy * x + cp * sy * y - sp * z,
-            (sr * sp * cy - cr * sy) * x + (sr * sp * sy + cr * cy) * y + sr * cp * z,
-            (cr * sp * cy + sr * sy) * x + (cr * sp * sy - sr * cy) * y + cr * cp * z)

@@ -208,8 +208,9 @@ class VehicleServer(Routing, Telemetry, Parameters):
 
     # -- physics ----------------------------------------------------------------------------------
 
-    def advance(self) -> None:
-        """Step the physics to the next sample instant and publish it."""
+    def advance(self, publish: bool = True) -> None:
+        """Step the physics to the next sample instant and publish it (``publish`` False: step only,
+        for a simulator side that sends the UDP telemetry at a lower rate than it steps)."""
         v = self.vehicle
         if self.flight_start is None:
             self.flight_start = (time.monotonic(), v.t)
@@ -223,8 +224,9 @@ class VehicleServer(Routing, Telemetry, Parameters):
                     v.set_command(*u)
             v.step()
         self.watch_vehicle()
-        self.publish_sample()
-        self.last_step_wall = self.last_publish_wall
+        if publish:
+            self.publish_sample()
+        self.last_step_wall = self.last_publish_wall if publish else time.monotonic()
 
     def pace_wait(self, now: float) -> float:
         """Lockstep: wall seconds until the next sample may be published (<= 0: now).

@@ -43,6 +43,7 @@ class Vehicle:
         self.body = RigidBody(airframe)
         self.ground = ground
         self.t = 0.0
+        self.clock_base = (0.0, 0)  #: (t s, steps) the clock counts from since the step last changed
         self.state = [0.0] * 12 if initial_state is None else [float(v) for v in initial_state]
         if ground is not None and self.state[2] < ground.height:
             raise ValueError(f"the vehicle starts below the ground (z = {self.state[2]:g} m < {ground.height:g} m)")
@@ -70,6 +71,15 @@ class Vehicle:
         c = self.command
         c[0], c[1], c[2], c[3] = u1, u2, u3, u4
         return True
+
+    def set_step(self, dt: float) -> None:
+        """Step ``dt`` s from now on (an external autopilot's frame rate may change in flight); the
+        clock goes on from where it is."""
+        if not (dt > 0.0 and math.isfinite(dt)):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        if dt != self.dt:
+            self.clock_base = (self.t, self.steps)
+            self.dt = dt
 
     @property
     def halted(self) -> bool:
@@ -118,7 +128,8 @@ class Vehicle:
         self.faults.disturbances(self.t, self.disturbance)
         self.body.rk4_step(s, self.dt, u[0], u[1], u[2], u[3], self.varpi, self.disturbance)
         self.steps += 1
-        self.t = self.steps * self.dt
+        t0, k0 = self.clock_base
+        self.t = t0 + (self.steps - k0) * self.dt
         if not sum(map(abs, s)) - abs(s[6]) - abs(s[7]) - abs(s[8]) <= DIVERGENCE_LIMIT:  # false for NaN, inf too
             self._diverge()
             return

@@ -16,7 +16,8 @@ PACKAGES = ("quadftc", "sim_vehicle")
 FOUNDATION = ("quadftc.common",)
 #: the vehicle's MAVLink side, which no quadftc module may need
 VEHICLE_SERVER = ("sim_vehicle.server", "sim_vehicle.peers", "sim_vehicle.telemetry", "sim_vehicle.parameters",
-                  "sim_vehicle.linkfault", "sim_vehicle.px4_server", "sim_vehicle.cli")
+                  "sim_vehicle.linkfault", "sim_vehicle.px4_server", "sim_vehicle.ardupilot_server",
+                  "sim_vehicle.simulator_side", "sim_vehicle.cli")
 
 
 def _module_name(path: Path) -> str:
