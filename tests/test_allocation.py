@@ -314,18 +314,20 @@ def test_rotor_limits_need_allocation(motors):
         ctl.set_rotor_max(0, 0.0)
 
 
-def fly_hover_losing_rotor_1(give_up_torques: bool, told_after: float, seconds: float) -> tuple:
+def fly_hover_losing_rotor_1(give_up_torques: bool, told_after: float, seconds: float, **safeguards) -> tuple:
     """rotor-loss-hover with NLESOPPFTC; the controller learns of the loss ``told_after`` s late.
-    Returns (largest |e_z| after the loss (m), largest tilt (rad), last yaw rate (rad/s))."""
+    Returns (largest |e_z| after the loss (m), largest tilt (rad), last yaw rate (rad/s), largest
+    distance to the hover point after the loss (m))."""
     scenario = load_scenario("rotor-loss-hover")
     vehicle = Vehicle(scenario.airframe, scenario.faults(), initial_state=scenario.initial_state)
-    ctl = build_controller("nlesoppftc", scenario.airframe, "tuned", True, {"safeguards": {"allocate_rotors": True}})
+    gains = {"safeguards": {"allocate_rotors": True, **safeguards}}
+    ctl = build_controller("nlesoppftc", scenario.airframe, "tuned", True, gains)
     tell = ctl.set_rotor_max if give_up_torques else ctl.allocator.set_rotor_max
     y, ref = [0.0] * 12, [0.0] * 12
     scenario.trajectory().sample(0.0, ref)
     vehicle.measure(y)
     ctl.reset(0.0, y, ref)
-    e_z = tilt = 0.0
+    e_z = tilt = distance = 0.0
     told = False
     while vehicle.t < seconds and tilt < math.radians(85.0):
         if not told and vehicle.t >= 8.0 + told_after:
@@ -337,14 +339,55 @@ def fly_hover_losing_rotor_1(give_up_torques: bool, told_after: float, seconds: 
         s = vehicle.state
         if vehicle.t > 8.0:
             e_z, tilt = max(e_z, abs(s[2] - ref[2])), max(tilt, abs(s[6]), abs(s[7]))
-    return e_z, tilt, vehicle.state[11]
+            distance = max(distance, math.dist(s[:3], ref[:3]))
+    return e_z, tilt, vehicle.state[11], distance
 
 
 def test_after_a_rotor_loss_the_vehicle_stays_up_spinning_only_with_its_torques_given_up():
     """Rotor 1 off at 8 s, the controller told 20 ms later. Giving up roll/pitch/yaw torque, the
     vehicle holds its altitude and its tilt while it spins up; keeping the attitude law (which
     cancels the gyroscopic coupling with a pitch torque rotor 3 cannot give) it turns over."""
-    e_z, tilt, yaw_rate = fly_hover_losing_rotor_1(True, 0.02, 14.0)
+    e_z, tilt, yaw_rate, _ = fly_hover_losing_rotor_1(True, 0.02, 14.0)
     assert e_z < 0.1 and tilt < 0.3 and yaw_rate > 50.0
-    _, tilt, _ = fly_hover_losing_rotor_1(False, 0.02, 14.0)
+    _, tilt, _, _ = fly_hover_losing_rotor_1(False, 0.02, 14.0)
     assert tilt >= math.radians(85.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("told_after", [0.02, 0.1])
+def test_after_a_rotor_loss_modulating_the_thrust_with_the_spin_holds_the_position(told_after):
+    """The goal of issue 13.5: airborne and within 1 m of the reference for the 12 s after the
+    loss, told late. The frozen tilt's thrust turns with the spin; modulated with it, its average
+    steers (CascadeController._spin_vectoring). Without the modulation the vehicle drifts off."""
+    e_z, _, _, distance = fly_hover_losing_rotor_1(True, told_after, 20.0)
+    assert distance < 1.0 and e_z < 0.2
+    _, _, _, drift = fly_hover_losing_rotor_1(True, told_after, 20.0, spin_kp=0.0, spin_kd=0.0)
+    assert drift > 2.0
+
+
+def test_the_thrust_modulated_with_the_spin_averages_to_the_demand():
+    """Over one turn of psi at a fixed tilt, (U1 + dU) h averages to m a (h: the horizontal thrust
+    direction per N), a the PD demand, while the thrust's own share averages to zero and dU to 0."""
+    af = load_airframe("paper-motors-8n")
+    ctl = cascade(af, (0.0,) * 6, allocate_rotors=True)
+    ctl.set_rotor_max(0, 0.0)
+    y = [0.1, -0.05, 5.0, 0.02, 0.0, 0.0, 0.12, -0.07, 0.0, 0.0, 0.0, 0.0]
+    ref = [0.0, 0.0, 5.0] + [0.0] * 9
+    safe = ctl.safe
+    demand = [safe.spin_kp * (ref[i] - y[i]) + safe.spin_kd * (ref[3 + i] - y[3 + i]) for i in range(2)]
+    thrust, turns = af.hover_thrust, 3600
+    force, changes = [0.0, 0.0], []
+    for k in range(turns):
+        y[8] = 2.0 * math.pi * k / turns
+        change = ctl._spin_vectoring(y, ref, thrust)
+        changes.append(change)
+        cph, sph, sth, cps, sps = math.cos(y[6]), math.sin(y[6]), math.sin(y[7]), math.cos(y[8]), math.sin(y[8])
+        h = (cph * sth * cps + sph * sps, cph * sth * sps - sph * cps)
+        for i in range(2):
+            force[i] += (thrust + change) * h[i] / turns
+    assert [f / af.mass for f in force] == pytest.approx(demand, rel=1e-6)
+    assert sum(changes) / turns == pytest.approx(0.0, abs=1e-9)
+    far = [-5.0] + y[1:]  # a demand beyond what the rotors can modulate: held to their room above hover
+    room = 2 * 8.0 - thrust  # two rotors of 8 N left
+    assert max(abs(ctl._spin_vectoring(far[:8] + [psi] + far[9:], ref, thrust)) for psi in (0.0, 1.0, 2.0, 3.0)) \
+        == pytest.approx(room)

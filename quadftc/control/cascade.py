@@ -51,6 +51,10 @@ class Safeguards:
     #: allocate U_eff to the rotors (roll/pitch, then thrust, then yaw; quadftc.control.allocation)
     #: before the fault inversion; needs an airframe with per-motor limits (motor_thrust_max)
     allocate_rotors: bool = False
+    #: with a rotor lost: PD gains (1/s^2, 1/s) of the horizontal position, steered by modulating
+    #: the thrust with the spin (CascadeController.set_rotor_max); 0 and 0: no modulation
+    spin_kp: float = 0.5
+    spin_kd: float = 1.5
 
 
 #: the diagnostics of every cascade (quadftc.control.contract): D_hat and s per axis
@@ -107,6 +111,7 @@ class CascadeController:
         self.allocator = RotorAllocator(af) if safeguards.allocate_rotors else None
         self.rotor_thrust = [0.0] * 4  #: T_1..T_4 of the last allocation, N (allocate_rotors)
         self.rotor_lost = False  #: a rotor is known lost (set_rotor_max): torques given up
+        self.thrust_top = math.inf  #: N, the most thrust the rotors give without roll or pitch torque
         self.command = [af.hover_thrust, 0.0, 0.0, 0.0]  #: U1..U4 sent, N and N m
         self.effective = [af.hover_thrust, 0.0, 0.0, 0.0]  #: U1..U4 the vehicle should feel
         self.error = [0.0] * 6  #: e of each channel (x, y, z, phi, theta, psi)
@@ -136,6 +141,9 @@ class CascadeController:
             raise ValueError(f"{self.name}: rotor limits need Safeguards(allocate_rotors=True)")
         self.allocator.set_rotor_max(index, thrust_max)
         self.rotor_lost = 0.0 in self.allocator.rotor_max
+        most = [math.inf, 0.0, 0.0, 0.0]
+        self.allocator.allocate(most, [0.0] * 4)
+        self.thrust_top = most[0]
 
     # -- life cycle -------------------------------------------------------------------------------
 
@@ -243,6 +251,7 @@ class CascadeController:
         if self.allocator is not None:
             if self.rotor_lost:
                 eff[1] = eff[2] = eff[3] = 0.0
+                eff[0] += self._spin_vectoring(y, ref, eff[0])
             self.allocator.allocate(eff, self.rotor_thrust)
         cmd = self.command
         floor = safe.effectiveness_floor
@@ -256,6 +265,28 @@ class CascadeController:
         for i in range(4):
             eff[i] = cmd[i] * (1.0 - tau[i]) + bias[i]
         return cmd
+
+    def _spin_vectoring(self, y, ref, thrust: float) -> float:
+        """With a rotor lost (torques given up, the vehicle spinning at a fixed tilt): the change
+        of ``thrust`` (N) whose average over a turn pushes the vehicle towards the reference. The
+        thrust's horizontal direction h (per N, from the tilt, turning with psi) averages to zero
+        over a turn; thrust + dU with dU = 2 m (a . h) / |h|^2 averages to m a, where a is a PD
+        law on the horizontal position (``spin_kp``, ``spin_kd``: gentle, for the little
+        authority a fixed tilt leaves). dU is bounded by what the rotors allow on both sides of
+        ``thrust`` (from 0 to :attr:`thrust_top`), so that the modulation leaves the average
+        thrust alone."""
+        phi, theta, psi = y[6], y[7], y[8]
+        cph, sph, sth, cps, sps = cos(phi), sin(phi), sin(theta), cos(psi), sin(psi)
+        hx = cph * sth * cps + sph * sps
+        hy = cph * sth * sps - sph * cps
+        h2 = hx * hx + hy * hy
+        kp, kd, bound = self.safe.spin_kp, self.safe.spin_kd, min(thrust, self.thrust_top - thrust)
+        if h2 < 1e-8 or bound <= 0.0:  # no tilt, or no thrust to spare: nothing to steer with
+            return 0.0
+        ax = ref[6] + kp * (ref[0] - y[0]) + kd * (ref[3] - y[3])
+        ay = ref[7] + kp * (ref[1] - y[1]) + kd * (ref[4] - y[4])
+        change = 2.0 * self.airframe.mass * (ax * hx + ay * hy) / h2
+        return min(max(change, -bound), bound)
 
     def diagnostics(self) -> Diagnostics:
         """D_hat (m/s^2, rad/s^2) and s of each axis at the last step (:data:`LAYOUT`)."""
