@@ -95,7 +95,9 @@ class Mission:
     settle: float = 10.0  #: s from the take-off command until the tracking window opens
     schedule: tuple = ()  #: events {t, set: {SIM_*: value}} or {t, inject: {...}} (quadftc.node.parse_schedule), t from take-off
     airframe: str = "jmavsim"  #: sim-vehicle airframe (jmavsim: the quad PX4's iris airframe flies in jMAVSim)
-    speed: float = 5.0  #: simulated seconds per wall second at most (paced lockstep, PX4_SIM_SPEED_FACTOR)
+    #: simulated seconds per wall second at most (paced lockstep, PX4_SIM_SPEED_FACTOR); with
+    #: ``offboard`` use 1: PX4 does not wait for a ground-side loop, whose lag counts ``speed`` times
+    speed: float = 5.0
     sensor_seed: int = 0  #: seed of the vehicle's sensor noise and biases
     px4_params: dict = field(default_factory=dict)  #: more PX4 parameters (float) to set before arming
     offboard: Offboard | None = None  #: quadftc flies the position loop for part of the hold

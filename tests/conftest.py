@@ -1,6 +1,18 @@
+import signal
+
 import pytest
 
 from quadftc.common.airframe import load_airframe
+
+
+@pytest.fixture(autouse=True)
+def sigint_as_ctrl_c():
+    """The tests stop processes with SIGINT as a user's Ctrl-C does. A non-interactive shell starts
+    a background job (`.ci/run &`, nohup) with SIGINT ignored, its children inherit that, and Python
+    then installs no KeyboardInterrupt handler, so a SIGINT sent would be lost (seen: a fly that
+    ran on for 60 s, a vehicle killed without its stats). With Ctrl-C's handler in the test
+    process, what a test starts gets SIG_DFL (exec resets a handler) and handles SIGINT."""
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(scope="session")

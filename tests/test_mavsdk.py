@@ -51,7 +51,7 @@ ROOT = Path(__file__).resolve().parents[1]
 HOST = "127.0.0.1"
 INITIAL_NED = (1.5, -2.0, -10.0)  #: m; the vehicle starts (and, unfaulted, hovers) here
 START_TIMEOUT = 10.0  #: s for the vehicle to print its port
-STOP_TIMEOUT = 3.0  #: s between SIGINT and kill
+STOP_TIMEOUT = 30.0  #: s between SIGINT and kill (a generous deadline: a loaded machine is slow to wind down)
 DISCOVERY_TIMEOUT = 5.0  #: s for MAVSDK to find the autopilot (it takes about 1 s)
 MOT_TYPE_OFF = 3.0  #: SIM_MOTn_TYPE: 0 none, 1 loe, 2 stuck, 3 off
 
@@ -106,7 +106,8 @@ class VehicleProcess:
         return self.port
 
     def stderr_text(self) -> str:
-        self._stderr.flush()
+        if not self._stderr.closed:
+            self._stderr.flush()
         return self.stderr_path.read_text()[-2000:]
 
     def stop(self) -> dict | None:

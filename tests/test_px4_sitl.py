@@ -523,13 +523,15 @@ def _case3_px4_schedule() -> tuple:
 def test_quadftc_offboard_beside_px4s_own_position_control_through_case3_style_faults(tmp_path):
     """The same mission and faults twice: PX4 holds by itself (AUTO.LOITER), then quadftc's
     position loop (NLESOPPFTC, blind, --gains px4-offboard) holds through OFFBOARD from 10 s to
-    34 s; both judged from the truth over 12-35 s."""
+    34 s; both judged from the truth over 12-35 s. The offboard mission runs at real time
+    (speed 1), as a ground-side loop meets a vehicle: PX4 does not wait for this loop, so at speed
+    S its wall-clock lag counts S times in PX4's time (at 5 on a loaded machine: 2 m excursions)."""
     from quadftc.px4sitl import Offboard
 
     schedule = _case3_px4_schedule()
     px4_alone = _fly(tmp_path, "px4-alone", hold=35.0, settle=12.0, schedule=schedule)
     quadftc = _fly(tmp_path, "quadftc-offboard", hold=35.0, settle=12.0, schedule=schedule,
-                   offboard=Offboard(start=10.0))
+                   offboard=Offboard(start=10.0), speed=1.0)
     offboard = quadftc["offboard"]
     assert offboard["returncode"] == 0 and offboard["complete"], offboard
     assert 10.0 <= quadftc["offboard_start"] < 14.0  # once PX4 had settled at its altitude
