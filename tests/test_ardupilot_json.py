@@ -14,6 +14,7 @@ without it.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
@@ -123,18 +124,27 @@ def attitude_of(state: dict) -> tuple[float, float, float]:
             math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
 
 
+@contextlib.contextmanager
+def json_vehicle_process(airframe: str, *extra: str):
+    """A sim-vehicle process serving the JSON interface on a free port: (process, its JSON port,
+    the ArduPilot frame it announces)."""
+    vehicle = VehicleProcess("--ardupilot-json", "udpin:127.0.0.1:0", "--idle-timeout", "120", *extra,
+                             airframe=airframe)
+    try:
+        line = vehicle.proc.stdout.readline()
+        assert "ardupilot-json listening on udp:127.0.0.1:" in line, line
+        port = int(line.split("udp:127.0.0.1:")[1].split()[0])
+        yield vehicle, port, line.split("FRAME_TYPE ")[1].split()[1].strip("():")
+    finally:
+        vehicle.stop()
+
+
 @pytest.fixture
 def json_vehicle(request):
-    """A sim-vehicle process serving the JSON interface on a free port: (process, its JSON port)."""
-    extra = getattr(request, "param", ())
-    vehicle = VehicleProcess("--ardupilot-json", "udpin:127.0.0.1:0", "--idle-timeout", "120", *extra,
-                             airframe="jmavsim")
-    line = vehicle.proc.stdout.readline()
-    assert "ardupilot-json listening on udp:127.0.0.1:" in line, line
-    assert "FRAME_TYPE 1 (X)" in line
-    port = int(line.split("udp:127.0.0.1:")[1].split()[0])
-    yield vehicle, port
-    vehicle.stop()
+    """The ``jmavsim`` quad (ArduPilot's X frame) served on a free port: (process, its JSON port)."""
+    with json_vehicle_process("jmavsim", *getattr(request, "param", ())) as (vehicle, port, frame):
+        assert frame == "X"
+        yield vehicle, port
 
 
 # -- the frame conventions (no sockets) ------------------------------------------------------------
@@ -246,6 +256,39 @@ def test_hover_pwm_holds_altitude_airborne_and_a_motor_failure_changes_the_dynam
     assert vehicle.stats()["ardupilot_json"]["frames"] == 840
 
 
+def ardupilot_mix(frame: str, throttle: float, roll: float, pitch: float, yaw: float) -> list[float]:
+    """The pulses (us) of SERVO1..4 for motor outputs throttle + the demands, through ArduPilot's
+    mixer factors: roll cos(angle + 90 deg), pitch cos(angle), the yaw factor (AP_MotorsMatrix::add_motor;
+    the frames' angles and yaw factors as setup_quad_matrix gives them)."""
+    motors = {"X": ((45, 1), (-135, 1), (-45, -1), (135, -1)),
+              "PLUSREV": ((90, -1), (-90, -1), (0, 1), (180, 1))}[frame]
+    return [1000.0 + 1000.0 * (throttle + roll * math.cos(math.radians(a + 90)) + pitch * math.cos(math.radians(a))
+                               + yaw * f) for a, f in motors]
+
+
+@pytest.mark.parametrize("airframe, frame, hover", [("jmavsim", "X", 0.4905), ("paper", "PLUSREV", 0.9677)])
+@pytest.mark.parametrize("axis", range(3))
+def test_ardupilots_mixer_turns_the_vehicle_the_way_it_demands(airframe, frame, hover, axis):
+    """A roll, pitch or yaw demand mixed as ArduPilot mixes it for the frame the vehicle announces
+    turns the vehicle that way (FRD: roll right, nose up, nose right), and only that way: the
+    servo outputs reach the right rotors, and the spins are ArduPilot's."""
+    with json_vehicle_process(airframe, "--initial", "0", "0", "-5") as (vehicle, port, announced):
+        assert announced == frame
+        ap = ArduPilotPeer(port)
+        try:
+            demand = [0.0, 0.0, 0.0]
+            for k in range(4):  # level at hover (the paper's "+" rotors: output^2 x 3.14 N = 2.94 N)
+                ap.frame(k, ardupilot_mix(frame, hover, *demand))
+            demand[axis] = 0.02
+            for k in range(4, 12):  # 20 ms of the demand
+                s = ap.frame(k, ardupilot_mix(frame, hover, *demand))
+        finally:
+            ap.close()
+    rates = s["gyro"]
+    assert rates[axis] > 0.002
+    assert all(abs(rates[i]) < 1e-3 * rates[axis] for i in range(3) if i != axis)
+
+
 def test_on_the_ground_the_vehicle_rests_below_hover_and_climbs_above(json_vehicle):
     vehicle, port = json_vehicle
     ap = ArduPilotPeer(port, channels=32)  # SERVO_32_ENABLE: the 32-channel packet
@@ -261,23 +304,26 @@ def test_on_the_ground_the_vehicle_rests_below_hover_and_climbs_above(json_vehic
         ap.close()
 
 
-def test_bad_packets_are_counted_not_stepped_and_the_flight_goes_on(json_vehicle):
-    vehicle, port = json_vehicle
-    ap = ArduPilotPeer(port)
-    try:
-        t = ap.frame(0, [1000] * 4)["timestamp"]
-        bad = [struct.pack("<HHI16H", 1, 400, 1, *[1000] * 16), b"\x1a\x48\x90", b"",
-               struct.pack("<HHI16H", MAGIC_16, 0, 1, *[1000] * 16),
-               struct.pack("<HHI16H", MAGIC_16, 400, 1, 65535, *[1000] * 15),
-               struct.pack("<HHI16H", MAGIC_16, 400, 1, *[1000] * 16) + b"\0"]
-        for packet in bad:
-            ap.sock.sendto(packet, ap.target)
-        state = ap.frame(1, [1000] * 4)  # the next good one is the only one answered, one step on
-        assert state["timestamp"] == pytest.approx(t + 1 / 400, abs=1e-12)
-    finally:
-        ap.close()
-    stats = vehicle.stats()["ardupilot_json"]
+def test_bad_packets_are_counted_not_stepped_and_the_flight_goes_on(tmp_path):
+    truth = tmp_path / "truth.csv"
+    with json_vehicle_process("jmavsim", "--truth-log", str(truth)) as (vehicle, port, _):
+        ap = ArduPilotPeer(port)
+        try:
+            t = ap.frame(0, [1000] * 4)["timestamp"]
+            bad = [struct.pack("<HHI16H", 1, 400, 1, *[1000] * 16), b"\x1a\x48\x90", b"",
+                   struct.pack("<HHI16H", MAGIC_16, 0, 1, *[1000] * 16),
+                   struct.pack("<HHI16H", MAGIC_16, 400, 1, 65535, *[1000] * 15),
+                   struct.pack("<HHI16H", MAGIC_16, 400, 1, *[1000] * 16) + b"\0"]
+            for packet in bad:
+                ap.sock.sendto(packet, ap.target)
+            state = ap.frame(1, [1000] * 4)  # the next good one is the only one answered, one step on
+            assert state["timestamp"] == pytest.approx(t + 1 / 400, abs=1e-12)
+        finally:
+            ap.close()
+        stats = vehicle.stats()["ardupilot_json"]
     assert stats["bad_packets"] == len(bad) and stats["frames"] == 2
+    rows = truth.read_text().splitlines()  # the truth of every step, and only of steps
+    assert rows[0].startswith("t,") and [float(r.split(",")[0]) for r in rows[1:]] == [0.0025, 0.005]
 
 
 def test_a_lost_answer_repeats_the_last_state_and_the_clock_catches_up(json_vehicle):
