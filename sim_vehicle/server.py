@@ -490,7 +490,7 @@ class VehicleServer(Routing, Telemetry, Parameters):
         if not math.isfinite(interval):
             return mavlink.MAV_RESULT_DENIED
         decimation = self.peers[address].decimation
-        period = self.vehicle.dt * self.steps_per_sample
+        period = 1.0 / self.params["QF_TLM_HZ"]  # s of simulated time between samples (a simulator side may set it)
         if interval == -1:
             decimation[mid] = 1 << 62
         elif interval == 0:

@@ -347,6 +347,33 @@ def test_a_lost_answer_repeats_the_last_state_and_the_clock_catches_up(json_vehi
     assert stats["lost_replies"] == 5 and stats["lost_servos"] == 5 and stats["frames"] == 16
 
 
+def test_the_hub_keeps_serving_its_peers_at_the_telemetry_rate_whatever_ardupilot_steps_at(json_vehicle):
+    """Beside ArduPilot, a MAVLink peer gets the telemetry 250 times a second of simulated time (the
+    default --telemetry-rate), and SET_MESSAGE_INTERVAL counts in those samples (50 Hz: one in five)."""
+    vehicle, port = json_vehicle
+    link = connected_ground_link(vehicle)
+    ap = ArduPilotPeer(port)
+    try:
+        assert link.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                            20000, 0, 0, 0, 0, 0) == mavlink.MAV_RESULT_ACCEPTED  # 50 Hz
+        link.receive(0.2)  # what was sent before
+        for k in range(400):  # 1 s at 400 Hz
+            ap.frame(k, [1000] * 4)
+        received = []
+        while batch := link.receive(0.5):
+            received += batch
+    finally:
+        ap.close()
+        link.close()
+    attitude_ms = [m.time_boot_ms for m in received if m.get_type() == "ATTITUDE"]
+    position_ms = [m.time_boot_ms for m in received if m.get_type() == "LOCAL_POSITION_NED"]
+    # 250 samples a simulated second, each at the first 2.5 ms step on or after its 4 ms mark
+    assert attitude_ms[0] <= 5 and attitude_ms[-1] == 1000 and 249 <= len(attitude_ms) <= 251
+    assert all(2 <= b - a <= 6 for a, b in zip(attitude_ms, attitude_ms[1:]))  # ms, rounded
+    assert 49 <= len(position_ms) <= 51  # one sample in five
+    assert all(17 <= b - a <= 23 for a, b in zip(position_ms, position_ms[1:]))
+
+
 def test_the_json_server_binds_only_the_loopback_unless_told():
     out = subprocess.run([sys.executable, "-m", "sim_vehicle", "--ardupilot-json", "udpin:0.0.0.0:0"],
                          capture_output=True, text=True, timeout=60)
