@@ -16,6 +16,7 @@ and so its telemetry (angles wrapped), always stays finite and bounded.
 from __future__ import annotations
 
 import math
+from math import isfinite
 
 from quadftc.common.airframe import Airframe, channels_to_motors, motors_to_channels, rotor_speed_residual
 from quadftc.common.model import STATE_NAMES, RigidBody
@@ -66,7 +67,7 @@ class Vehicle:
 
     def set_command(self, u1: float, u2: float, u3: float, u4: float) -> bool:
         """Hold a new command (N, N m). Non-finite values are refused (returns False)."""
-        if not all(math.isfinite(v) for v in (u1, u2, u3, u4)):
+        if not (isfinite(u1) and isfinite(u2) and isfinite(u3) and isfinite(u4)):
             return False
         c = self.command
         c[0], c[1], c[2], c[3] = u1, u2, u3, u4

@@ -9,6 +9,7 @@ non-blocking datagram reception.
 from __future__ import annotations
 
 import math
+import select
 import socket
 import time
 
@@ -35,6 +36,8 @@ class VehicleLink:
         self.mav_type = mav_type
         self.sock = udp_socket(bind_host, 0)
         self.local_address = self.sock.getsockname()
+        self._readable = select.poll()  #: whether a datagram waits, without receiving it
+        self._readable.register(self.sock, select.POLLIN)
         #: with a key every frame we send is signed, and of the vehicle's only heartbeats may be unsigned;
         #: one signing clock for both ways, so the vehicle's signed frames resynchronise a lagging one
         signing = signing_state(key, accept_unsigned=UNSIGNED_OK.__contains__) if key else None
@@ -69,11 +72,15 @@ class VehicleLink:
         One datagram per call: each of the vehicle's samples is one datagram, and a single
         blocking receive per sample is the cheapest loop Python can run. Datagrams from any
         other address are counted and dropped unread (a replayed signed frame from a stranger
-        must not move the signing state, nor a forged sample reach the controller).
+        must not move the signing state, nor a forged sample reach the controller). Without a
+        timeout an empty socket is seen by a poll, not by the exception of a failed receive (a
+        third of the cost: the controller drains its socket before each answer).
         """
         deadline = time.monotonic() + timeout
         flags = socket.MSG_DONTWAIT if timeout <= 0 else 0
         while True:
+            if flags and not self._readable.poll(0):
+                return None
             try:
                 data, address = self.sock.recvfrom(MAX_DATAGRAM, flags)
             except (BlockingIOError, InterruptedError, socket.timeout):

@@ -194,6 +194,8 @@ class Encoder:
 
 _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
+_BYTE = tuple(bytes((i,)) for i in range(256))  #: each CRC_EXTRA as the byte the checksum ends with
+_UNWANTED = object()
 
 
 def _crc(buf: bytes) -> int:
@@ -211,15 +213,13 @@ class HotFrames:
         self.mav = encoder.mav
 
     def pack(self, cls, *wire_values) -> bytes:
-        payload = cls.unpacker.pack(*wire_values)
-        n = len(payload)
-        while n > 1 and payload[n - 1] == 0:
-            n -= 1
+        payload = cls.unpacker.pack(*wire_values).rstrip(b"\0") or b"\0"  # MAVLink 2 truncation
         mav = self.mav
-        frame = _HEADER.pack(0xFD, n, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, cls.id & 0xFFFF, cls.id >> 16)
-        frame += payload[:n]
-        mav.seq = (mav.seq + 1) & 0xFF
-        return frame + _CRC.pack(_crc(frame[1:] + bytes((cls.crc_extra,))))
+        seq, msgid = mav.seq, cls.id
+        mav.seq = (seq + 1) & 0xFF
+        frame = _HEADER.pack(0xFD, len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent, msgid & 0xFFFF,
+                             msgid >> 16) + payload
+        return frame + _CRC.pack(_crc(frame[1:] + _BYTE[cls.crc_extra]))
 
     @staticmethod
     def unpack(data: bytes, classes: dict):
@@ -232,21 +232,21 @@ class HotFrames:
             plen = data[i + 1]
             end = i + 12 + plen
             msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-            if end > n or msgid not in classes:
+            cls = classes.get(msgid, _UNWANTED)
+            if end > n or cls is _UNWANTED:
                 return None
-            cls = classes[msgid]
             if cls is None:
                 out.append((msgid, None))
             else:
-                if _CRC.unpack_from(data, end - 2)[0] != _crc(data[i + 1:end - 2] + bytes((cls.crc_extra,))):
+                unpacker = cls.unpacker
+                if _CRC.unpack_from(data, end - 2)[0] != _crc(data[i + 1:end - 2] + _BYTE[cls.crc_extra]):
                     return None
-                payload = data[i + 10:end - 2]
-                size = cls.unpacker.size
-                if plen < size:
-                    payload += bytes(size - plen)
-                elif plen > size:
+                if plen == unpacker.size:
+                    out.append((msgid, unpacker.unpack_from(data, i + 10)))
+                elif plen < unpacker.size:
+                    out.append((msgid, unpacker.unpack(data[i + 10:end - 2] + bytes(unpacker.size - plen))))
+                else:
                     return None
-                out.append((msgid, cls.unpacker.unpack(payload)))
             i = end
         return out
 
