@@ -1,5 +1,8 @@
 """Closed-loop lockstep cycles per second over UDP, beside a bare pymavlink echo, and real-time latency.
 
+0. Steps (bench/bench_step.py): the median and p99 of every built-in controller's step and of the
+   vehicle's step, in the same run, so that all of issue 14.2's figures come from one machine state.
+
 1. Echo (the practical limit): this process packs what sim-vehicle sends per sample
    (LOCAL_POSITION_NED + ATTITUDE + ATTITUDE_QUATERNION in one datagram) and sends it to an echo
    process that parses it and answers with one SET_ACTUATOR_CONTROL_TARGET, which this process
@@ -9,7 +12,12 @@
 3. Real time: sim-vehicle --mode realtime at 500 Hz with quadftc fly; command latency p50/p99
    (sample sent -> its command received, measured by the vehicle) and deadline misses.
 
+Ends with a summary: every figure side by side, the load average before and after, and whether
+each target of issue 14.2 is met (NLESOPPFTC step median <= 20 us; lockstep >= 50 % of the
+hand-framed echo).
+
 Usage: python bench/bench_lockstep.py [--echo-cycles 20000] [--seconds 10] [--realtime-seconds 10]
+       [--repeat 3] [--step-seconds 20]
 """
 
 from __future__ import annotations
@@ -21,9 +29,15 @@ import statistics
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 from quadftc.demo import start_vehicle, stop_process
 from quadftc.common.mavlink.codec import DatagramParser, Encoder, HotFrames, mavlink
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_step import load_average, print_steps, time_steps  # noqa: E402  (a sibling script)
+
+LOCKSTEP_TARGET = 0.5  #: lockstep cycles per hand-framed echo round trip, issue 14.2
 
 ECHO = r"""
 import socket, sys
@@ -106,7 +120,10 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds of the lockstep flight (1 kHz)")
     ap.add_argument("--realtime-seconds", type=float, default=10.0)
     ap.add_argument("--repeat", type=int, default=3, help="interleaved repetitions of echo and lockstep")
+    ap.add_argument("--step-seconds", type=float, default=20.0, help="simulated seconds of each step timing (1 kHz)")
     args = ap.parse_args()
+    before = load_average()
+    steps = time_steps(args.step_seconds)
 
     echoes, hots, rates, ratios, hot_ratios = [], [], [], [], []
     for _ in range(args.repeat):  # interleaved, so that all three see the same machine load
@@ -121,16 +138,21 @@ def main() -> None:
         hot_ratios.append(rate / hot)
         print(f"  run: pymavlink echo {echo:6.0f}/s, hand-framed echo {hot:6.0f}/s, lockstep {rate:6.0f} cycles/s "
               f"({fly['samples']} cycles in {fly['wall_s']:.2f} s)")
+    fly, veh = closed_loop(args.realtime_seconds, "--mode", "realtime", "--armed", "--rate", "500",
+                           "--telemetry-rate", "500")
     med = statistics.median
+    print(f"\n== side by side (before: {before}) ==")
+    print_steps(steps)
     print(f"bare pymavlink echo over UDP          {med(echoes):8.0f} round trips/s  (median of {args.repeat})")
     print(f"bare hand-framed echo over UDP        {med(hots):8.0f} round trips/s")
     print(f"closed-loop lockstep (vehicle+NLESO)  {med(rates):8.0f} cycles/s       ({med(rates) / 1000:.1f}x real time at 1 kHz)")
-    print(f"ratio to the pymavlink echo           {med(ratios):8.0%}  (median; target >= 60%)")
+    print(f"ratio to the pymavlink echo           {med(ratios):8.0%}  (median)")
     print(f"ratio to the hand-framed echo         {med(hot_ratios):8.0%}  (median)")
-    fly, veh = closed_loop(args.realtime_seconds, "--mode", "realtime", "--armed", "--rate", "500",
-                           "--telemetry-rate", "500")
+    print(f"target: lockstep >= {LOCKSTEP_TARGET:.0%} of the hand-framed echo: "
+          f"{'met' if med(hot_ratios) >= LOCKSTEP_TARGET else 'NOT met'} ({med(hot_ratios):.0%})")
     print(f"real time 500 Hz: command latency p50 {veh['latency_ms_p50']:.3f} ms, p99 {veh['latency_ms_p99']:.3f} ms; "
           f"deadline misses {veh['deadline_misses']} of {veh['samples']} ticks; commands {veh['commands_applied']}")
+    print(f"after: {load_average()}")
 
 
 if __name__ == "__main__":

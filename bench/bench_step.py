@@ -1,35 +1,48 @@
 """Time one controller step (both loops, all observers) and one vehicle/dynamics step.
 
-Prints median and p99 in microseconds over a case-3 flight (faults active from 8 s), so the
-timed work is the real one. Usage: python bench/bench_step.py [--seconds 20]
+Prints median and p99 in microseconds over a case-3 flight (faults active from 8 s) of every
+built-in controller, so the timed work is the real one, and whether NLESOPPFTC's median meets its
+target (issue 14: <= 20 us). bench/bench_lockstep.py prints these figures beside the loop's.
+Usage: python bench/bench_step.py [--seconds 20]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
+from quadftc.common.airframe import motors_to_channels
 from quadftc.control.contract import ChannelFaults
-from quadftc.control.registry import build_controller
+from quadftc.control.registry import BUILTIN, build_controller
 from quadftc.scenario import load_scenario
 from sim_vehicle.vehicle import Vehicle
+
+CONTROLLER_TARGET_US = 20.0  #: NLESOPPFTC's median step, issue 14.2
 
 
 def percentile(sorted_values, q):
     return sorted_values[min(len(sorted_values) - 1, int(q * len(sorted_values)))]
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--seconds", type=float, default=20.0, help="simulated seconds (1 kHz)")
-    args = ap.parse_args()
+def summary(values_ns: list) -> tuple[float, float]:
+    """(median, p99) in microseconds."""
+    values_ns.sort()
+    return statistics.median(values_ns) / 1e3, percentile(values_ns, 0.99) / 1e3
+
+
+def time_steps(seconds: float) -> dict[str, dict[str, tuple[float, float]]]:
+    """Per built-in controller: {"controller", "vehicle", "rk4"} -> (median, p99) in us, over
+    ``seconds`` of case 3 at 1 kHz. The vehicle and RK4 rows are measured in each flight."""
     scenario = load_scenario("case3")
     clock = time.perf_counter_ns
-    for name in ("nlesoppftc", "smcftc"):
+    figures = {}
+    for name in BUILTIN:
         af = scenario.airframe
-        vehicle = Vehicle(af, scenario.faults())
-        ctl = build_controller(name, af, "tuned", informed=True)
+        vehicle = Vehicle(af, scenario.faults(), initial_state=scenario.initial_state)
+        ctl = build_controller(name, af, informed=True)
+        rotors = ctl.output == "rotors"
         traj = scenario.trajectory()
         y, ref, faults = [0.0] * 12, [0.0] * 12, ChannelFaults.healthy()
         vehicle.measure(y)
@@ -38,28 +51,52 @@ def main() -> None:
         ctl_ns, veh_ns, rk4_ns = [], [], []
         body, d = vehicle.body, [0.0] * 6
         probe = list(vehicle.state)
-        for _ in range(int(args.seconds * 1000)):
+        for _ in range(int(seconds * 1000)):
             t = vehicle.t
             vehicle.measure(y)
             traj.sample(t, ref)
             vehicle.faults.channel_status(t, faults.tau, faults.bias)
             a = clock()
-            cmd = ctl.step(t, y, ref, faults)
+            out = ctl.step(t, y, ref, faults)
             b = clock()
+            cmd = motors_to_channels(af, *out) if rotors else out
+            c = clock()
             vehicle.set_command(cmd[0], cmd[1], cmd[2], cmd[3])
             vehicle.step()
-            c = clock()
-            body.rk4_step(probe, 0.001, cmd[0], cmd[1], cmd[2], cmd[3], 0.0, d)
             e = clock()
+            body.rk4_step(probe, 0.001, cmd[0], cmd[1], cmd[2], cmd[3], 0.0, d)
+            f = clock()
             probe[:] = vehicle.state
             ctl_ns.append(b - a)
-            veh_ns.append(c - b)
-            rk4_ns.append(e - c)
-        for label, values in ((f"{name} controller step", ctl_ns), ("vehicle step (faults+mixer+RK4)", veh_ns),
-                              ("RK4 dynamics step alone", rk4_ns)):
-            values.sort()
-            print(f"{label:34s} median {statistics.median(values) / 1e3:7.1f} us   p99 {percentile(values, 0.99) / 1e3:7.1f} us"
-                  f"   (n={len(values)})")
+            veh_ns.append(e - c)
+            rk4_ns.append(f - e)
+        figures[name] = {"controller": summary(ctl_ns), "vehicle": summary(veh_ns), "rk4": summary(rk4_ns)}
+    return figures
+
+
+def print_steps(figures: dict) -> None:
+    for name, rows in figures.items():
+        for label, key in ((f"{name} controller step", "controller"), ("vehicle step (faults+mixer+RK4)", "vehicle"),
+                           ("RK4 dynamics step alone", "rk4")):
+            median, p99 = rows[key]
+            print(f"{label:34s} median {median:7.1f} us   p99 {p99:7.1f} us")
+    median = figures["nlesoppftc"]["controller"][0]
+    print(f"target: NLESOPPFTC step median <= {CONTROLLER_TARGET_US:g} us: {'met' if median <= CONTROLLER_TARGET_US else 'NOT met'} "
+          f"({median:.1f} us)")
+
+
+def load_average() -> str:
+    return "load average " + " / ".join(f"{v:.2f}" for v in os.getloadavg()) + f" on {os.cpu_count()} cores"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--seconds", type=float, default=20.0, help="simulated seconds (1 kHz)")
+    args = ap.parse_args()
+    print(f"before: {load_average()}")
+    figures = time_steps(args.seconds)
+    print_steps(figures)
+    print(f"after: {load_average()}")
 
 
 if __name__ == "__main__":
