@@ -25,7 +25,8 @@ every LAYOUT_EVERY arrays, so that a viewer that joins late learns them.
 Latency compensation (``compensation``, quadftc.latency): the loop gets a state predictor over a
 horizon H, the seconds given or, with ``"auto"``, the latency of the vehicle's link fault
 (SIM_LINK_DELAY plus half SIM_LINK_JITTER, read at set-up; in lockstep the whole latency of a
-command is that, in simulated time). Every sample's age on arrival is measured on the
+command is that, in simulated time); fault-informed mode is then told the channel fault status
+at t + H, when the command acts (the SIM_CF* windows are functions of time). Every sample's age on arrival is measured on the
 controller's clock (quadftc.latency.SampleAge; meaningful in real time).
 A STATUSTEXT of severity EMERGENCY from the vehicle (it crashed or diverged) ends the flight as
 diverged.
@@ -318,12 +319,13 @@ class ControllerNode:
         while self.schedule and self.schedule[0]["t"] <= t + 1e-9:
             self.run_event(self.schedule.pop(0), t)
         tau, bias = loop.faults.tau, loop.faults.bias
+        acts = t + loop.predictor.horizon if loop.predictor is not None else t  # the status when the command acts
         for i, window in enumerate(self.fault_windows):
             if window is None:
                 tau[i] = bias[i] = 0.0
             else:
-                tau[i] = min(max(window[0](t), 0.0), 1.0)
-                bias[i] = window[1](t)
+                tau[i] = min(max(window[0](acts), 0.0), 1.0)
+                bias[i] = window[1](acts)
         self.send_command(time_usec, loop.control(t))
         # off the critical path: the vehicle is stepping while we book-keep
         dt = t - self._t_prev if t > self._t_prev else self.first_period

@@ -194,3 +194,39 @@ def test_bad_latency_compensation_options_are_one_line_errors(args, message, cap
         status = exc.code
     assert status == 2
     assert message in capsys.readouterr().err
+
+
+class _RecordingLink:
+    """What ControllerNode.on_state uses of a link, without a vehicle: it keeps what is sent."""
+
+    hot = None
+    target_system = 1
+
+    def __init__(self):
+        self.sent = []
+
+    def send(self, msg):
+        self.sent.append(msg)
+
+
+@pytest.mark.parametrize("horizon, told", [(None, 0.0), (0.05, 0.5)])
+def test_informed_mode_is_told_the_fault_status_when_the_command_acts(horizon, told):
+    """A thrust fault from t = 1 s: the sample of 0.96 s answered with a 50 ms horizon acts at
+    1.01 s, so the controller is told tau = 0.5; without compensation, the status at 0.96 s."""
+    from quadftc.common.mavlink import conventions as conv
+    from quadftc.control.registry import build_controller
+    from quadftc.node import ControllerNode
+    from quadftc.reference import make_trajectory
+
+    node = ControllerNode(_RecordingLink(), build_controller("smcftc", AF), make_trajectory("hover"), 5.0, AF,
+                          diag_rate=0.0, log_rate=0.0, compensation=horizon)
+    node.params = {**conv.default_values(), "QF_TLM_HZ": 250.0,
+                   **conv.params_for_faults([{"kind": "channel", "channel": "thrust", "start": 1.0, "tau": 0.5}])}
+    node.fault_windows = conv.channel_fault_windows(node._fault_values())
+    node.compensate(horizon)
+    node._start_run()
+    hover = [0.0, 0.0, -1.0] + [0.0] * 9  # NED: 1 m up, at rest
+    node.on_state(900_000, list(hover))
+    node.on_state(960_000, list(hover))
+    assert node.loop.faults.tau[0] == pytest.approx(told)
+    assert len(node.link.sent) == 2  # both samples answered
