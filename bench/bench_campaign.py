@@ -7,31 +7,35 @@ folder with the local process pool of ``--workers`` workers, once with ``--pool 
 processes per run: a sim-vehicle and a quadftc fly, about a second of start-up each run) and once
 with the warm pool (each worker reuses one pair, the vehicle rebooted between runs), ``--repeat``
 times in alternation, and prints the figures side by side with the machine's load average
-before and after. ``--dask`` adds both on a Dask LocalCluster of as many workers.
+before and after, and the median cost of a run beyond its flight. ``--dask`` adds both on a Dask LocalCluster of as many workers.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import tempfile
 import time
 
 from quadftc.campaign.executors import DaskExecutor, LocalExecutor
-from quadftc.campaign.runner import run_campaign
+from quadftc.campaign.runner import ResultStore, run_campaign
 from quadftc.campaign.spec import load_campaign
 
 
-def measure(campaign, executor, warm: bool) -> float:
-    """Wall seconds to fly the whole campaign on ``executor`` (its start-up included)."""
+def measure(campaign, executor, warm: bool) -> tuple[float, float]:
+    """Wall seconds to fly the whole campaign on ``executor`` (its start-up included), and the
+    median over its runs of what a run costs beyond its flight (the run's wall time less the
+    flight loop's: process start-up, connection, arming, files, stopping or rebooting)."""
     with tempfile.TemporaryDirectory(prefix="bench-campaign-") as out:
         started = time.monotonic()
         with executor:
             counts = run_campaign(campaign, out, executor, progress=False, warm=warm)
         wall = time.monotonic() - started
+        records = ResultStore(out).records().values()
     if counts["failed"]:
         raise SystemExit(f"bench: a run failed: {dict(counts)}")
-    return wall
+    return wall, statistics.median(r["wall_s"] - r["fly_stats"]["wall_s"] for r in records)
 
 
 def load() -> str:
@@ -50,15 +54,16 @@ def main() -> None:
     executors = [("local", LocalExecutor)] + ([("dask LocalCluster", DaskExecutor)] if args.dask else [])
     print(f"campaign {campaign.name}: {runs} runs, {simulated:g} s simulated, {args.workers} workers, "
           f"{os.cpu_count()} cores; load average (1, 5, 15 min) before: {load()}")
-    print(f"{'executor':18} {'pool':5} {'wall s':>8} {'sim s / wall s':>15} {'runs / min':>11} {'warm / cold':>12}")
+    print(f"{'executor':18} {'pool':5} {'wall s':>8} {'sim s / wall s':>15} {'runs / min':>11} {'warm / cold':>12} "
+          f"{'beyond the flight, s / run':>27}")
     for label, kind in executors:
         for _ in range(args.repeat):
             cold = None
             for pool in ("cold", "warm"):
-                wall = measure(campaign, kind(args.workers), warm=pool == "warm")
+                wall, beyond = measure(campaign, kind(args.workers), warm=pool == "warm")
                 cold = cold or wall
                 print(f"{label:18} {pool:5} {wall:8.1f} {simulated / wall:15.2f} {60 * runs / wall:11.1f} "
-                      f"{cold / wall:12.2f}", flush=True)
+                      f"{cold / wall:12.2f} {beyond:27.2f}", flush=True)
     print(f"load average after: {load()}")
 
 

@@ -3,7 +3,8 @@
 An executor is a context manager with ``map(fn, items, patience)``, which yields ``fn(item)`` in
 the order the items finish, and gives up (CampaignError) as soon as a worker process is lost, or
 when ``patience`` seconds pass without any run finishing (a run hangs). Leaving the ``with`` block
-on an exception (Ctrl-C, SIGTERM) stops the runs in flight; each run stops its own vehicle and controller processes in ``finally`` blocks
+on an exception (Ctrl-C, SIGTERM) stops the runs in flight; each run stops its vehicle and
+controller processes (a cold run's own, or its worker's warm pair) in ``finally`` blocks
 (quadftc.campaign.runner.fly_run). Both executors fly the same lockstep processes, so they give
 the same results for the same runs.
 """
