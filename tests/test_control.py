@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from quadftc.control import nlesoppftc
 from quadftc.control.funnel import Funnel, inverse_transform, transform_error
 from quadftc.control.observer import NLESO, fal
-from quadftc.control.sliding import LinearSlidingLaw, TerminalPPCLaw, delta, sig
+from quadftc.control.sliding import TWO_OVER_PI, LinearSlidingLaw, TerminalPPCLaw
 from quadftc.reference import make_trajectory
 from sim_vehicle.vehicle import Vehicle
 
@@ -44,6 +44,49 @@ def test_funnel_bound_matches_eq_11():
     assert rho_dd == pytest.approx(0.64 * (2.0 - 0.01) * math.exp(-1.2))
 
 
+def sig(x: float, p: float) -> float:
+    """Sign-preserving power |x|^p sign(x) (the oracle's)."""
+    return math.copysign(abs(x) ** p, x)
+
+
+def delta(s: float) -> float:
+    """Eq. (33): the continuous switching function (2/pi) arctan(s) (the oracle's)."""
+    return TWO_OVER_PI * math.atan(s)
+
+
+class Transform:
+    """Eqs. (11)-(16) as quadftc.control.funnel's docstring prints them, written plainly on a
+    funnel (its exit rule applied as a law applies it): the oracle of TerminalPPCLaw.accel."""
+
+    def __init__(self, f: Funnel, t: float, e: float, e_dot: float):
+        rho, rho_d, rho_dd = f.bound(t)
+        a, b = f.a, f.b
+        v = e / rho
+        inside = -a < v < b
+        if not inside and f.exited(t, e):
+            a, b = f.a, f.b
+            rho, rho_d, rho_dd = f.bound(t)
+            v = e / rho
+        f.inside = inside
+        v = min(max(v, -a * f.v_limit), b * f.v_limit)
+        self.e = e = v * rho  #: the error used (clamped to the funnel)
+        self.rho, self.rho_d, self.rho_dd = rho, rho_d, rho_dd
+        self.w = w = e_dot - e * rho_d / rho
+        inv_lo, inv_hi = 1.0 / (v + a), 1.0 / (b - v)
+        xi = 0.5 * (inv_lo + inv_hi)
+        xi_prime = 0.5 * (inv_hi * inv_hi - inv_lo * inv_lo)
+        self.eps = transform_error(v, a, b)
+        self.chi = xi / rho
+        self.chi_dot = (xi_prime * w - xi * rho_d) / (rho * rho)
+        self.eps_dot = self.chi * w
+
+    def error_accel(self, e_dot: float, eps_ddot: float) -> float:
+        """e'' that makes eps'' equal ``eps_ddot`` (eq. 16 solved for e'')."""
+        e, rho = self.e, self.rho
+        g = self.rho_d / rho
+        return (eps_ddot - self.chi_dot * self.w) / self.chi + e_dot * g + e * self.rho_dd / rho - e * g * g
+
+
 def test_funnel_derivatives_match_finite_differences():
     """eps' = chi w and eps'' of eq. (17) against numerical derivatives along e(t) = 0.4 cos 3t."""
     f = Funnel(1.0, 0.1, 1.0)
@@ -54,15 +97,15 @@ def test_funnel_derivatives_match_finite_differences():
     h, t = 1e-5, 0.7
 
     def eps_at(tt):
-        f.transform(tt, e(tt), ed(tt))
-        return f.eps, f.eps_dot
+        x = Transform(f, tt, e(tt), ed(tt))
+        return x.eps, x.eps_dot
 
     (em, edm), (ep, edp) = eps_at(t - h), eps_at(t + h)
-    f.transform(t, e(t), ed(t))
-    assert f.eps_dot == pytest.approx((ep - em) / (2 * h), rel=1e-6)
+    x = Transform(f, t, e(t), ed(t))
+    assert x.eps_dot == pytest.approx((ep - em) / (2 * h), rel=1e-6)
     eps_ddot = (edp - edm) / (2 * h)
     # error_accel inverts eq. (17): asking for the true eps'' must give back the true e''
-    assert f.error_accel(e(t), ed(t), eps_ddot) == pytest.approx(edd(t), rel=1e-5)
+    assert x.error_accel(ed(t), eps_ddot) == pytest.approx(edd(t), rel=1e-5)
 
 
 def test_funnel_initialisation_widens_when_error_is_at_the_mouth():
@@ -76,17 +119,18 @@ def test_funnel_initialisation_widens_when_error_is_at_the_mouth():
 
 @pytest.mark.parametrize("policy", ["rebase", "clamp"])
 def test_leaving_the_funnel_never_gives_nan(policy):
-    f = Funnel(1.0, 0.1, 1.0, on_exit=policy)
-    f.start(0.0, 0.0)
-    used = f.transform(5.0, 3.0, 10.0)  # far outside rho(5) ~ 0.1
-    assert f.exits == 1 and f.first_exit == 5.0
-    for v in (f.eps, f.eps_dot, f.chi, f.chi_dot, f.error_accel(used, 10.0, -1.0)):
-        assert math.isfinite(v)
+    law = TerminalPPCLaw(Funnel(1.0, 0.1, 1.0, on_exit=policy), b=2.0, c=1.0, n=23, m=25, k1=5.0, k2=2.0)
+    f = law.funnel
+    law.start(0.0, 0.0)
+    assert math.isfinite(law.accel(5.0, 3.0, 10.0))  # far outside rho(5) ~ 0.1
+    assert f.exits == 1 and f.first_exit == 5.0 and math.isfinite(law.s)
     if policy == "rebase":
         assert f.rho0 > 3.0 and f.t0 == 5.0
         assert f.prescribed(5.0) < 0.2  # the yardstick keeps the prescribed funnel
     else:
-        assert used == pytest.approx(f.v_limit * f.rho)
+        x = Transform(Funnel(1.0, 0.1, 1.0, on_exit=policy), 5.0, 3.0, 10.0)
+        assert x.e == pytest.approx(f.v_limit * x.rho)
+        assert all(math.isfinite(v) for v in (x.eps, x.eps_dot, x.chi, x.chi_dot, x.error_accel(10.0, -1.0)))
 
 
 # --- fal and NLESO -------------------------------------------------------------------------------
@@ -143,6 +187,35 @@ def test_terminal_ppc_law_sliding_derivative_equals_reaching_law():
     worst, scale = _double_integrator_fd(law)
     assert scale > 1.0
     assert worst < 1e-3 * scale
+
+
+@pytest.mark.parametrize("policy", ["rebase", "clamp"])
+@settings(max_examples=60, deadline=None)
+@given(samples=st.lists(st.tuples(st.floats(0.0, 0.01), st.floats(-3.0, 3.0), st.floats(-20.0, 20.0)),
+                        min_size=1, max_size=40),
+       m=st.sampled_from([1.0, 0.5]))
+def test_terminal_ppc_law_is_the_funnel_transform_the_law_and_eq_16(policy, samples, m):
+    """The law's one-pass hot path against its parts written plainly: the transform (the oracle
+    above), eqs. (30)-(34) as quadftc.control.sliding's docstring prints them, eq. (16) solved;
+    equal bit for bit, exits and re-anchoring too."""
+    gains = dict(b=2.0, c=1.5, n=23, m=25, k1=5.0, k2=2.0)
+    law = TerminalPPCLaw(Funnel(1.0, 0.05, 1.0, m_factor=m, on_exit=policy), **gains)
+    parts = Funnel(1.0, 0.05, 1.0, m_factor=m, on_exit=policy)
+    law.start(0.0, samples[0][1] * 0.1)
+    parts.start(0.0, samples[0][1] * 0.1)
+    t = 0.0
+    for dt, e, e_dot in samples:
+        t += dt
+        x = Transform(parts, t, e, e_dot)
+        eps, eps_dot, p = x.eps, x.eps_dot, law.p
+        s = eps_dot + law.b * eps + law.c * sig(eps, p)
+        terminal_rate = law.c * p * max(abs(eps), law.eps_floor) ** (p - 1.0) * eps_dot
+        eps_ddot = -law.k1 * s - law.k2 * delta(s) - law.b * eps_dot - terminal_rate
+        assert law.accel(t, e, e_dot) == x.error_accel(e_dot, eps_ddot)
+        assert law.s == s
+        f = law.funnel
+        assert (f.inside, f.exits, f.first_exit, f.t0, f.rho0) == (parts.inside, parts.exits, parts.first_exit,
+                                                                   parts.t0, parts.rho0)
 
 
 def test_linear_law_sliding_derivative_equals_reaching_law_away_from_zero():

@@ -1,5 +1,9 @@
 """Prescribed performance (PPC): the funnel rho(t) of eq. (10) and the error transform of eqs. (11)-(16).
 
+:class:`Funnel` holds a funnel (its parameters, its anchoring, its exits); the transform below is
+computed, once per step and channel, by the law that owns the funnel
+(quadftc.control.sliding.TerminalPPCLaw.accel, NLESOPPFTC's hot path).
+
 With v = e/rho, the funnel is  -a < v < b  where (eq. 9) a = M, b = 1 if e(0) >= 0 and a = 1,
 b = M otherwise (0 < M <= 1). The transformation E(eps) = (b e^eps - a e^-eps)/(e^eps + e^-eps)
 maps R onto (-a, b) (eq. 12); its inverse (eqs. 13-14, the paper prints the a = b = 1 case) is
@@ -25,7 +29,7 @@ Safeguards (documented options):
 from __future__ import annotations
 
 import math
-from math import exp, log
+from math import exp
 
 
 class Funnel:
@@ -46,7 +50,7 @@ class Funnel:
         self.on_exit = on_exit
         self.rho0_nominal, self.rho_inf, self.rate = rho0, rho_inf, rate
         self.m_factor, self.init_fill, self.v_limit = m_factor, init_fill, v_limit
-        self._neg_rate, self._rate_sq = -rate, rate * rate  # constants of rho', rho'' (bound)
+        self.neg_rate, self.rate_sq = -rate, rate * rate  #: -l and l^2: rho' and rho'' per unit of decay
         self._rebase = on_exit == "rebase" and init_fill is not None
         self.start(0.0, 0.0)
 
@@ -57,9 +61,7 @@ class Funnel:
         self.widened = self.rho0 != self.rho0_nominal
         self.first_exit = math.inf
         self.exits = 0
-        self.inside = True
-        self.rho, self.rho_dot, self.rho_ddot = self.bound(t0)
-        self.eps = self.eps_dot = self.chi = self.chi_dot = self.w = 0.0
+        self.inside = True  #: the error was inside the funnel at the last step (exits count changes of it)
 
     def _anchor(self, t0: float, e0: float) -> None:
         self.t0 = t0
@@ -73,64 +75,18 @@ class Funnel:
             if self.init_fill is None:
                 raise ValueError(f"|e(0)| = {abs(e0):g} is outside the funnel mouth {bound * self.rho0:g}")
             self.rho0 = max(abs(e0) / (self.init_fill * bound), self.rho_inf * 1.0001)
-        self._span = self.rho0 - self.rho_inf
-        self._v_lo, self._v_hi = -self.a * self.v_limit, self.b * self.v_limit
+        self.span = self.rho0 - self.rho_inf  #: rho0 - rho_inf of the funnel in force
+        self.v_lo, self.v_hi = -self.a * self.v_limit, self.b * self.v_limit  #: the clamp of v (on_exit)
 
     def bound(self, t: float) -> tuple[float, float, float]:
         """rho, rho', rho'' at time t (s) of the funnel in force."""
-        decay = self._span * exp(self._neg_rate * max(t - self.t0, 0.0))
-        return decay + self.rho_inf, self._neg_rate * decay, self._rate_sq * decay
+        decay = self.span * exp(self.neg_rate * max(t - self.t0, 0.0))
+        return decay + self.rho_inf, self.neg_rate * decay, self.rate_sq * decay
 
     def prescribed(self, t: float) -> float:
         """rho(t) of the funnel prescribed at the first anchoring (for containment metrics)."""
         decay = (self.prescribed_rho0 - self.rho_inf) * math.exp(-self.rate * max(t - self.prescribed_t0, 0.0))
         return decay + self.rho_inf
-
-    def lower(self) -> float:
-        """Current lower bound of the error (after :meth:`transform`)."""
-        return -self.a * self.rho
-
-    def upper(self) -> float:
-        """Current upper bound of the error (after :meth:`transform`)."""
-        return self.b * self.rho
-
-    def transform(self, t: float, e: float, e_dot: float) -> float:
-        """Update eps, eps', chi, chi' for error e and its rate at time t; returns the error used.
-
-        The returned error equals e inside the funnel and the clamped error outside it. The hot
-        path of every PPC law: :meth:`bound` is written out here (the same operations), not called.
-        """
-        elapsed = t - self.t0
-        if elapsed < 0.0:
-            elapsed = 0.0
-        decay = self._span * exp(self._neg_rate * elapsed)
-        rho = decay + self.rho_inf
-        a, b = self.a, self.b
-        v = e / rho
-        inside = -a < v < b
-        if not inside and self.exited(t, e):
-            a, b = self.a, self.b
-            decay = self._span  # anchored at t: exp(0) = 1
-            rho = decay + self.rho_inf
-            v = e / rho
-        self.inside = inside
-        rho_d = self._neg_rate * decay
-        self.rho, self.rho_dot, self.rho_ddot = rho, rho_d, self._rate_sq * decay
-        if v < self._v_lo:
-            v = self._v_lo
-        elif v > self._v_hi:
-            v = self._v_hi
-        e = v * rho
-        w = e_dot - e * rho_d / rho
-        low, high = v + a, b - v
-        inv_lo, inv_hi = 1.0 / low, 1.0 / high
-        xi = 0.5 * (inv_lo + inv_hi)
-        self.eps = 0.5 * log(low / high)
-        self.chi = chi = xi / rho
-        self.chi_dot = (0.5 * (inv_hi * inv_hi - inv_lo * inv_lo) * w - xi * rho_d) / (rho * rho)
-        self.eps_dot = chi * w
-        self.w = w
-        return e
 
     def exited(self, t: float, e: float) -> bool:
         """Count an exit of error e at time t; with ``on_exit="rebase"`` re-anchor (returns True)."""
@@ -142,15 +98,6 @@ class Funnel:
             self._anchor(t, e)
             return True
         return False
-
-    def error_accel(self, e: float, e_dot: float, eps_ddot: float) -> float:
-        """e'' that makes eps'' equal ``eps_ddot`` (eq. 16 solved for e'').
-
-        Call after :meth:`transform`, with the error it returned.
-        """
-        rho = self.rho
-        g = self.rho_dot / rho
-        return (eps_ddot - self.chi_dot * self.w) / self.chi + e_dot * g + e * self.rho_ddot / rho - e * g * g
 
 
 def transform_error(v: float, a: float = 1.0, b: float = 1.0) -> float:

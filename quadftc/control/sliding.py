@@ -11,7 +11,7 @@ thrust and torques. Two laws share that interface:
     s'  = -k1 s - k2 delta(s),   delta(s) = (2/pi) arctan(s)  (reaching law, sgn replaced by delta)
 
   so eps'' = -k1 s - k2 delta(s) - b eps' - c (n/m) |eps|^(n/m-1) eps', and e'' follows from
-  eq. (16) (Funnel.error_accel). sig(x)^p = |x|^p sign(x) keeps the sign for any n/m (the paper
+  eq. (16) (quadftc.control.funnel). sig(x)^p = |x|^p sign(x) keeps the sign for any n/m (the paper
   needs odd n, m for that). |eps|^(n/m - 1) is unbounded at eps = 0; it is evaluated at
   max(|eps|, eps_floor) (default 1e-6, a bound of 3.0 for n/m = 23/25).
 
@@ -22,21 +22,11 @@ thrust and torques. Two laws share that interface:
 from __future__ import annotations
 
 import math
-from math import atan, copysign
+from math import atan, copysign, exp, log
 
 from quadftc.control.funnel import Funnel
 
-TWO_OVER_PI = 2.0 / math.pi
-
-
-def sig(x: float, p: float) -> float:
-    """Sign-preserving power |x|^p sign(x)."""
-    return math.copysign(abs(x) ** p, x)
-
-
-def delta(s: float) -> float:
-    """Eq. (33): the continuous switching function (2/pi) arctan(s)."""
-    return TWO_OVER_PI * math.atan(s)
+TWO_OVER_PI = 2.0 / math.pi  #: of delta(s) = (2/pi) arctan(s), eq. (33)
 
 
 class TerminalPPCLaw:
@@ -60,18 +50,51 @@ class TerminalPPCLaw:
         self.funnel.start(t0, e0)
 
     def accel(self, t: float, e: float, e_dot: float) -> float:
-        """Error acceleration e'' demanded at time t for error e, rate e_dot (sig and delta
-        written out: the hot path)."""
+        """Error acceleration e'' demanded at time t for error e, rate e_dot.
+
+        One pass, NLESOPPFTC's hot path (six calls a step): rho(t) of the funnel (eq. 10,
+        :meth:`Funnel.bound`), its exit rule (:meth:`Funnel.exited`), the transform to eps, eps'
+        (eqs. 11-15, quadftc.control.funnel), the law above, and eq. (16) solved for e'':
+        ``e'' = (eps'' - chi' w)/chi + e' rho'/rho + e rho''/rho - e rho'^2/rho^2``
+        (tests/test_control.py checks it against those parts written plainly, bit for bit).
+        """
         f = self.funnel
-        e = f.transform(t, e, e_dot)
-        eps, eps_dot = f.eps, f.eps_dot
+        elapsed = t - f.t0
+        if elapsed < 0.0:
+            elapsed = 0.0
+        decay = f.span * exp(f.neg_rate * elapsed)
+        rho = decay + f.rho_inf
+        a, b = f.a, f.b
+        v = e / rho
+        inside = -a < v < b
+        if not inside and f.exited(t, e):
+            a, b = f.a, f.b
+            decay = f.span  # anchored at t: exp(0) = 1
+            rho = decay + f.rho_inf
+            v = e / rho
+        f.inside = inside
+        if v < f.v_lo:
+            v = f.v_lo
+        elif v > f.v_hi:
+            v = f.v_hi
+        rho_d = f.neg_rate * decay
+        e = v * rho
+        w = e_dot - e * rho_d / rho
+        low, high = v + a, b - v
+        inv_lo, inv_hi = 1.0 / low, 1.0 / high
+        xi = 0.5 * (inv_lo + inv_hi)
+        eps = 0.5 * log(low / high)
+        chi = xi / rho
+        chi_dot = (0.5 * (inv_hi * inv_hi - inv_lo * inv_lo) * w - xi * rho_d) / (rho * rho)
+        eps_dot = chi * w
         size = abs(eps)
-        b = self.b
-        self.s = s = eps_dot + b * eps + self.c * copysign(size ** self.p, eps)
+        k = self.b
+        self.s = s = eps_dot + k * eps + self.c * copysign(size ** self.p, eps)
         if size < self.eps_floor:
             size = self.eps_floor
-        eps_ddot = self._neg_k1 * s - self.k2 * (TWO_OVER_PI * atan(s)) - b * eps_dot - self._cp * size ** self._p1 * eps_dot
-        return f.error_accel(e, e_dot, eps_ddot)
+        eps_ddot = self._neg_k1 * s - self.k2 * (TWO_OVER_PI * atan(s)) - k * eps_dot - self._cp * size ** self._p1 * eps_dot
+        g = rho_d / rho
+        return (eps_ddot - chi_dot * w) / chi + e_dot * g + e * (f.rate_sq * decay) / rho - e * g * g
 
 
 class LinearSlidingLaw:
