@@ -1,14 +1,14 @@
 """Case 3 over a slow, lossy link: latency x control rate x controller, with and without compensation.
 
 Each cell is one lockstep flight over MAVLink (sim-vehicle at 1 kHz physics, telemetry and control
-at the rate, SIM_LINK_LOSS and SIM_LINK_JITTER as given, seed 1; SIM_LINK_DELAY twice the one-way
-latency: lockstep's link fault delays the commands only, so the round trip of both ways is put on
-the uplink) of `quadftc fly` with the rate's gain file, without and with `--latency-compensation
+at the rate, SIM_LINK_LOSS, SIM_LINK_JITTER and SIM_LINK_SEED as given; SIM_LINK_DELAY twice the
+one-way latency: lockstep's link fault delays the commands only, so the round trip of both ways is
+put on the uplink) of `quadftc fly` with the rate's gain file, without and with `--latency-compensation
 auto`. Cells: worst position RMSE (m) / worst attitude RMSE (rad), then the last time (s) an error
 was outside its funnel (`-`: never after the transient), or the divergence time.
 `--cost` prints instead the compute cost of the predictor per control step (observe, predict,
 push: median of 2,000 steps on a hovering state, in microseconds) at each rate and horizon.
-Usage: python bench/latency.py [--seconds 20] [--cells small|full] [--loss 0.1] [--jitter 5] [--cost]
+Usage: python bench/latency.py [--seconds 20] [--cells small|full] [--loss 0.1] [--jitter 5] [--seed 1] [--cost]
 """
 
 from __future__ import annotations
@@ -113,6 +113,7 @@ def main() -> None:
     ap.add_argument("--cells", choices=tuple(CELLS), default="small")
     ap.add_argument("--loss", type=float, default=0.1, help="SIM_LINK_LOSS (default 0.1)")
     ap.add_argument("--jitter", type=float, default=5.0, help="SIM_LINK_JITTER, ms (default 5)")
+    ap.add_argument("--seed", type=int, default=1, help="SIM_LINK_SEED (default 1)")
     ap.add_argument("--transient", type=float, default=3.0, help="s of start-up transient the funnel column ignores")
     ap.add_argument("--controller", action="append", choices=("nlesoppftc", "smcftc"))
     ap.add_argument("--cost", action="store_true", help="print the predictor's cost per step instead")
@@ -122,13 +123,15 @@ def main() -> None:
         for rate, horizon in ((1000, 0.005), (250, 0.0525), (100, 0.1025)):
             print(f"| {rate} Hz | {1000 * horizon:g} ms | {predictor_cost_us(rate, horizon):.0f} us |")
         return
-    print(f"case 3, {args.seconds:g} s, lockstep, loss {100 * args.loss:g} % each way, jitter {args.jitter:g} ms; "
+    print(f"case 3, {args.seconds:g} s, lockstep, loss {100 * args.loss:g} % each way, jitter {args.jitter:g} ms, "
+          f"link seed {args.seed}; "
           f"worst position RMSE (m) / worst attitude RMSE (rad), funnel exits after {args.transient:g} s\n")
     print("| rate | one-way latency | controller | without compensation | with compensation |")
     print("|---|---|---|---|---|")
     for rate, one_way in CELLS[args.cells]:
         for controller in args.controller or ("nlesoppftc", "smcftc"):
-            row = [cell(fly(controller, rate, one_way, compensate, args.seconds, args.loss, args.jitter), args.transient)
+            row = [cell(fly(controller, rate, one_way, compensate, args.seconds, args.loss, args.jitter, args.seed),
+                        args.transient)
                    for compensate in (False, True)]
             print(f"| {rate} Hz | {one_way:g} ms | {controller} | " + " | ".join(row) + " |", flush=True)
 
