@@ -289,6 +289,64 @@ def test_ardupilots_mixer_turns_the_vehicle_the_way_it_demands(airframe, frame, 
     assert all(abs(rates[i]) < 1e-3 * rates[axis] for i in range(3) if i != axis)
 
 
+class ScriptedAutopilot:
+    """A minimal autopilot on the JSON state alone, as ArduPilot would fly it: position PID ->
+    tilt and thrust, attitude PD -> roll, pitch, yaw demands, ArduPilot's X mixer -> pulses.
+    Gains for the ``jmavsim`` quad (0.8 kg, 4 N rotors at 0.1167 m, C_d/C_t 0.0125 m): position
+    poles -2 and -1 +- 1j rad/s, attitude 10 rad/s, yaw 5 rad/s."""
+
+    MASS, G, ROTOR_MAX = 0.8, 9.81, 4.0
+    ROLL_GAIN = 4 * ROTOR_MAX * 0.7071 * 0.1167 / 0.005  #: rad/s^2 of roll (and pitch) per unit demand
+    YAW_GAIN = 4 * ROTOR_MAX * 0.0125 / 0.009  #: rad/s^2 of yaw per unit demand
+
+    def __init__(self, hold, dt: float):
+        self.hold, self.dt = hold, dt  #: NED, m; s a frame
+        self.integral = [0.0, 0.0, 0.0]  #: of the position error, m s
+
+    def pulses(self, state) -> list[float]:
+        (n, e, d), (vn, ve, vd) = state["position"], state["velocity"]
+        roll, pitch, yaw = attitude_of(state)
+        p, q, r = state["gyro"]
+        errors = [x - h for x, h in zip((n, e, d), self.hold)]
+        self.integral = [i + err * self.dt for i, err in zip(self.integral, errors)]
+        ax, ay, az = (-6.0 * err - 4.0 * v - 4.0 * i for err, v, i in zip(errors, (vn, ve, vd), self.integral))
+        thrust = self.MASS * (self.G - az) / (math.cos(roll) * math.cos(pitch))
+        roll_d, pitch_d = ay / self.G, -ax / self.G  # yaw held at 0: body axes along north and east
+        demand_roll = (100.0 * (roll_d - roll) - 14.0 * p) / self.ROLL_GAIN
+        demand_pitch = (100.0 * (pitch_d - pitch) - 14.0 * q) / self.ROLL_GAIN
+        demand_yaw = (25.0 * (0.0 - yaw) - 10.0 * r) / self.YAW_GAIN
+        return ardupilot_mix("X", thrust / (4 * self.ROTOR_MAX), demand_roll, demand_pitch, demand_yaw)
+
+
+@pytest.mark.parametrize("json_vehicle", [("--initial", "0.3", "-0.2", "-5")], indirect=True)
+def test_an_autopilot_flying_on_the_json_state_holds_a_point_and_feels_a_motor_loss(json_vehicle):
+    """The state and the servo outputs together, closed loop: a scripted autopilot flying on the
+    JSON fields only brings the vehicle from 0.3 m north, 0.2 m west to its hold point and holds it;
+    a 30 % loss of effectiveness on motor 1 (SIM_MOT1, set over the UDP hub) at 5 s pushes it off,
+    and the loop's integrator brings it back."""
+    vehicle, port = json_vehicle
+    ap, pilot = ArduPilotPeer(port), ScriptedAutopilot(hold=(0.0, 0.0, -5.0), dt=1 / 400)
+    state, errors = ap.frame(0, [JMAVSIM_HOVER_PWM] * 4), []
+    try:
+        for k in range(1, 4001):  # 10 s
+            if k == 2000:
+                link = connected_ground_link(vehicle)
+                link.set_params({"SIM_MOT1_VAL": 0.3, "SIM_MOT1_TYPE": 1.0})  # LOE from now
+                link.close()
+            state = ap.frame(k, pilot.pulses(state))
+            errors.append(math.dist(state["position"], pilot.hold))
+    finally:
+        ap.close()
+    assert max(errors[1600:1999]) < 0.01  # 4-5 s: settled to under 1 cm
+    assert 0.1 < max(errors[2000:]) < 1.0  # the loss shows
+    assert max(errors[3600:]) < 0.03  # 9-10 s: back
+    roll, pitch, yaw = attitude_of(state)
+    # level again (the position integrator tilts the demand against the weak rotor), and turned left
+    # by the yaw torque the weak counter-clockwise rotor no longer gives (no yaw integrator)
+    assert max(abs(roll), abs(pitch)) < math.radians(0.5) and yaw < -math.radians(1.0)
+    assert vehicle.stats()["ardupilot_json"]["frames"] == 4001
+
+
 def test_on_the_ground_the_vehicle_rests_below_hover_and_climbs_above(json_vehicle):
     vehicle, port = json_vehicle
     ap = ArduPilotPeer(port, channels=32)  # SERVO_32_ENABLE: the 32-channel packet
