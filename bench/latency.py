@@ -8,7 +8,7 @@ auto`. Cells: worst position RMSE (m) / worst attitude RMSE (rad), then the last
 was outside its funnel (`-`: never after the transient), or the divergence time.
 `--cost` prints instead the compute cost of the predictor per control step (observe, predict,
 push: median of 2,000 steps on a hovering state, in microseconds) at each rate and horizon.
-Usage: python bench/latency.py [--seconds 20] [--cells small|full] [--loss 0.1] [--jitter 5] [--seed 1] [--cost]
+Usage: python bench/latency.py [--seconds 20] [--cells small|full] [--loss 0.1] [--jitter 5] [--seed 1] [--blind] [--cost]
 """
 
 from __future__ import annotations
@@ -39,7 +39,8 @@ CELLS = {"small": ((250, 25.0), (100, 50.0)),
 
 
 def fly(controller: str, rate: int, one_way_ms: float, compensate: bool, seconds: float, loss: float = 0.1,
-        jitter_ms: float = 5.0, seed: int = 1, scenario: str = "case3", gains: str | None = None) -> dict:
+        jitter_ms: float = 5.0, seed: int = 1, scenario: str = "case3", gains: str | None = None,
+        informed: bool = True) -> dict:
     """One lockstep flight of ``scenario``; returns the metrics, with ``last_exit`` (s, per axis: the
     last logged time an error was outside its funnel, None if never) and the fly stats. ``gains``:
     the gain file (default: the rate's, :data:`GAINS`; "" for the controller's own gains)."""
@@ -55,7 +56,7 @@ def fly(controller: str, rate: int, one_way_ms: float, compensate: bool, seconds
         with tempfile.TemporaryDirectory() as tmp:
             out, log = Path(tmp) / "fly.json", Path(tmp) / "fly.csv"
             cmd = [sys.executable, "-m", "quadftc", "fly", "--connect", f"udpout:127.0.0.1:{port}",
-                   *fly_arguments(controller, None, True, sc), "--duration", str(seconds), "--json", str(out),
+                   *fly_arguments(controller, None, informed, sc), "--duration", str(seconds), "--json", str(out),
                    "--csv", str(log), "--quiet", *(["--gains", gains] if gains else []),
                    *(["--latency-compensation", "auto"] if compensate else [])]
             result = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
@@ -114,6 +115,7 @@ def main() -> None:
     ap.add_argument("--loss", type=float, default=0.1, help="SIM_LINK_LOSS (default 0.1)")
     ap.add_argument("--jitter", type=float, default=5.0, help="SIM_LINK_JITTER, ms (default 5)")
     ap.add_argument("--seed", type=int, default=1, help="SIM_LINK_SEED (default 1)")
+    ap.add_argument("--blind", action="store_true", help="fly the controllers blind (default: fault-informed)")
     ap.add_argument("--transient", type=float, default=3.0, help="s of start-up transient the funnel column ignores")
     ap.add_argument("--controller", action="append", choices=("nlesoppftc", "smcftc"))
     ap.add_argument("--cost", action="store_true", help="print the predictor's cost per step instead")
@@ -123,15 +125,15 @@ def main() -> None:
         for rate, horizon in ((1000, 0.005), (250, 0.0525), (100, 0.1025)):
             print(f"| {rate} Hz | {1000 * horizon:g} ms | {predictor_cost_us(rate, horizon):.0f} us |")
         return
-    print(f"case 3, {args.seconds:g} s, lockstep, loss {100 * args.loss:g} % each way, jitter {args.jitter:g} ms, "
+    print(f"case 3 {'blind' if args.blind else 'fault-informed'}, {args.seconds:g} s, lockstep, loss {100 * args.loss:g} % each way, jitter {args.jitter:g} ms, "
           f"link seed {args.seed}; "
           f"worst position RMSE (m) / worst attitude RMSE (rad), funnel exits after {args.transient:g} s\n")
     print("| rate | one-way latency | controller | without compensation | with compensation |")
     print("|---|---|---|---|---|")
     for rate, one_way in CELLS[args.cells]:
         for controller in args.controller or ("nlesoppftc", "smcftc"):
-            row = [cell(fly(controller, rate, one_way, compensate, args.seconds, args.loss, args.jitter, args.seed),
-                        args.transient)
+            row = [cell(fly(controller, rate, one_way, compensate, args.seconds, args.loss, args.jitter, args.seed,
+                            informed=not args.blind), args.transient)
                    for compensate in (False, True)]
             print(f"| {rate} Hz | {one_way:g} ms | {controller} | " + " | ".join(row) + " |", flush=True)
 
