@@ -1,12 +1,12 @@
 """sim-vehicle's MAVLink side: a hub on one UDP socket that serves every peer at once.
 
 - Telemetry: HEARTBEAT (1 Hz wall clock; a boot's first as soon as it has a peer), and per sample
-  LOCAL_POSITION_NED, ATTITUDE and
-  ATTITUDE_QUATERNION (NED/FRD, time_boot_ms = simulated time), sent to every peer and
-  ``--out`` target in one datagram.
+  LOCAL_POSITION_NED, ATTITUDE and ATTITUDE_QUATERNION (NED/FRD, time_boot_ms = simulated
+  time), sent to every peer and ``--out`` target in one datagram.
 - Commands: SET_ACTUATOR_CONTROL_TARGET group 0 (quadftc.common.mavlink.conventions); COMMAND_LONG and
   COMMAND_INT, each answered by a COMMAND_ACK: ARM_DISARM, SET_MESSAGE_INTERVAL, REQUEST_MESSAGE,
-  REQUEST_AUTOPILOT_CAPABILITIES, INJECT_FAILURE; anything else UNSUPPORTED.
+  REQUEST_AUTOPILOT_CAPABILITIES, INJECT_FAILURE, PREFLIGHT_REBOOT_SHUTDOWN (a reboot: a fresh start
+  in the same process, see :meth:`VehicleServer.cmd_reboot`); anything else UNSUPPORTED.
 - Parameters: the PARAM protocol over every fault and the airframe limits; a change is
   broadcast to all peers as PARAM_VALUE.
 - Routing: a message not addressed to this vehicle (no target, target 0 or another system) is
@@ -355,7 +355,7 @@ class VehicleServer(Routing, Telemetry, Parameters):
                     if self.tlog:
                         self.tlog.write(msg.get_msgbuf())
                     self.dispatch(msg, address)
-                    if self.reboot_requested:  # the rest of the datagram was sent to the old boot
+                    if self.reboot_requested:  # what follows in this datagram was meant for the old boot
                         break
             finally:
                 self.payer = None
