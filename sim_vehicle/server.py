@@ -617,7 +617,9 @@ class VehicleServer(Routing, Telemetry, Parameters):
                             self.receive(block=True)
                     else:  # answered, or the sample was lost: step, as soon as the pace allows
                         wait = self.pace_wait(now)
-                        if wait <= 0.0:
+                        if wait <= 0.0 and self.poller.poll(0.0):
+                            self.receive(block=False)  # lost samples wait for nothing: still hear what came
+                        elif wait <= 0.0:
                             self.advance()
                         elif self.poller.poll(min(wait, beat - now) * 1000.0):
                             self.receive(block=False)

@@ -12,7 +12,7 @@ import textwrap
 
 import pytest
 
-from mavlink_helpers import VehicleProcess
+from mavlink_helpers import VehicleProcess, drive_lockstep
 from process_helpers import running, still_running, wait_for
 from quadftc.campaign import warm
 from quadftc.campaign.runner import ResultStore, fly_run
@@ -108,6 +108,25 @@ def test_the_reboot_restores_a_fresh_start_and_refuses_in_flight_unless_forced(t
     stats = vehicle.stats()
     assert stats["param_sets"] == 0 and stats["sim_time"] == 0.0 and stats["command_acks"] == 0
     assert (tmp_path / "first.tlog").stat().st_size > 0 and (tmp_path / "vehicle.tlog").stat().st_size > 0
+
+
+def test_a_vehicle_whose_samples_are_all_lost_still_hears_its_commands():
+    """A lockstep vehicle waits for nothing when its samples are lost (here every one, as in a
+    blackout run): it must still read its socket between its steps, or it could not be rebooted."""
+    vehicle = VehicleProcess()
+    link = ground_link(vehicle.address)
+    try:
+        link.wait_heartbeat()
+        assert link.set_param("SIM_S_X_DROP", 1.0) == 1.0
+        drive_lockstep(link, [0.0] * 4, 1)  # the answer to t = 0: from now on the vehicle steps on alone
+        reboot = (mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1, 0, 0, 0, 0, mavlink.REBOOT_SHUTDOWN_CONDITIONS_FORCE)
+        assert link.command(*reboot) == mavlink.MAV_RESULT_ACCEPTED
+        assert vehicle.proc.stdout.readline().startswith("stats: ")
+        link.heartbeat()
+        assert link.fetch_params()["SIM_S_X_DROP"] == 0.0
+    finally:
+        link.close()
+    assert vehicle.stats()["sim_time"] == 0.0  # the new boot waits for its first answer again
 
 
 def test_the_fly_server_answers_a_bad_request_and_goes_on(tmp_path):

@@ -178,8 +178,8 @@ class WarmPair:
                 return flight, self._reboot()
             except (LinkError, ProcessError):
                 pass
-        # a flight that failed (its vehicle may not even read its socket: every sample lost), or a
-        # reboot that did not happen: the vehicle stops as in a cold run, and prints its stats
+        # a flight that failed (the pair is not reused after it, whatever went wrong), or a reboot
+        # that did not happen: the vehicle stops as in a cold run, and prints its stats
         return flight, self._stop_vehicle()
 
     def _reboot(self) -> str:
