@@ -11,7 +11,8 @@ class LinkFault:
     """Lossy-link faults on the vehicle side, both directions (SIM_LINK_* parameters).
 
     Loss follows a Gilbert-Elliott model: each datagram is lost with probability LOSS on average,
-    in bursts of mean length BURST. A lost sample is not sent (and, in lockstep, not waited for);
+    in bursts of mean length BURST, or independently when BURST is 1 (or shorter than independent
+    losses' own mean burst, 1 / (1 - LOSS)). A lost sample is not sent (and, in lockstep, not waited for);
     a lost command is dropped, so the last one holds. Commands take effect DELAY + U(0, JITTER) ms
     of simulated time after the sample they answer (jitter reorders them); DUP sends a sample
     twice. All draws come from one generator seeded by SEED, so a lockstep run repeats exactly.
@@ -32,9 +33,11 @@ class LinkFault:
         """Draw whether the next datagram in ``direction`` ("down" or "up") is lost."""
         if self.loss <= 0.0:
             return False
-        # Gilbert-Elliott: leave the bad state with 1/burst; enter it so that the loss rate is `loss`
-        leave = 1.0 / self.burst
-        enter = min(1.0, self.loss * leave / max(1.0 - self.loss, 1e-9))
+        # Gilbert-Elliott: leave the bad state with 1/burst, enter it so that the loss rate is
+        # `loss`. Independent losses have bursts of mean 1/(1 - loss) already (leave = 1 - loss,
+        # enter = loss), so BURST below that, 1 included, means independent, and LOSS 1 loses all
+        leave = min(1.0 / self.burst, 1.0 - self.loss)
+        enter = self.loss * leave / (1.0 - self.loss) if self.loss < 1.0 else 1.0
         bad = self.bad[direction]
         self.bad[direction] = (self.rng.random() >= leave) if bad else (self.rng.random() < enter)
         return self.bad[direction]

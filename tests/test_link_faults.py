@@ -35,7 +35,9 @@ def test_loss_is_counted_repeatable_and_tolerated(tmp_path):
     lost = stats["link_lost_down"] + stats["link_lost_up"]
     # about 20 % of the samples lost on the way down, and 20 % of the rest on the way up
     assert 0.2 * samples * 0.8 < stats["link_lost_down"] < 0.2 * samples * 1.2
-    assert stats["commands_applied"] + lost == samples
+    # every step got its command or lost a datagram; after the flight's last answer the vehicle
+    # steps on over samples lost on the way down (nobody waits for them) until one is sent
+    assert samples <= stats["commands_applied"] + lost <= samples + 10
     simulated = ("link_lost_down", "link_lost_up", "commands_applied", "samples", "sim_time")  # not wall-clock counts
     assert {k: stats[k] for k in simulated} == {k: stats_again[k] for k in simulated}
     assert lossy == again  # the same seed repeats exactly
@@ -76,16 +78,23 @@ def test_duplicated_samples_are_ignored_by_the_controller(tmp_path):
     assert dup["itae"] == pytest.approx(clean["itae"], rel=1e-12)  # each sample answered once, as before
 
 
-@pytest.mark.parametrize("burst", [1.0, 20.0])
-def test_gilbert_elliott_loss_has_the_asked_rate_and_burst_length(burst):
+def _draws(loss: float, burst: float, n: int = 200_000) -> list[bool]:
     from quadftc.common.mavlink.conventions import default_values
     from sim_vehicle.linkfault import LinkFault
 
     params = default_values()
-    params.update(SIM_LINK_LOSS=0.1, SIM_LINK_BURST=burst, SIM_LINK_SEED=3)
+    params.update(SIM_LINK_LOSS=loss, SIM_LINK_BURST=burst, SIM_LINK_SEED=3)
     link = LinkFault()
     link.configure(params)
-    draws = [link.lost("down") for _ in range(200_000)]
+    return [link.lost("down") for _ in range(n)]
+
+
+@pytest.mark.parametrize("loss,burst,mean_run", [
+    (0.1, 1.0, 1 / 0.9), (0.5, 1.0, 2.0), (0.9, 1.0, 10.0),  # BURST 1: independent, runs of 1 / (1 - loss)
+    (0.1, 20.0, 20.0), (0.5, 20.0, 20.0),
+])
+def test_gilbert_elliott_loss_has_the_asked_rate_and_burst_length(loss, burst, mean_run):
+    draws = _draws(loss, burst)
     runs, length = [], 0
     for lost in draws:
         if lost:
@@ -93,5 +102,12 @@ def test_gilbert_elliott_loss_has_the_asked_rate_and_burst_length(burst):
         elif length:
             runs.append(length)
             length = 0
-    assert sum(draws) / len(draws) == pytest.approx(0.1, rel=0.1)
-    assert sum(runs) / len(runs) == pytest.approx(burst, rel=0.15)
+    assert sum(draws) / len(draws) == pytest.approx(loss, rel=0.1)
+    assert sum(runs) / len(runs) == pytest.approx(mean_run, rel=0.15)
+    after_a_loss = [b for a, b in zip(draws, draws[1:]) if a]
+    expected = loss if burst == 1.0 else 1.0 - 1.0 / burst  # independent: the past tells nothing
+    assert sum(after_a_loss) / len(after_a_loss) == pytest.approx(expected, abs=0.02)
+
+
+def test_loss_one_loses_every_datagram():
+    assert all(_draws(1.0, 1.0, 10_000)) and all(_draws(1.0, 50.0, 10_000))
