@@ -41,6 +41,9 @@ from quadftc.link.mavlink import LinkError, ground_link
 READY = "fly server ready"  #: the first line ``quadftc fly --serve`` prints once it can fork flights
 REBOOT_TIMEOUT = 10.0  #: s of wall time for the vehicle to acknowledge a reboot and print its stats
 START_TIMEOUT = 60.0  #: s of wall time for the fly server to import what it needs
+#: what ``quadftc fly`` imports when it runs (quadftc.cli._fly), imported once by the fly server
+FLY_MODULES = ("quadftc.common.airframe", "quadftc.common.model", "quadftc.link.mavlink", "quadftc.link.px4sim",
+               "quadftc.link.px4", "quadftc.node", "quadftc.reference", "quadftc.reproduce")
 
 
 # --- the controller side: quadftc fly --serve -----------------------------------------------------
@@ -51,11 +54,12 @@ def serve(stdin=None, stdout=None) -> int:
     ``quadftc fly`` with those options, its stdout and stderr written to those files. Answers two
     JSON lines per request: ``{"pid": N}`` when the child started, ``{"status": S}`` (its exit
     status; negative: killed by that signal) when it ended. Ends at the end of ``stdin``."""
-    import quadftc.cli  # noqa: F401  the fly command and everything it imports, once
-    import quadftc.link.mavlink  # noqa: F401
-    import quadftc.node  # noqa: F401
+    import importlib
+
     from quadftc.control.registry import BUILTIN, resolve
 
+    for module in FLY_MODULES:
+        importlib.import_module(module)
     for name in BUILTIN:
         resolve(name)
     stdin, stdout = stdin or sys.stdin, stdout or sys.stdout
