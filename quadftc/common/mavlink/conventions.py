@@ -176,7 +176,8 @@ def _build_specs() -> tuple[ParamSpec, ...]:
         specs += _window(p, g)
     specs += [
         ParamSpec("SIM_LINK_LOSS", 0.0, "LINK", "probability of losing a datagram, each direction", 0.0, 1.0),
-        ParamSpec("SIM_LINK_BURST", 1.0, "LINK", "mean length of a loss burst, datagrams (1: independent)", 1.0, 1e4),
+        ParamSpec("SIM_LINK_BURST", 1.0, "LINK",
+                  "mean length of a loss burst, datagrams (1, or below 1/(1-LOSS): independent)", 1.0, 1e4),
         ParamSpec("SIM_LINK_DELAY", 0.0, "LINK", "added command latency, ms of simulated time", 0.0, 1e4),
         ParamSpec("SIM_LINK_JITTER", 0.0, "LINK", "random extra latency 0..JITTER, ms (reorders)", 0.0, 1e4),
         ParamSpec("SIM_LINK_DUP", 0.0, "LINK", "probability of sending a sample twice", 0.0, 1.0),
