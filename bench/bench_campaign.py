@@ -3,11 +3,11 @@
     python bench/bench_campaign.py [--campaign paper] [--workers 2] [--repeat 1] [--dask]
 
 Flies the campaign (default: the shipped paper campaign, 8 runs of 20 s) into a fresh results
-folder with the local process pool of ``--workers`` workers, once with ``--pool cold`` (two new
-processes per run: a sim-vehicle and a quadftc fly, about a second of start-up each run) and once
-with the warm pool (each worker reuses one pair, the vehicle rebooted between runs), ``--repeat``
-times in alternation, and prints the figures side by side with the machine's load average
-before and after, and the median cost of a run beyond its flight. ``--dask`` adds both on a Dask LocalCluster of as many workers.
+folder with the local process pool of ``--workers`` workers, once with ``--pool cold`` (a new
+sim-vehicle and quadftc fly for every run) and once with the warm pool (each worker reuses one
+pair, the vehicle rebooted between runs), ``--repeat`` times in alternation. Prints the figures
+side by side, with the median cost of a run beyond its flight and the machine's load average
+before and after. ``--dask`` adds both on a Dask LocalCluster of as many workers.
 """
 
 from __future__ import annotations
