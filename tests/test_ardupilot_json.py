@@ -391,8 +391,7 @@ def test_a_lost_answer_repeats_the_last_state_and_the_clock_catches_up(json_vehi
         for k in range(10):
             before = ap.frame(k, [1000] * 4)
         link = connected_ground_link(vehicle)
-        # every datagram lost (a burst that lasts: LOSS 1 with BURST 1 loses every other one)
-        link.set_params({"SIM_LINK_BURST": 10000.0, "SIM_LINK_LOSS": 1.0})
+        link.set_param("SIM_LINK_LOSS", 1.0)  # every datagram lost
         lost = [ap.frame(k, [1000] * 4) for k in range(10, 15)]
         link.set_param("SIM_LINK_LOSS", 0.0)
         link.close()
