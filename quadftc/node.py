@@ -165,8 +165,11 @@ class ControllerNode:
         """Give the loop a state predictor (quadftc.latency) over ``compensation`` s, or over the
         latency of the vehicle's link fault for "auto"; none for None or a zero horizon."""
         horizon = link_horizon(self.params) if compensation == "auto" else compensation or 0.0
-        period = 1.0 / self.params.get("QF_TLM_HZ", 1000.0)
-        self.loop.predictor = StatePredictor(self.model_airframe, horizon, period) if horizon > 0.0 else None
+        rate = self.params.get("QF_TLM_HZ", 1000.0)
+        if not (0.0 < rate < math.inf and 0.0 <= horizon < math.inf):  # what a vehicle publishes is input
+            raise LinkError(f"the vehicle publishes an unusable sample rate ({rate:g} Hz) or link latency "
+                            f"({horizon * 1000.0:g} ms) for the latency compensation")
+        self.loop.predictor = StatePredictor(self.model_airframe, horizon, 1.0 / rate) if horizon > 0.0 else None
 
     def _fault_values(self) -> dict[str, float]:
         values = conv.default_values()

@@ -4,6 +4,7 @@ exactly the flights of two fresh processes per run. Real processes over UDP on 1
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import subprocess
@@ -18,6 +19,7 @@ from quadftc.campaign import warm
 from quadftc.campaign.runner import ResultStore, fly_run
 from quadftc.campaign.spec import campaign_from_dict
 from quadftc.common.mavlink.codec import mavlink
+from quadftc.demo import ProcessError
 from quadftc.link.mavlink import ground_link
 
 LINK_FAULTS = {"SIM_LINK_LOSS": 0.05, "SIM_LINK_DELAY": 4.0, "SIM_LINK_JITTER": 2.0, "SIM_LINK_SEED": 3}
@@ -69,12 +71,29 @@ def test_a_rebooted_pair_flies_bit_for_bit_what_fresh_processes_fly(pair):
 def test_a_run_that_times_out_does_not_reach_the_next(pair):
     fresh = _flight(fly_run(REFERENCE, warm=False))
     first = warm.warm_pair(REFERENCE.airframe)
-    stopped = fly_run(LONG, timeout=1.0)  # 600 s of flight cannot end within a second of wall time
-    assert stopped.record["status"] == "failed" and "did not finish within 1 s" in stopped.record["error"]
+    # 600 s of flight cannot end within 10 s of wall time (lockstep flies at most about 6x real
+    # time); the 10 s let a busy machine reach the flight, whose partial record a SIGTERM writes
+    stopped = fly_run(LONG, timeout=10.0)
+    assert stopped.record["status"] == "failed" and "did not finish within 10 s" in stopped.record["error"]
     assert b'"complete": false' in stopped.files["flight.json"]  # what it flew, as a cold run keeps it
     assert not first.alive()  # the pair was stopped
     assert _flight(fly_run(REFERENCE)) == fresh
     assert warm.warm_pair(REFERENCE.airframe) is not first
+
+
+def test_a_fly_server_answer_other_than_the_one_awaited_is_a_process_error():
+    """WarmPair reads the fly server's answers as input: its {"error": ...} (a bad request, a failed
+    fork) or a line that is not JSON is a ProcessError (the run fails, the pair is discarded), not
+    a KeyError out of the worker."""
+    pair = object.__new__(warm.WarmPair)
+    pair.server_lines = warm.Lines(io.StringIO('{"error": "cannot fork: no memory"}\n{"pid": 12}\nnot json\n'))
+    with pytest.raises(ProcessError, match="cannot fork.*not its pid"):
+        pair._reply(30, "quadftc fly --serve", "pid")
+    assert pair._reply(30, "quadftc fly --serve", "pid") == 12
+    with pytest.raises(ProcessError, match="not its status"):
+        pair._reply(30, "quadftc fly", "status")
+    with pytest.raises(ProcessError, match="the process ended"):
+        pair._reply(30, "quadftc fly", "status")
 
 
 def test_a_run_of_another_airframe_gets_a_pair_of_its_own(pair):

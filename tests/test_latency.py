@@ -230,3 +230,22 @@ def test_informed_mode_is_told_the_fault_status_when_the_command_acts(horizon, t
     node.on_state(960_000, list(hover))
     assert node.loop.faults.tau[0] == pytest.approx(told)
     assert len(node.link.sent) == 2  # both samples answered
+
+
+@pytest.mark.parametrize("published", [{"QF_TLM_HZ": 0.0}, {"QF_TLM_HZ": math.nan}, {"SIM_LINK_DELAY": math.inf}])
+def test_unusable_vehicle_parameters_are_a_link_error_not_a_crash(published):
+    """The sample rate and link latency come from the vehicle: one it publishes unusable (a rate of
+    0 divides by zero, an infinite delay sizes no ring) is refused as a LinkError, a clear error."""
+    from quadftc.control.registry import build_controller
+    from quadftc.link.mavlink import LinkError
+    from quadftc.node import ControllerNode
+    from quadftc.reference import make_trajectory
+
+    node = ControllerNode(_RecordingLink(), build_controller("smcftc", AF), make_trajectory("hover"), 5.0, AF,
+                          diag_rate=0.0, log_rate=0.0, compensation="auto")
+    node.params = {"QF_TLM_HZ": 250.0, "SIM_LINK_DELAY": 20.0, **published}
+    with pytest.raises(LinkError, match="unusable"):
+        node.compensate("auto")
+    node.params = {"QF_TLM_HZ": 250.0, "SIM_LINK_DELAY": 20.0}
+    node.compensate("auto")
+    assert node.loop.predictor.horizon == pytest.approx(0.02)

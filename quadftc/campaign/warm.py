@@ -68,10 +68,14 @@ def serve(stdin=None, stdout=None) -> int:
         try:
             request = json.loads(line)
             argv, out, err = list(map(str, request["argv"])), str(request["stdout"]), str(request["stderr"])
-        except (ValueError, KeyError, TypeError) as exc:
+        except (ValueError, KeyError, TypeError, RecursionError) as exc:
             print(json.dumps({"error": f"bad request: {exc}"}), file=stdout, flush=True)
             continue
-        child = os.fork()
+        try:
+            child = os.fork()
+        except OSError as exc:  # out of processes or memory: this request fails, the server goes on
+            print(json.dumps({"error": f"cannot fork: {exc}"}), file=stdout, flush=True)
+            continue
         if child == 0:
             _fly_child(argv, out, err)  # never returns
         print(json.dumps({"pid": child}), file=stdout, flush=True)
@@ -167,15 +171,15 @@ class WarmPair:
         out, err = folder / "fly.out", folder / "fly.err"
         self.server.stdin.write(json.dumps({"argv": argv, "stdout": str(out), "stderr": str(err)}) + "\n")
         self.server.stdin.flush()
-        child = json.loads(self.server_lines.next(REBOOT_TIMEOUT, "quadftc fly --serve"))["pid"]
+        child = self._reply(REBOOT_TIMEOUT, "quadftc fly --serve", "pid")
         self.runs += 1
         try:
-            reply = json.loads(self.server_lines.next(timeout, "quadftc fly"))
+            status = self._reply(timeout, "quadftc fly", "status")
         except ProcessError:
             _stop_pid(child)  # SIGTERM: it writes its partial flight
             os.replace(self.tlog, folder / "vehicle.tlog")
             raise ProcessError(f"quadftc fly did not finish within {timeout:g} s") from None
-        flight = subprocess.CompletedProcess(argv, reply["status"], out.read_text(), err.read_text())
+        flight = subprocess.CompletedProcess(argv, status, out.read_text(), err.read_text())
         os.replace(self.tlog, folder / "vehicle.tlog")  # the vehicle writes on into it until it closes it
         if flight.returncode in (0, 1):  # flown (1: diverged): the vehicle answered to the end
             try:
@@ -185,6 +189,18 @@ class WarmPair:
         # a flight that failed (the pair is not reused after it, whatever went wrong), or a reboot
         # that did not happen: the vehicle stops as in a cold run, and prints its stats
         return flight, self._stop_vehicle()
+
+    def _reply(self, timeout: float, what: str, key: str) -> int:
+        """The integer ``key`` of the fly server's next answer (ProcessError on anything else, e.g.
+        its ``{"error": ...}``, or after ``timeout`` s)."""
+        line = self.server_lines.next(timeout, what)
+        try:
+            value = json.loads(line)[key]
+        except (ValueError, KeyError, TypeError):
+            value = None
+        if not isinstance(value, int):
+            raise ProcessError(f"{what}: answered {line.strip()!r}, not its {key}")
+        return value
 
     def _reboot(self) -> str:
         """Reboot the vehicle; the stats line it printed for the boot that ended."""
