@@ -141,7 +141,7 @@ class VehicleServer(Routing, Telemetry, Parameters):
         self.armed_at_boot = armed
         #: the vehicle as it starts, never stepped: a reboot flies a copy of it
         self.pristine_vehicle = copy.deepcopy(vehicle)
-        self.rebootable = True  #: MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN allowed (not with a PX4-API autopilot attached)
+        self.rebootable = True  #: MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN allowed (not while --px4-sim or --ardupilot-json steps it)
         self.reboot_requested = False  #: cmd_reboot accepted: reboot once its COMMAND_ACK is sent
         #: lockstep: stop when no command came for this many s of wall time, 0 never (--idle-timeout);
         #: ``idled`` tells that this is why run() returned
