@@ -1,8 +1,15 @@
 import signal
 
 import pytest
+from hypothesis import settings
 
 from quadftc.common.airframe import load_airframe
+
+#: every random source seeded: Hypothesis draws the same examples on every run and machine (its
+#: per-test fixed seed; no example database carried over from earlier runs), as every other
+#: random stream of the suite is seeded
+settings.register_profile("seeded", derandomize=True, database=None)
+settings.load_profile("seeded")
 
 
 @pytest.fixture(autouse=True)

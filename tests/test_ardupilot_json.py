@@ -414,9 +414,12 @@ def test_the_hub_keeps_serving_its_peers_at_the_telemetry_rate_whatever_ardupilo
         assert link.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                             20000, 0, 0, 0, 0, 0) == mavlink.MAV_RESULT_ACCEPTED  # 50 Hz
         link.receive(0.2)  # what was sent before
+        received = []
         for k in range(400):  # 1 s at 400 Hz
             ap.frame(k, [1000] * 4)
-        received = []
+            if k % 40 == 39:  # read as they come: 250 samples unread would fill a default socket buffer
+                while batch := link.receive(0.0):
+                    received += batch
         while batch := link.receive(0.5):
             received += batch
     finally:
