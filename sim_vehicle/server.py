@@ -552,7 +552,8 @@ class VehicleServer(Routing, Telemetry, Parameters):
         """
         if msg.param1 != mavlink.REBOOT_SHUTDOWN_ACTION_REBOOT or msg.param2 or msg.param3 or not self.rebootable:
             return mavlink.MAV_RESULT_UNSUPPORTED
-        forced = msg.param6 == mavlink.REBOOT_SHUTDOWN_CONDITIONS_FORCE
+        param6 = msg.y if msg.get_type() == "COMMAND_INT" else msg.param6  # COMMAND_INT: params 5-7 are x, y, z
+        forced = param6 == mavlink.REBOOT_SHUTDOWN_CONDITIONS_FORCE
         if self.armed and not self.vehicle.landed and not forced:
             self.send_statustext("reboot refused: armed in the air (param6 20190226 forces)",
                                  mavlink.MAV_SEVERITY_WARNING, address)

@@ -129,6 +129,28 @@ def test_the_reboot_restores_a_fresh_start_and_refuses_in_flight_unless_forced(t
     assert (tmp_path / "first.tlog").stat().st_size > 0 and (tmp_path / "vehicle.tlog").stat().st_size > 0
 
 
+def test_the_reboot_as_command_int_takes_its_force_from_y():
+    """COMMAND_INT has no param6: its params 5-7 are x, y, z, so the force goes in y (the vehicle
+    once died of an AttributeError on this command)."""
+    vehicle = VehicleProcess("--armed", "--initial", "0", "0", "-5")
+    link = ground_link(vehicle.address)
+
+    def reboot_int(y: int) -> int:
+        link.send(mavlink.MAVLink_command_int_message(1, 1, 0, mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 0, 0,
+                                                      1, 0, 0, 0, 0, y, 0))
+        acks = wait_for(lambda: [m.result for m in link.receive(0.1) if m.get_type() == "COMMAND_ACK"], "COMMAND_ACK")
+        return acks[0]  # (a list: ACCEPTED is 0)
+
+    try:
+        link.wait_heartbeat()
+        assert reboot_int(0) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # armed in the air
+        assert reboot_int(mavlink.REBOOT_SHUTDOWN_CONDITIONS_FORCE) == mavlink.MAV_RESULT_ACCEPTED
+        assert vehicle.proc.stdout.readline().startswith("stats: ")  # the boot that ended
+    finally:
+        link.close()
+    assert vehicle.stats()["command_acks"] == 0  # a new boot
+
+
 def test_a_vehicle_whose_samples_are_all_lost_still_hears_its_commands():
     """A lockstep vehicle waits for nothing when its samples are lost (here every one, as in a
     blackout run): it must still read its socket between its steps, or it could not be rebooted."""
