@@ -11,7 +11,7 @@ import pytest
 from quadftc.common.airframe import motors_to_channels
 from quadftc.control import nlesoppftc
 from quadftc.control.cascade import LAYOUT
-from quadftc.control.contract import MAX_DIAGNOSTICS, AXES, ChannelFaults, Diagnostics, DiagnosticsLayout, Panel
+from quadftc.control.contract import MAX_DIAGNOSTICS, AXES, Diagnostics, DiagnosticsLayout, Panel
 from quadftc.flight import fly
 from quadftc.common.mavlink import conventions as conv
 from quadftc.common.mavlink.codec import DatagramParser, Encoder, mavlink
