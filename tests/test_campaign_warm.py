@@ -96,6 +96,18 @@ def test_a_fly_server_answer_other_than_the_one_awaited_is_a_process_error():
         pair._reply(30, "quadftc fly", "status")
 
 
+def test_a_fly_server_gone_before_a_request_fails_the_run_and_its_pair_still_stops(pair, tmp_path):
+    """The request cannot be written (EPIPE: an OSError, which fly_run records as the run's error)
+    and stays buffered; stopping the pair must not fail on it, or the vehicle would be left."""
+    p = warm.warm_pair("paper")
+    p.server.kill()
+    p.server.wait()
+    with pytest.raises(OSError):
+        p.fly(["--duration", "1"], tmp_path, 30.0)
+    warm.discard_pair()
+    assert p.vehicle.poll() is not None and not p.folder.exists()
+
+
 def test_a_run_of_another_airframe_gets_a_pair_of_its_own(pair):
     paper = warm.warm_pair("paper")
     motors = warm.warm_pair("paper-motors")

@@ -232,7 +232,10 @@ class WarmPair:
         if self.link is not None:
             self.link.close()
         if self.server is not None:
-            self.server.stdin.close()  # end of requests: it exits, and a flight it forked dies with it
+            try:
+                self.server.stdin.close()  # end of requests: it exits, and a flight it forked dies with it
+            except OSError:  # a request it died before reading is still buffered: EPIPE on the flush
+                pass
             try:
                 self.server.wait(timeout=5.0)
             except subprocess.TimeoutExpired:
