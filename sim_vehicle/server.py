@@ -518,6 +518,8 @@ class VehicleServer(Routing, Telemetry, Parameters):
             self.heartbeat()
             return mavlink.MAV_RESULT_ACCEPTED
         elif mid in TELEMETRY_IDS:
+            if self.sample_ms < 0:  # none published yet (--px4-sim, --ardupilot-json before their first step)
+                return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
             self.resend_sample()
             return mavlink.MAV_RESULT_ACCEPTED
         else:

@@ -434,6 +434,24 @@ def test_the_hub_keeps_serving_its_peers_at_the_telemetry_rate_whatever_ardupilo
     assert all(17 <= b - a <= 23 for a, b in zip(position_ms, position_ms[1:]))
 
 
+def test_a_telemetry_request_before_the_first_step_is_refused_not_fatal(json_vehicle):
+    """No sample is published before ArduPilot's first frame: REQUEST_MESSAGE of ATTITUDE then was
+    a struct.error (time_boot_ms -1) that killed the vehicle; now TEMPORARILY_REJECTED, and
+    ACCEPTED with the sample once there is one."""
+    vehicle, port = json_vehicle
+    link = connected_ground_link(vehicle)
+    ap = ArduPilotPeer(port)
+    request = (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_ATTITUDE)
+    try:
+        assert link.command(*request) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+        ap.frame(0, [1000] * 4)
+        assert link.command(*request) == mavlink.MAV_RESULT_ACCEPTED
+    finally:
+        ap.close()
+        link.close()
+    assert vehicle.stats()["ardupilot_json"]["frames"] == 1
+
+
 def test_the_json_server_binds_only_the_loopback_unless_told():
     out = subprocess.run([sys.executable, "-m", "sim_vehicle", "--ardupilot-json", "udpin:0.0.0.0:0"],
                          capture_output=True, text=True, timeout=60)
