@@ -163,7 +163,7 @@ def main(argv=None) -> int:
     except (ValueError, AirframeError) as exc:
         print(f"sim-vehicle: {exc}", file=sys.stderr)
         return 2
-    px4 = None
+    side = None  # the autopilot's simulator side (sim_vehicle.simulator_side), if any
     if autopilot:
         from sim_vehicle.truth_log import TruthLog
 
@@ -175,13 +175,13 @@ def main(argv=None) -> int:
                 from sim_vehicle.px4_server import Px4ApiServer
                 from sim_vehicle.sensors import SensorModel
 
-                px4 = Px4ApiServer(server, (autopilot_host, autopilot_port), SensorModel(seed=args.sensor_seed),
-                                   truth_log)
+                side = Px4ApiServer(server, (autopilot_host, autopilot_port), SensorModel(seed=args.sensor_seed),
+                                    truth_log)
             else:
                 from sim_vehicle.ardupilot_server import TELEMETRY_RATE, ArduPilotJsonServer
 
-                px4 = ArduPilotJsonServer(server, (autopilot_host, autopilot_port), truth_log,
-                                          min(args.telemetry_rate or TELEMETRY_RATE, 1000.0))
+                side = ArduPilotJsonServer(server, (autopilot_host, autopilot_port), truth_log,
+                                           min(args.telemetry_rate or TELEMETRY_RATE, 1000.0))
         except (ValueError, OSError) as exc:
             print(f"sim-vehicle: {where}: {exc}", file=sys.stderr)
             if truth_log is not None:
@@ -193,17 +193,17 @@ def main(argv=None) -> int:
         signal.signal(signum, lambda *_: server.stop())
     print(f"sim-vehicle listening on {server.address[0]}:{server.address[1]} ({args.mode}, {airframe.name})", flush=True)
     if args.px4_sim:
-        print(f"px4-sim listening on tcp:{px4.address[0]}:{px4.address[1]}", flush=True)
+        print(f"px4-sim listening on tcp:{side.address[0]}:{side.address[1]}", flush=True)
     elif args.ardupilot_json:
-        print(f"ardupilot-json listening on udp:{px4.address[0]}:{px4.address[1]} ({px4.describe()})", flush=True)
+        print(f"ardupilot-json listening on udp:{side.address[0]}:{side.address[1]} ({side.describe()})", flush=True)
     until = args.duration if args.duration is not None else float("inf")
     try:
-        (px4 or server).run(until)
+        (side or server).run(until)
     except KeyboardInterrupt:
         pass
     stats = server.stats()
-    if px4 is not None:
-        stats["px4_sim" if args.px4_sim else "ardupilot_json"] = px4.counters
+    if side is not None:
+        stats["px4_sim" if args.px4_sim else "ardupilot_json"] = side.counters
     print(f"stats: {json.dumps(stats, sort_keys=True)}", flush=True)
     if server.idled:
         print(f"sim-vehicle: no command for {args.idle_timeout:g} s in lockstep: stopped (--idle-timeout)",
