@@ -418,6 +418,7 @@ def test_the_hub_keeps_serving_its_peers_at_the_telemetry_rate_whatever_ardupilo
         for k in range(400):  # 1 s at 400 Hz
             ap.frame(k, [1000] * 4)
             if k % 40 == 39:  # read as they come: 250 samples unread would fill a default socket buffer
+                link.heartbeat()  # and stay a peer however slowly a busy machine steps (5 s silent: dropped)
                 while batch := link.receive(0.0):
                     received += batch
         while batch := link.receive(0.5):
