@@ -296,7 +296,7 @@ def _add_mode(p) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="quadftc", description="Fault-tolerant quadrotor control testbed "
-                                     "(NLESO + PPC + NFTSMC of Mai et al. 2024, and an SMC baseline).")
+                                     "(NLESO + PPC + NFTSMC of Mai et al. 2024, an SMC baseline and INDI).")
     sub = parser.add_subparsers(dest="command", required=True)
 
     rep = sub.add_parser("reproduce", help="run one of the paper's simulation cases in process, for both controllers",
