@@ -224,10 +224,10 @@ class CascadeController:
         tilt = safe.tilt_max
         theta_d = min(max(atan((ux * cps + uy * sps) / lift), -tilt), tilt)
         phi_d = min(max(atan(cos(theta_d) * (ux * sps - uy * cps) / lift), -tilt), tilt)
-        tilt = cph * cth
-        if tilt < safe.cos_floor:
-            tilt = safe.cos_floor
-        thrust = af.mass * lift / tilt
+        cos_tilt = cph * cth  # the share of the thrust that lifts
+        if cos_tilt < safe.cos_floor:
+            cos_tilt = safe.cos_floor
+        thrust = af.mass * lift / cos_tilt
         fphi, ftheta = self.filters
         if dt > 0.0:
             fphi.update(dt, phi_d)
