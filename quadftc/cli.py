@@ -102,15 +102,18 @@ def _fly(args) -> int:
         return 2
     if not args.quiet and args.link == "mavlink":
         print(f"controller on {link.local_address[0]}:{link.local_address[1]} -> {args.connect}", flush=True)
+    stopped, status = "", 0  # why the flight ended before its duration, and the exit status that says so
     try:
         node.setup(heartbeat_timeout=args.timeout)
     except LinkError as exc:
         print(f"quadftc fly: {exc}", file=sys.stderr)
         link.close()
         return 2
-    stopped, status = "", 0  # why the flight ended before its duration, and the exit status that says so
+    except KeyboardInterrupt as exc:  # stopped before the flight: what it has (nothing flown) is still written
+        stopped, status = f"interrupted by {str(exc) or 'SIGINT'} before the flight started", exit_status(exc)
     try:
-        node.run()
+        if not stopped:
+            node.run()
     except LinkError as exc:  # the vehicle went silent, or refused a schedule event
         stopped, status = str(exc), 2
     except KeyboardInterrupt as exc:  # Ctrl-C, SIGTERM, SIGHUP, the parent's death (quadftc.common.processes)

@@ -130,6 +130,7 @@ class ControllerNode:
         self.fault_windows = [None] * 4
         self.position = self.attitude = None
         self.samples = 0
+        self.wall_start = self.wall_end = time.monotonic()  #: s, the flight's wall clock (set again when it starts)
         self.last_ms = -1  #: time_boot_ms of the newest sample taken
         self.answered_ms = -1  #: time_boot_ms of the sample the last command answered
         self.repeated_samples = 0  #: samples that arrived again after their answer: the answer re-sent

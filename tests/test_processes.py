@@ -76,6 +76,28 @@ def test_fly_stopped_by_a_signal_writes_the_partial_flight(vehicle, tmp_path, si
     _partial(tmp_path / "f.json", tmp_path / "f.csv", f"interrupted by {name}")
 
 
+def test_fly_stopped_before_its_flight_starts_writes_an_empty_incomplete_flight(tmp_path):
+    import socket
+
+    silent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    silent.bind(("127.0.0.1", 0))  # nobody answers: fly waits in its set-up for a heartbeat
+    out = tmp_path / "f.json"
+    fly = subprocess.Popen([sys.executable, "-m", "quadftc", "fly", "--connect", f"udpout:127.0.0.1:{silent.getsockname()[1]}",
+                            "--timeout", "600", "--json", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert fly.stdout.readline().startswith("controller on ")  # printed just before the set-up
+        fly.terminate()
+        _, err = fly.communicate(timeout=60)
+    finally:
+        silent.close()
+        if fly.poll() is None:
+            fly.kill()
+    assert fly.returncode == 143 and "Traceback" not in err, err
+    document = json.loads(out.read_text())
+    assert document["complete"] is False and "before the flight started" in document["incomplete_reason"]
+    assert document["controllers"]["nlesoppftc"]["duration"] == 0.0
+
+
 def test_fly_writes_the_partial_flight_when_the_vehicle_dies(vehicle, tmp_path):
     v = vehicle()
     returncode, err = _fly_and_stop(v, tmp_path, lambda fly: v.proc.kill())
