@@ -34,6 +34,7 @@ import select
 import socket
 import sys
 import time
+import traceback
 from dataclasses import dataclass
 
 from quadftc.common.failures import FailureRefused, failure_params
@@ -94,6 +95,7 @@ class Counters:
     refused_sysid: int = 0  #: protected messages from a system id outside the allow-list
     bad_signatures: int = 0  #: signed frames with a wrong signature (dropped)
     bad_values: int = 0  #: commands with NaN or out-of-range parameters (DENIED)
+    command_failures: int = 0  #: commands whose handler failed unexpectedly (a bug: FAILED, traceback on stderr)
     link_lost_down: int = 0  #: samples a link fault lost
     link_lost_up: int = 0  #: commands a link fault lost
     link_duplicated: int = 0
@@ -467,6 +469,10 @@ class VehicleServer(Routing, Telemetry, Parameters):
         except (ValueError, OverflowError):  # NaN, a fraction or out of range where an integer is due
             self.counters.bad_values += 1
             result = mavlink.MAV_RESULT_DENIED
+        except Exception:  # a bug in a handler must not take the vehicle down: FAILED, counted, reported
+            self.counters.command_failures += 1
+            traceback.print_exc(file=sys.stderr)
+            result = mavlink.MAV_RESULT_FAILED
         self.ack(msg, result, address)
 
     def cmd_arm(self, msg, address) -> int:

@@ -211,6 +211,44 @@ def test_realtime_vehicle_handles_a_bounded_batch_per_tick():
     assert max(handled) == RECEIVE_BATCH  # a backlog is worked off a batch per tick, never in one go
 
 
+def test_a_failing_command_handler_is_answered_failed_and_the_vehicle_serves_on(monkeypatch):
+    from sim_vehicle.server import VehicleServer
+    from sim_vehicle.vehicle import Vehicle
+
+    def broken(server, msg, address):
+        raise KeyError("a bug in a handler")
+
+    monkeypatch.setitem(VehicleServer.COMMANDS, mavlink.MAV_CMD_DO_SET_MODE, broken)
+    server = VehicleServer(Vehicle(load_airframe("paper"), dt=1e-3), ("127.0.0.1", 0), mode="realtime")
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.settimeout(0.05)
+    enc, parser = Encoder(255, 190), DatagramParser()
+
+    def ack_of(command: int, param1: float = 0.0):
+        gcs.sendto(enc.pack(mavlink.MAVLink_command_long_message(1, 1, command, 0, param1, 0, 0, 0, 0, 0, 0)),
+                   server.address)
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline:
+            server.receive(block=False)
+            try:
+                data = gcs.recv(65536)
+            except TimeoutError:
+                continue
+            for msg in parser.parse(data):
+                if msg.get_type() == "COMMAND_ACK" and msg.command == command:
+                    return msg.result
+        raise AssertionError(f"no COMMAND_ACK for {command}")
+
+    try:
+        assert ack_of(mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_FAILED
+        assert server.counters.command_failures == 1
+        assert ack_of(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HEARTBEAT) == mavlink.MAV_RESULT_ACCEPTED
+    finally:
+        gcs.close()
+        server.close()
+
+
 # --- paced lockstep: the wall clock's pace, the same physics -------------------------------------------
 
 def test_paced_lockstep_flies_the_unpaced_flight_no_faster_than_real_time(tmp_path):
