@@ -100,24 +100,24 @@ def _fly(args) -> int:
     except SimulatorLost as exc:
         print(f"quadftc fly: {exc}", file=sys.stderr)
         return 2
-    if not args.quiet and args.link == "mavlink":
-        print(f"controller on {link.local_address[0]}:{link.local_address[1]} -> {args.connect}", flush=True)
     stopped, status = "", 0  # why the flight ended before its duration, and the exit status that says so
+    started = False  # set-up done: the flight flies; an interruption before it still writes the (empty) flight
     try:
-        node.setup(heartbeat_timeout=args.timeout)
-    except LinkError as exc:
-        print(f"quadftc fly: {exc}", file=sys.stderr)
-        link.close()
-        return 2
-    except KeyboardInterrupt as exc:  # stopped before the flight: what it has (nothing flown) is still written
-        stopped, status = f"interrupted by {str(exc) or 'SIGINT'} before the flight started", exit_status(exc)
-    try:
-        if not stopped:
-            node.run()
+        if not args.quiet and args.link == "mavlink":
+            print(f"controller on {link.local_address[0]}:{link.local_address[1]} -> {args.connect}", flush=True)
+        try:
+            node.setup(heartbeat_timeout=args.timeout)
+        except LinkError as exc:
+            print(f"quadftc fly: {exc}", file=sys.stderr)
+            link.close()
+            return 2
+        started = True
+        node.run()
     except LinkError as exc:  # the vehicle went silent, or refused a schedule event
         stopped, status = str(exc), 2
     except KeyboardInterrupt as exc:  # Ctrl-C, SIGTERM, SIGHUP, the parent's death (quadftc.common.processes)
-        stopped, status = f"interrupted by {str(exc) or 'SIGINT'}", exit_status(exc)
+        stopped = f"interrupted by {str(exc) or 'SIGINT'}{'' if started else ' before the flight started'}"
+        status = exit_status(exc)
     if stopped:
         node.wall_end = time.monotonic()
     if stopped and args.link != "offboard":
