@@ -21,6 +21,14 @@ libraries/SITL/examples/JSON: its readme, pybullet/robot.py, python/velocity_con
   goes backwards is a restarted ArduPilot: the vehicle starts a new flight (state, clock and the
   faults' memory back to the start, parameters kept). ArduPilot moves frame_rate by 1 Hz per
   frame towards its loop rate, so the step may change every frame; the clock stays continuous.
+- The peer: ArduPilot sends from a socket it does not bind (SIM_JSON.cpp), so its address is an
+  ephemeral port that a restarted ArduPilot does not keep. The first sender of a good packet is
+  the peer; a good packet from any other address is counted (``foreign_packets``) and neither
+  answered nor stepped, so a stray or hostile sender on the loopback cannot reset or drive the
+  vehicle. Once the peer has been silent for ``peer_timeout`` s of wall time (PEER_TIMEOUT; a
+  waiting ArduPilot re-sends every second, so only a dead or stopped one is that silent), the next
+  sender takes its place (``peer_changes``) and starts a new flight, as a restart does: a
+  restarted ArduPilot on its new port comes back within the timeout plus its 1 s re-send.
 
 Motors: ArduPilot's quad mixer (libraries/AP_Motors/AP_MotorsMatrix.cpp, setup_quad_matrix)
 puts motor i on servo output i at an angle clockwise from the nose, with a yaw factor (+1 for a
@@ -62,6 +70,7 @@ PWM_RANGE = (500, 2500)  #: us, the pulses a servo output can send (0: a channel
 RATE_RANGE = (50, 10000)  #: Hz, frame rates stepped (ArduPilot keeps SIM_RATE_HZ above its loop rate)
 TELEMETRY_RATE = 250.0  #: Hz of simulated time, the UDP hub's samples by default (ArduPilot steps faster)
 RECEIVE_BATCH = 32  #: datagrams handled per turn of the loop
+PEER_TIMEOUT = 3.0  #: s of wall time the peer may be silent before another sender may take its place
 
 #: ArduPilot's quad frames: name -> (FRAME_TYPE, ((angle clockwise from the nose, deg; yaw factor)
 #: of motor 1, 2, 3, 4 = servo outputs 1..4)), from AP_MotorsMatrix::setup_quad_matrix
@@ -110,7 +119,7 @@ class ArduPilotJsonServer(SimulatorSide):
     """Serve ArduPilot SITL's JSON physics interface on UDP next to the vehicle's UDP hub."""
 
     def __init__(self, hub: VehicleServer, listen: tuple[str, int], truth_log=None,
-                 telemetry_rate: float = TELEMETRY_RATE):
+                 telemetry_rate: float = TELEMETRY_RATE, peer_timeout: float = PEER_TIMEOUT):
         super().__init__(hub, truth_log)
         self.frame, self.frame_type, self.channels = servo_channels(self.vehicle.airframe)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -123,9 +132,12 @@ class ArduPilotJsonServer(SimulatorSide):
         self.reply = None  #: the last line sent (bytes), sent again for a repeated frame
         self.measured = [0.0] * 12
         self.ned = [0.0] * 12
-        self.last_packet_wall = None
+        self.peer = None  #: (host, port) of the ArduPilot served (None: none yet)
+        self.peer_timeout = peer_timeout
+        self.last_packet_wall = None  #: monotonic time of the peer's last good packet
         self.counters = {"frames": 0, "repeated_frames": 0, "skipped_frames": 0, "resets": 0, "bad_packets": 0,
-                         "rate_changes": 0, "lost_servos": 0, "lost_replies": 0, "dropped_samples": 0}
+                         "rate_changes": 0, "lost_servos": 0, "lost_replies": 0, "dropped_samples": 0,
+                         "foreign_packets": 0, "peer_changes": 0}
 
     def describe(self) -> str:
         """The ArduPilot frame and servo outputs this vehicle expects (printed at start-up)."""
@@ -135,13 +147,20 @@ class ArduPilotJsonServer(SimulatorSide):
     # -- one servo packet -------------------------------------------------------------------------
 
     def handle(self, data: bytes, address) -> None:
-        """One datagram: step and answer a new frame, answer a repeated one again, count a bad one."""
+        """One datagram: step and answer a new frame, answer a repeated one again, count a bad one
+        or one from another sender than the peer."""
         packet = parse_servo_packet(data)
         if packet is None:
             self.counters["bad_packets"] += 1
             return
+        now = time.monotonic()
+        if address != self.peer:
+            if self.peer is not None and now - self.last_packet_wall <= self.peer_timeout:
+                self.counters["foreign_packets"] += 1
+                return
+            self._take_peer(address, now)
         rate, count, pwm = packet
-        self.last_packet_wall = time.monotonic()
+        self.last_packet_wall = now
         if self.last_frame is not None and count < self.last_frame:
             self.counters["resets"] += 1
             self._new_flight()
@@ -214,10 +233,22 @@ class ArduPilotJsonServer(SimulatorSide):
             except OSError:
                 return  # ArduPilot gone (ICMP unreachable): it sends again when it is back
 
-    def _new_flight(self) -> None:
-        """A restarted ArduPilot: the vehicle back at its start (state, clock, landed, crash or
-        divergence cleared; the faults' memory and the link's draws from their start); the
-        parameters, so the faults set, stay."""
+    def _take_peer(self, address, now: float) -> None:
+        """``address`` becomes the peer: the first one, or one after the peer fell silent (a
+        restarted ArduPilot on a new port), which starts a new flight."""
+        old, self.peer = self.peer, address
+        if old is None:
+            return
+        self.counters["peer_changes"] += 1
+        self.hub.send_statustext(f"ardupilot-json: {old[0]}:{old[1]} silent for {now - self.last_packet_wall:.1f} s, "
+                                 f"{address[0]}:{address[1]} takes over")
+        if self.last_frame is not None:
+            self._new_flight("new ArduPilot")
+
+    def _new_flight(self, why: str = "frame count went back (ArduPilot restarted)") -> None:
+        """A restarted ArduPilot (``why``): the vehicle back at its start (state, clock, landed,
+        crash or divergence cleared; the faults' memory and the link's draws from their start);
+        the parameters, so the faults set, stay."""
         hub, old = self.hub, self.vehicle
         old.faults.reset()
         self.vehicle = hub.vehicle = Vehicle(old.airframe, old.faults, old.dt, old.start_state, old.ground)
@@ -227,7 +258,7 @@ class ArduPilotJsonServer(SimulatorSide):
         hub.pace_anchor = hub.flight_start = None  # the pace and the real-time factor count from here
         self.next_telemetry = 0.0
         self.last_frame = self.reply = None
-        hub.send_statustext("ardupilot-json: frame count went back (ArduPilot restarted): new flight")
+        hub.send_statustext(f"ardupilot-json: {why}: new flight")
 
     # -- the loop ---------------------------------------------------------------------------------
 
@@ -244,7 +275,7 @@ class ArduPilotJsonServer(SimulatorSide):
 
     def run(self, until_sim_time: float = math.inf) -> None:
         """Serve ArduPilot and the hub until stopped, ``until_sim_time`` s of simulated time, or
-        the hub's idle timeout of wall time without a servo packet (``hub.idled``)."""
+        the hub's idle timeout of wall time without a servo packet from the peer (``hub.idled``)."""
         hub = self.hub
         started = time.monotonic()
         try:

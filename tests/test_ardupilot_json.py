@@ -19,10 +19,12 @@ import dataclasses
 import math
 import os
 import re
+import select
 import socket
 import struct
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -382,6 +384,93 @@ def test_bad_packets_are_counted_not_stepped_and_the_flight_goes_on(tmp_path):
     assert stats["bad_packets"] == len(bad) and stats["frames"] == 2
     rows = truth.read_text().splitlines()  # the truth of every step, and only of steps
     assert rows[0].startswith("t,") and [float(r.split(",")[0]) for r in rows[1:]] == [0.0025, 0.005]
+
+
+def no_answer_waiting(peer: ArduPilotPeer) -> bool:
+    """True if nothing was sent to ``peer``. Loopback UDP delivers at the send, and the server
+    handles its datagrams in order: once a later sender got its answer, any answer to ``peer``
+    would already be queued."""
+    return not select.select([peer.sock], [], [], 0.0)[0]
+
+
+def test_a_stray_sender_cannot_reset_or_drive_the_vehicle_of_the_peer(json_vehicle):
+    """The first sender is the peer; another loopback sender's frame 0 (a "restart") and full
+    throttle are counted, not answered, not stepped, while the peer keeps flying."""
+    vehicle, port = json_vehicle
+    ap, stray = ArduPilotPeer(port), ArduPilotPeer(port)
+    try:
+        for k in range(100):
+            s = ap.frame(k, [1800] * 4)
+        assert s["position"][2] < -0.01  # climbing (NED)
+        stray.send(0, [1000] * 4)  # frame_count back to 0: a reset, were it the peer
+        stray.send(200, [2000] * 4)
+        after = ap.frame(100, [1800] * 4)
+        assert no_answer_waiting(stray)
+        assert after["timestamp"] == pytest.approx(101 / 400, abs=1e-12)  # one step on: no new flight
+        assert after["position"][2] < s["position"][2]
+        assert ap.frame(101, [1800] * 4)["timestamp"] == pytest.approx(102 / 400, abs=1e-12)  # not 201
+    finally:
+        ap.close()
+        stray.close()
+    stats = vehicle.stats()["ardupilot_json"]
+    assert stats["foreign_packets"] == 2 and stats["resets"] == 0 and stats["peer_changes"] == 0
+    assert stats["frames"] == 102
+
+
+@contextlib.contextmanager
+def json_side_in_process(peer_timeout: float):
+    """An ArduPilotJsonServer (jmavsim quad) in this process on a free loopback port, served by
+    ``serve()`` (one datagram, waited for up to 30 s), so the peer timeout can be set."""
+    from sim_vehicle.ardupilot_server import ArduPilotJsonServer
+    from sim_vehicle.server import VehicleServer
+    from sim_vehicle.vehicle import Vehicle
+
+    hub = VehicleServer(Vehicle(load_airframe("jmavsim"), dt=1 / 400), ("127.0.0.1", 0), telemetry_rate=400.0)
+    side = ArduPilotJsonServer(hub, ("127.0.0.1", 0), peer_timeout=peer_timeout)
+
+    def serve() -> None:
+        assert select.select([side.sock], [], [], 30.0)[0], "no datagram came"
+        data, address = side.sock.recvfrom(2048)
+        side.handle(data, address)
+
+    try:
+        yield side, serve
+    finally:
+        side.sock.close()
+        side.close()
+
+
+def test_after_the_peer_falls_silent_a_new_sender_takes_over_with_a_new_flight():
+    """A restarted ArduPilot comes back on a new port: within the peer timeout it is ignored (its
+    re-sends wait), after it the new sender is the peer and flies a new flight from the start."""
+    with json_side_in_process(peer_timeout=0.2) as (side, serve):
+        old, new = ArduPilotPeer(side.address[1]), ArduPilotPeer(side.address[1])
+        try:
+            for k in range(50):
+                old.send(k, [1800] * 4)
+                serve()
+                old.receive()
+            flown = side.vehicle.t
+            new.send(0, [1000] * 4)
+            serve()
+            assert no_answer_waiting(new) and side.counters["foreign_packets"] == 1
+            time.sleep(0.5)  # the old peer silent for more than its 0.2 s: gone
+            new.send(0, [1000] * 4)
+            serve()
+            first = new.receive()
+            assert flown == pytest.approx(50 / 400) and first["timestamp"] == pytest.approx(1 / 400, abs=1e-12)
+            assert first["position"] == (0.0, 0.0, 0.0) and first["velocity"] == (0.0, 0.0, 0.0)
+            old.send(50, [2000] * 4)  # the old one, back, is now the stranger
+            serve()
+            assert no_answer_waiting(old)
+            new.send(1, [1000] * 4)
+            serve()
+            assert new.receive()["timestamp"] == pytest.approx(2 / 400, abs=1e-12)
+        finally:
+            old.close()
+            new.close()
+        assert side.counters["peer_changes"] == 1 and side.counters["foreign_packets"] == 2
+        assert side.counters["frames"] == 52 and side.counters["resets"] == 0
 
 
 def test_a_lost_answer_repeats_the_last_state_and_the_clock_catches_up(json_vehicle):
