@@ -69,16 +69,18 @@ class CommandFilter:
 
     def __init__(self, omega: float, zeta: float):
         self.omega, self.zeta = omega, zeta
+        self._w2, self._damp = omega * omega, 2.0 * zeta * omega  #: w^2 and 2 zeta w, 1/s^2 and 1/s
         self.x = self.v = self.a = 0.0
 
     def reset(self, value: float) -> None:
         self.x, self.v, self.a = value, 0.0, 0.0
 
     def update(self, dt: float, target: float) -> None:
-        w = self.omega
-        self.a = w * w * (target - self.x) - 2.0 * self.zeta * w * self.v
-        self.v += dt * self.a
-        self.x += dt * self.v
+        """Advance dt (s) towards ``target``."""
+        v = self.v
+        self.a = a = self._w2 * (target - self.x) - self._damp * v
+        self.v = v = v + dt * a
+        self.x += dt * v
 
 
 class CascadeController:
@@ -207,23 +209,25 @@ class CascadeController:
                 d_hat[i] = obs.update(dt, y[k], known[i])
 
         # 2. position loop: virtual controls (m/s^2)
-        laws, err, virtual, drag = self.laws, self.error, self.virtual, self.drag
-        for i in range(3):
-            e = y[i] - ref[i]
-            v = y[3 + i]
-            err[i] = e
-            virtual[i] = ref[6 + i] + laws[i].accel(t, e, v - ref[3 + i]) + drag[i] * v - d_hat[i]
-        ux, uy = virtual[0], virtual[1]
+        laws, err, virtual = self.laws, self.error, self.virtual
+        kx, ky, kz = self.drag
+        vx, vy, vz = y[3], y[4], y[5]
+        err[0], err[1], err[2] = ex, ey, ez = y[0] - ref[0], y[1] - ref[1], y[2] - ref[2]
+        virtual[0] = ux = ref[6] + laws[0].accel(t, ex, vx - ref[3]) + kx * vx - d_hat[0]
+        virtual[1] = uy = ref[7] + laws[1].accel(t, ey, vy - ref[4]) + ky * vy - d_hat[1]
+        virtual[2] = uz = ref[8] + laws[2].accel(t, ez, vz - ref[5]) + kz * vz - d_hat[2]
         gravity = af.gravity
-        lift = virtual[2] + gravity
+        lift = uz + gravity
         floor = safe.lift_floor * gravity
         if lift < floor:
             lift = floor
 
         # 3. eq. (6) with the tilt limit, then the command filter
-        tilt = safe.tilt_max
-        theta_d = min(max(atan((ux * cps + uy * sps) / lift), -tilt), tilt)
-        phi_d = min(max(atan(cos(theta_d) * (ux * sps - uy * cps) / lift), -tilt), tilt)
+        tilt = safe.tilt_max  # |phi_d|, |theta_d| <= tilt by comparisons (min/max calls cost more)
+        theta_d = atan((ux * cps + uy * sps) / lift)
+        theta_d = -tilt if theta_d < -tilt else tilt if theta_d > tilt else theta_d
+        phi_d = atan(cos(theta_d) * (ux * sps - uy * cps) / lift)
+        phi_d = -tilt if phi_d < -tilt else tilt if phi_d > tilt else phi_d
         cos_tilt = cph * cth  # the share of the thrust that lifts
         if cos_tilt < safe.cos_floor:
             cos_tilt = safe.cos_floor
@@ -255,15 +259,16 @@ class CascadeController:
             self.allocator.allocate(eff, self.rotor_thrust)
         cmd = self.command
         floor = safe.effectiveness_floor
-        for i in range(4):
-            share = 1.0 - tau[i]
-            if share < floor:
-                share = floor
-            cmd[i] = (eff[i] - bias[i]) / share
+        s1, s2, s3, s4 = 1.0 - tau[0], 1.0 - tau[1], 1.0 - tau[2], 1.0 - tau[3]  # the shares 1 - tau
+        b1, b2, b3, b4 = bias
+        u1 = (eff[0] - b1) / (floor if s1 < floor else s1)
+        u2 = (eff[1] - b2) / (floor if s2 < floor else s2)
+        u3 = (eff[2] - b3) / (floor if s3 < floor else s3)
+        u4 = (eff[3] - b4) / (floor if s4 < floor else s4)
         if safe.saturate:
-            cmd[0], cmd[1], cmd[2], cmd[3] = af.clip_channels(cmd[0], cmd[1], cmd[2], cmd[3])
-        for i in range(4):
-            eff[i] = cmd[i] * (1.0 - tau[i]) + bias[i]
+            u1, u2, u3, u4 = af.clip_channels(u1, u2, u3, u4)
+        cmd[0], cmd[1], cmd[2], cmd[3] = u1, u2, u3, u4
+        eff[0], eff[1], eff[2], eff[3] = u1 * s1 + b1, u2 * s2 + b2, u3 * s3 + b3, u4 * s4 + b4
         return cmd
 
     def _spin_vectoring(self, y, ref, thrust: float) -> float:
