@@ -81,6 +81,20 @@ def test_a_run_that_times_out_does_not_reach_the_next(pair):
     assert warm.warm_pair(REFERENCE.airframe) is not first
 
 
+@pytest.mark.slow
+def test_a_timed_out_run_reports_the_timeout_first_and_a_missing_tlog_after_it(pair):
+    """The timeout is the run's error; that the vehicle's tlog was gone too (here removed under the
+    vehicle, which writes on into the removed file) is kept as a secondary error, not raised over it."""
+    p = warm.warm_pair(LONG.airframe)
+    p.tlog.unlink()
+    stopped = fly_run(LONG, timeout=10.0)  # as above: 600 s of flight cannot end in 10 s of wall time
+    record = stopped.record
+    assert record["status"] == "failed" and "did not finish within 10 s" in record["error"], record
+    assert len(record["secondary_errors"]) == 1 and "vehicle's tlog could not be kept" in record["secondary_errors"][0]
+    assert "vehicle.tlog" not in stopped.files and b'"complete": false' in stopped.files["flight.json"]
+    assert not p.alive()
+
+
 def test_a_fly_server_answer_other_than_the_one_awaited_is_a_process_error():
     """WarmPair reads the fly server's answers as input: its {"error": ...} (a bad request, a failed
     fork) or a line that is not JSON is a ProcessError (the run fails, the pair is discarded), not

@@ -73,14 +73,15 @@ def fly_run(run: RunSpec, timeout: float | None = None, warm: bool = True) -> Ru
 
         return fly_px4_run(run, timeout)
     started = time.monotonic()
-    record = {"name": run.name, "status": "failed", "error": "", "metrics": None, "events": [],
-              "vehicle_stats": {}, "fly_stats": {}, "host": socket.gethostname(), "spec": run.to_dict()}
+    record = {"name": run.name, "status": "failed", "error": "", "secondary_errors": [], "metrics": None,
+              "events": [], "vehicle_stats": {}, "fly_stats": {}, "host": socket.gethostname(), "spec": run.to_dict()}
     with tempfile.TemporaryDirectory(prefix=f"quadftc-{run.name}-") as folder:
         tmp = Path(folder)
         try:
             record.update(_fly(run, tmp, timeout or default_timeout(run), warm))
         except (RunError, ProcessError, OSError) as exc:
-            record["error"] = str(exc)
+            record["error"] = str(exc)  # the first cause; what went wrong after it in its notes
+            record["secondary_errors"] = list(getattr(exc, "__notes__", ()))
         finally:
             if warm and record["status"] == "failed":
                 discard_pair()  # whatever went wrong must not reach the next run
@@ -103,8 +104,9 @@ def fly_options(run: RunSpec, tmp: Path) -> list[str]:
 
 def _fly(run: RunSpec, tmp: Path, timeout: float, warm: bool) -> dict:
     options = fly_options(run, tmp)
+    problems = []  #: what went wrong besides the run's first cause (its record's secondary_errors)
     if warm:
-        fly, vehicle_out = warm_pair(run.airframe).fly(options, tmp, timeout)
+        fly, vehicle_out, problems = warm_pair(run.airframe).fly(options, tmp, timeout)
     else:
         vehicle, port = start_vehicle(run.airframe, tmp / "vehicle.tlog")
         try:
@@ -115,11 +117,14 @@ def _fly(run: RunSpec, tmp: Path, timeout: float, warm: bool) -> dict:
     out, err = fly.stdout, fly.stderr
     if fly.returncode not in (0, 1) or not (tmp / "flight.json").exists():
         lines = (err or out).strip().splitlines()
-        raise RunError(f"quadftc fly exited with status {fly.returncode}: {lines[-1] if lines else 'no output'}")
+        failed = RunError(f"quadftc fly exited with status {fly.returncode}: {lines[-1] if lines else 'no output'}")
+        for problem in problems:
+            failed.add_note(problem)
+        raise failed
     flight = json.loads((tmp / "flight.json").read_text())
     metrics, events = flight["controllers"][run.controller], flight["events"]
     result = {"status": "diverged" if metrics["diverged"] else "ok", "metrics": metrics, "events": events,
-              "vehicle_stats": stats_line(vehicle_out), "fly_stats": stats_line(out)}
+              "vehicle_stats": stats_line(vehicle_out), "fly_stats": stats_line(out), "secondary_errors": problems}
     if len(events) < len(run.schedule) and not metrics["diverged"]:
         result.update(status="failed", error=f"only {len(events)} of {len(run.schedule)} events were sent")
     return result

@@ -161,12 +161,13 @@ class WarmPair:
     def alive(self) -> bool:
         return self.server.poll() is None and self.vehicle.poll() is None
 
-    def fly(self, argv: list[str], folder: Path, timeout: float) -> tuple[subprocess.CompletedProcess, str]:
+    def fly(self, argv: list[str], folder: Path, timeout: float) -> tuple[subprocess.CompletedProcess, str, list[str]]:
         """Fly ``quadftc fly`` with ``argv`` (and --connect to this vehicle), its files and the
         vehicle's tlog in ``folder``, then reboot the vehicle; returns the flight's exit status and
-        output (as demo.run_child) and what the vehicle printed for it. After a flight that failed,
-        or a reboot that did not happen, the vehicle is stopped instead (the pair is then no longer
-        alive). ProcessError on a timeout: stop the pair."""
+        output (as demo.run_child), what the vehicle printed for it, and what else went wrong
+        (e.g. no tlog to keep; the run's ``secondary_errors``). After a flight that failed, or a
+        reboot that did not happen, the vehicle is stopped instead (the pair is then no longer
+        alive). ProcessError on a timeout (with what else went wrong as its notes): stop the pair."""
         argv = ["--connect", f"udpout:127.0.0.1:{self.port}", *argv]
         out, err = folder / "fly.out", folder / "fly.err"
         self.server.stdin.write(json.dumps({"argv": argv, "stdout": str(out), "stderr": str(err)}) + "\n")
@@ -176,19 +177,31 @@ class WarmPair:
         try:
             status = self._reply(timeout, "quadftc fly", "status")
         except ProcessError:
+            timed_out = ProcessError(f"quadftc fly did not finish within {timeout:g} s")
             _stop_pid(child)  # SIGTERM: it writes its partial flight
-            os.replace(self.tlog, folder / "vehicle.tlog")
-            raise ProcessError(f"quadftc fly did not finish within {timeout:g} s") from None
-        flight = subprocess.CompletedProcess(argv, status, out.read_text(), err.read_text())
-        os.replace(self.tlog, folder / "vehicle.tlog")  # the vehicle writes on into it until it closes it
+            for problem in self._keep_tlog(folder):
+                timed_out.add_note(problem)  # the timeout stays the run's error
+            raise timed_out from None
+        problems = []
+        flight = subprocess.CompletedProcess(argv, status, _read_output(out, problems), _read_output(err, problems))
+        problems += self._keep_tlog(folder)  # the vehicle writes on into it until it closes it
         if flight.returncode in (0, 1):  # flown (1: diverged): the vehicle answered to the end
             try:
-                return flight, self._reboot()
-            except (LinkError, ProcessError):
-                pass
+                return flight, self._reboot(), problems
+            except (LinkError, ProcessError) as exc:
+                problems.append(f"no reboot: {exc}")
         # a flight that failed (the pair is not reused after it, whatever went wrong), or a reboot
         # that did not happen: the vehicle stops as in a cold run, and prints its stats
-        return flight, self._stop_vehicle()
+        return flight, self._stop_vehicle(), problems
+
+    def _keep_tlog(self, folder: Path) -> list[str]:
+        """Move the vehicle's tlog into ``folder``; [] or what prevented it (a vehicle that died
+        before writing it, a file removed under it)."""
+        try:
+            os.replace(self.tlog, folder / "vehicle.tlog")
+        except OSError as exc:
+            return [f"the vehicle's tlog could not be kept: {exc}"]
+        return []
 
     def _reply(self, timeout: float, what: str, key: str) -> int:
         """The integer ``key`` of the fly server's next answer (ProcessError on anything else, e.g.
@@ -246,6 +259,16 @@ class WarmPair:
         for leftover in self.folder.iterdir():
             leftover.unlink()
         self.folder.rmdir()
+
+
+def _read_output(path: Path, problems: list[str]) -> str:
+    """What a flight wrote to ``path`` ('' if it could not be read, noted in ``problems``: a child
+    that failed before opening its files)."""
+    try:
+        return path.read_text(errors="replace")
+    except OSError as exc:
+        problems.append(f"the flight's output could not be read: {exc}")
+        return ""
 
 
 def _stop_pid(pid: int, patience: float = 5.0) -> None:
