@@ -19,16 +19,17 @@ with time constant ``residual_tau``; the prediction carries it as a constant d. 
 disturbance observer of its own, so that a controller without one (SMCFTC) is predicted as well.
 
 Everything is preallocated at construction: the ring of commands in flight holds the newest
-``capacity`` commands (the send time, U1..U4 the vehicle should feel, N and N m, and the attitude
-target that went with it); :meth:`observe` and :meth:`predict` allocate nothing, :meth:`push`
-only the 4-tuple of ``channels_to_motors`` (as the cascade's own step does).
+``capacity`` commands (the send time, U1..U4 the vehicle should feel, N and N m, the rotor speed
+residual they give, and the attitude target that went with it), in lists of floats;
+:meth:`observe`, :meth:`predict` and :meth:`push` allocate nothing but the floats of their
+arithmetic.
 """
 
 from __future__ import annotations
 
 import math
 
-from quadftc.common.airframe import Airframe, channels_to_motors, rotor_speed_residual
+from quadftc.common.airframe import Airframe, rotor_speed_residual
 from quadftc.common.model import RigidBody
 
 
@@ -46,6 +47,7 @@ class StatePredictor:
             raise ValueError("StatePredictor needs horizon > 0, min_period > 0, max_step > 0 (s), residual_tau >= 0")
         self.airframe, self.horizon, self.max_step, self.residual_tau = airframe, horizon, max_step, residual_tau
         self.model = RigidBody(airframe)
+        self._unmixer = airframe.unmixer
         self.capacity = int(math.ceil(horizon / min_period)) + 2
         n = self.capacity
         self.sent = [-math.inf] * n  #: s, vehicle time of the sample each command answered
@@ -78,7 +80,11 @@ class StatePredictor:
         u1, u2, u3, u4 = command[0], command[1], command[2], command[3]
         self.sent[k] = t
         self.u1[k], self.u2[k], self.u3[k], self.u4[k] = u1, u2, u3, u4
-        self.varpi[k] = rotor_speed_residual(self.airframe, *channels_to_motors(self.airframe, u1, u2, u3, u4))
+        a, b, c, d = self._unmixer  # channels_to_motors, written out so that no tuple is made
+        self.varpi[k] = rotor_speed_residual(self.airframe, a[0] * u1 + a[1] * u2 + a[2] * u3 + a[3] * u4,
+                                             b[0] * u1 + b[1] * u2 + b[2] * u3 + b[3] * u4,
+                                             c[0] * u1 + c[1] * u2 + c[2] * u3 + c[3] * u4,
+                                             d[0] * u1 + d[1] * u2 + d[2] * u3 + d[3] * u4)
         tk = self.targets[k]
         tk[0], tk[1], tk[2] = target[0], target[1], target[2]
 

@@ -14,6 +14,7 @@ import tracemalloc
 import pytest
 
 from quadftc.control.registry import BUILTIN, build_controller
+from quadftc.latency import StatePredictor
 from quadftc.loop import ControlLoop
 from quadftc.scenario import load_scenario
 from sim_vehicle.vehicle import Vehicle
@@ -63,6 +64,38 @@ def flight(name: str, scenario: str):
     return cycle, vehicle
 
 
+def compensated_flight(name: str, delay_steps: int = 5):
+    """As :func:`flight`, with latency compensation: the in-process vehicle gets each command
+    ``delay_steps`` steps late (a preallocated ring), and the loop predicts over that horizon
+    (quadftc.latency.StatePredictor), storing each command in its ring."""
+    scenario = load_scenario("case3")
+    af = scenario.airframe
+    vehicle = Vehicle(af, scenario.faults(), initial_state=scenario.initial_state)
+    horizon = delay_steps * vehicle.dt
+    loop = ControlLoop(build_controller(name, af, informed=True), scenario.trajectory(), af, scenario.funnels,
+                       predictor=StatePredictor(af, horizon, vehicle.dt))
+    vehicle.measure(loop.state)
+    loop.start(0.0)
+    hover = (af.hover_thrust, 0.0, 0.0, 0.0)
+    in_flight = [list(hover) for _ in range(delay_steps)]  #: commands sent, not yet acting
+    slot = [0]
+
+    def cycle():
+        t = vehicle.t
+        vehicle.measure(loop.state)
+        vehicle.faults.channel_status(t + horizon, loop.faults.tau, loop.faults.bias)  # when it acts
+        cmd = loop.control(t)
+        k = slot[0]
+        acting = in_flight[k]
+        vehicle.set_command(acting[0], acting[1], acting[2], acting[3])
+        acting[0], acting[1], acting[2], acting[3] = cmd[0], cmd[1], cmd[2], cmd[3]
+        slot[0] = (k + 1) % delay_steps
+        vehicle.step()
+        assert loop.account(t, vehicle.dt)
+
+    return cycle, vehicle, loop
+
+
 def test_every_builtin_controller_is_measured():
     assert set(SCENARIOS) == set(BUILTIN)
 
@@ -73,6 +106,17 @@ def test_a_control_cycle_keeps_no_memory(name):
     for _ in range(WARM_UP):
         cycle()
     assert not vehicle.halted  # the measured steps are flown ones, not a vehicle at rest
+    assert retained_bytes(cycle, MEASURED) < SLACK
+
+
+@pytest.mark.parametrize("name", ["nlesoppftc", "smcftc"])
+def test_a_compensated_control_cycle_keeps_no_memory(name):
+    """The loop with latency compensation (observe, predict, the controller at t + H, push into
+    the ring of commands in flight) over a 5 ms delay keeps nothing per step either."""
+    cycle, vehicle, loop = compensated_flight(name)
+    for _ in range(WARM_UP):
+        cycle()
+    assert not vehicle.halted
     assert retained_bytes(cycle, MEASURED) < SLACK
 
 

@@ -103,6 +103,21 @@ def test_the_ring_keeps_what_is_in_flight_and_allocates_nothing_more():
     assert out == pytest.approx(rest(), abs=1e-9)  # hovering at rest stays at rest
 
 
+def test_a_stored_command_keeps_the_rotor_speed_residual_of_its_motors():
+    """push writes the inverse mixer out instead of calling channels_to_motors (no tuple per
+    step): the gyroscopic rotor speed it stores is exactly the one of the airframe's functions."""
+    import random
+
+    from quadftc.common.airframe import channels_to_motors, rotor_speed_residual
+
+    rng = random.Random(14)
+    p = StatePredictor(AF, 0.05, 0.004)
+    for k in range(50):
+        command = (rng.uniform(0.0, 16.0), rng.uniform(-2.0, 2.0), rng.uniform(-2.0, 2.0), rng.uniform(-1.0, 1.0))
+        p.push(0.004 * k, command, LEVEL)
+        assert p.varpi[p.newest] == rotor_speed_residual(AF, *channels_to_motors(AF, *command))
+
+
 @pytest.mark.parametrize("bad", [dict(horizon=0.0), dict(horizon=math.inf), dict(min_period=0.0),
                                  dict(residual_tau=-1.0)])
 def test_bad_predictor_settings_are_refused(bad):
