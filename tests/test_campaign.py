@@ -312,6 +312,91 @@ def test_the_report_has_tables_and_figures(small, tmp_path):
     assert {line.rpartition("/")[2] for line in progress if "/figures/" in line} == figures
 
 
+ONE_RUN = 'name = "one"\n[[runs]]\nname = "r"\nduration = 0.5\ntrajectory = "hover"\n'
+
+
+def test_one_writer_at_a_time_and_the_lock_dies_with_its_holder(tmp_path):
+    """Two `campaign run` into one folder would remove each other's staged files and commit the
+    same runs twice: the second is refused in one line, and a killed holder frees the folder."""
+    path = tmp_path / "one.toml"
+    path.write_text(ONE_RUN)
+    out = tmp_path / "out"
+    held = ResultStore(out).open()
+    try:
+        with pytest.raises(CampaignError, match=f"another campaign run \\(pid {os.getpid()}\\) is writing this folder"):
+            ResultStore(out).open()
+        second = campaign_cli("run", str(path), "--out", str(out), timeout=120)
+        assert second.returncode == 2 and second.stderr.strip().splitlines() == [second.stderr.strip()], second.stderr
+        assert "is writing this folder; wait for it to end, or use another --out" in second.stderr
+        assert not (out / "runs" / "r.json").exists()  # nothing flown
+    finally:
+        held.close()
+    ResultStore(out).open().close()  # released
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from quadftc.campaign.runner import ResultStore; "
+                               f"ResultStore({str(out)!r}).open(); print('held', flush=True); time.sleep(600)"],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(CampaignError, match=f"pid {holder.pid}"):
+            ResultStore(out).open()
+    finally:
+        holder.kill()  # SIGKILL: the kernel releases its lock
+        holder.wait()
+    ResultStore(out).open().close()
+
+
+def test_a_folder_holding_another_campaign_is_refused_and_the_same_one_resumes(tmp_path):
+    first, other = (campaign_from_dict({"name": n, "runs": [{"name": "r", "duration": 1.0}]}) for n in ("a", "b"))
+    store = ResultStore(tmp_path).open()
+    store.save_campaign(first)
+    with pytest.raises(CampaignError, match="holds the results of campaign 'a', not 'b'; use another --out"):
+        store.save_campaign(other)
+    store.save_campaign(first)  # the same campaign, again (resumed, or edited: labels may change)
+    assert store.load_campaign().name == "a"
+    (tmp_path / "campaign.json").write_text('{"name": "a", "ru')  # cut short: rewritten
+    store.save_campaign(other)
+    assert store.load_campaign().name == "b"
+    store.close()
+
+
+@pytest.mark.slow
+def test_retry_failed_sets_an_unreadable_record_aside_and_flies_the_run_again(tmp_path):
+    path = tmp_path / "one.toml"
+    path.write_text(ONE_RUN)
+    out = tmp_path / "out"
+    (out / "runs").mkdir(parents=True)
+    (out / "runs" / "r.json").write_text('{"name": "r", "status": "o')  # a record cut short
+    result = campaign_cli("run", str(path), "--out", str(out), "--retry-failed", timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert "r.json: unreadable run record (JSONDecodeError" in result.stderr and "set aside as r.json.unreadable" in result.stderr
+    assert "(0 finished before, 1 flown now)" in result.stdout
+    assert records(out)["r"]["status"] == "ok"
+    assert (out / "runs" / "r.json.unreadable").read_text() == '{"name": "r", "status": "o'
+
+
+def test_a_damaged_time_series_is_listed_not_drawn_and_the_report_is_written(tmp_path):
+    pytest.importorskip("matplotlib")
+    campaign = campaign_from_dict({"name": "c", "runs": [{"name": "r", "duration": 1.0}]})
+    store = ResultStore(tmp_path).open()
+    store.save_campaign(campaign)
+    store.commit(RunOutcome({"name": "r", "status": "ok", "error": "", "metrics": None, "spec": campaign.runs[0].to_dict()},
+                            {"series.csv": b"t,x\n0.0,1.0\n0.01,"}))  # its last row cut short
+    store.close()
+    report = (write_report(tmp_path) / "report.md").read_text()
+    assert "- `r`: runs/r/series.csv: unreadable (ValueError" in report and "not drawn" in report
+    assert "1 runs: 1 ok" in report
+
+
+@pytest.mark.parametrize("text", [b'{"name": "a", "description": "", "source": "", "runs": [], "sweeps": [1]}',
+                                  b"[" * 100_000, b"\xff\xfe", b'{"name": "a"'])
+def test_a_damaged_campaign_json_is_one_error_naming_the_file_and_the_way_back(tmp_path, text):
+    (tmp_path / "runs").mkdir()
+    (tmp_path / "campaign.json").write_bytes(text)
+    with pytest.raises(CampaignError, match=r"campaign.json: unreadable \(.*\); `quadftc campaign run` with the "
+                                            "campaign's file into this folder writes it again"):
+        write_report(tmp_path, figures=False)
+
+
 def test_sweep_figures_draw_curves_for_one_numeric_axis(tmp_path):
     """The report on records written directly (no flights): curves for a controller x tau sweep."""
     pytest.importorskip("matplotlib")

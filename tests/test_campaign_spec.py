@@ -163,7 +163,14 @@ RUN = """
     (RUN + 'funnels = "narrow"', "runs[0].funnels: unknown funnel yardstick 'narrow'; shipped: paper, tuned"),
     (RUN + 'funnels = {x = {rho0 = 1.0}}', "runs[0].funnels: funnels: field 'x' needs rho0, rho_inf and rate"),
     (RUN + 'informed = "yes"', "runs[0].informed: expected true or false"),
-    ('name = "x"\n[[runs]]\nname = "r"\nduration = -1', "runs[0].duration: must be a positive number of seconds"),
+    ('name = "x"\n[[runs]]\nname = "r"\nduration = -1', "runs[0].duration: must be from 0.01 to 86400 s, got -1"),
+    # a flight of no step at all, and one no wall-clock timeout can be set for (5 s per s: inf)
+    ('name = "x"\n[[runs]]\nname = "r"\nduration = 1e-300', "runs[0].duration: must be from 0.01 to 86400 s"),
+    ('name = "x"\n[[runs]]\nname = "r"\nduration = 1e308', "runs[0].duration: must be from 0.01 to 86400 s"),
+    ('name = "x"\n[[runs]]\nname = "r"\nduration = nan', "runs[0].duration: expected a finite number, got nan"),
+    ('name = "x"\n[[runs]]\nname = "r"\ntarget = "px4"\nduration = 1e308', "runs[0].duration: must be from 0.01"),
+    # a plug-in whose class cannot be built as a controller (here not even a class): one line, not a TypeError
+    (RUN + 'controller = "os:system"', "runs[0].controller: os:system could not be built (TypeError: "),
     (RUN + 'trajectory = {name = "circle"}', "runs[0].trajectory: unknown {'name': 'circle'}"),
     (RUN + "gains = {z = {k9 = 1.0}}", "runs[0].gains.z.k9: unknown field"),
     (RUN + 'airframe = "heavy"', "runs[0].airframe: unknown airframe 'heavy'"),

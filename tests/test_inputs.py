@@ -131,6 +131,7 @@ BAD_OPTIONS = [
     (["tui", "--rate", "0"], "--rate"),
     (["tui", "--rate", "-inf"], "--rate"),
     (["campaign", "run", "paper", "--out", "x", "--timeout", "nan"], "--timeout"),
+    (["campaign", "run", "paper", "--out", "x", "--timeout", "1e308"], "--timeout"),  # overflows every wait
     (["campaign", "run", "paper", "--out", "x", "--workers", "0"], "--workers"),
 ]
 
@@ -218,20 +219,34 @@ def test_a_huge_num_range_keeps_its_ends(tmp_path):
     assert axis_values({"range": [-1e308, 1e308], "num": 2}, "axis") == [-1e308, 1e308]
 
 
-@pytest.mark.parametrize("record", ['[1, 2]', '{"status": "fine"}', '{"status": "ok", "spec": [], "error": ""}',
-                                    '{"status": "ok", "spec": {}, "error": "", "metrics": {"itae": 3}}', '"ok"',
-                                    '{"status": "ok", "spec": {}, "error": "", "metrics": {"rmse": {"x": "big"}}}'])
-def test_a_run_record_of_the_wrong_shape_is_one_clear_line(tmp_path, record):
+@pytest.mark.parametrize("record, problem", [
+    ('[1, 2]', "not a run record"), ('{"status": "fine"}', "not a run record"),
+    ('{"status": "ok", "spec": [], "error": ""}', "not a run record"), ('"ok"', "not a run record"),
+    ('{"status": "ok", "spec": {}, "error": "", "metrics": {"itae": 3}}', "not a run record"),
+    ('{"status": "ok", "spec": {}, "error": "", "metrics": {"rmse": {"x": "big"}}}', "not a run record"),
+    # what a crash or a damaged disk leaves: cut short, empty, not UTF-8, nested beyond the parser
+    ('{"name": "r", "status": "o', "unreadable run record (JSONDecodeError"), ('', "unreadable run record"),
+    (b'\xff\xfe{}', "unreadable run record (UnicodeDecodeError"), ('[' * 100_000, "unreadable run record (RecursionError"),
+])
+def test_a_run_record_that_cannot_be_read_is_one_clear_line_and_reported_around(tmp_path, record, problem):
+    """``run`` stops in one line naming the file and the way on; ``report`` writes what it can read
+    and lists the file (the run counts as not run)."""
     campaign = tmp_path / "one.toml"
     campaign.write_text('name = "one"\n[[runs]]\nname = "r"\nduration = 0.5\ntrajectory = "hover"\n')
     out = tmp_path / "out"
     (out / "runs").mkdir(parents=True)
-    (out / "runs" / "r.json").write_text(record)
-    for argv in (["run", str(campaign), "--out", str(out)], ["report", str(out), "--no-figures"]):
-        if argv[0] == "report":
-            ResultStore(out).save_campaign(load_campaign(campaign))
-        result = subprocess.run([sys.executable, "-m", "quadftc.campaign", *argv], capture_output=True, text=True,
-                                timeout=120)
-        assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
-        assert result.stderr.strip().splitlines() == [result.stderr.strip()]
-        assert "r.json: not a run record" in result.stderr and "delete it to fly the run again" in result.stderr
+    path = out / "runs" / "r.json"
+    path.write_bytes(record if isinstance(record, bytes) else record.encode())
+    result = subprocess.run([sys.executable, "-m", "quadftc.campaign", "run", str(campaign), "--out", str(out)],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
+    assert result.stderr.strip().splitlines() == [result.stderr.strip()]
+    assert f"r.json: {problem}" in result.stderr and "fly the run again with --retry-failed" in result.stderr
+    ResultStore(out).save_campaign(load_campaign(campaign))
+    result = subprocess.run([sys.executable, "-m", "quadftc.campaign", "report", str(out), "--no-figures"],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0 and "Traceback" not in result.stderr, result.stderr
+    report = (out / "report" / "report.md").read_text()
+    assert "1 runs: 0 ok, 0 diverged, 0 failed, 1 not run." in report
+    assert f"- `r`: runs/r.json: {problem}" in report
+    assert path.exists()  # nothing was moved or deleted

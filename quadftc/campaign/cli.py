@@ -12,6 +12,8 @@ import sys
 
 from quadftc.common.cliargs import POSITIVE, POSITIVE_INT, output_folder
 
+MAX_TIMEOUT = 30 * 86_400.0  #: s, the longest --timeout: a month, well within what a wait can be given
+
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add ``campaign`` with its ``run`` and ``report`` sub-commands to ``subparsers``."""
@@ -41,8 +43,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     run.add_argument("--pool", choices=("warm", "cold"), default="warm",
                      help="warm: each worker keeps one sim-vehicle and one quadftc fly --serve process and reboots "
                           "the vehicle between runs (default); cold: two new processes for every run")
-    run.add_argument("--timeout", type=POSITIVE, default=None, metavar="S",
-                     help="wall-clock seconds a run may take (default: 60 + 5 per simulated second)")
+    run.add_argument("--timeout", type=_timeout, default=None, metavar="S",
+                     help="wall-clock seconds a run may take (default: 60 + 5 per simulated second; at most "
+                          f"{MAX_TIMEOUT:g})")
     run.add_argument("--retry-failed", action="store_true", help="fly the runs recorded as failed again")
     run.add_argument("--dry-run", action="store_true", help="validate and list the runs, fly nothing")
     run.set_defaults(func=_run)
@@ -55,6 +58,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     report.add_argument("--no-figures", action="store_true", help="tables only")
     report.set_defaults(func=_report)
     return campaign
+
+
+def _timeout(text: str) -> float:
+    """--timeout: a positive number of seconds, at most MAX_TIMEOUT (the clocks' waits overflow beyond)."""
+    value = POSITIVE(text)
+    if value > MAX_TIMEOUT:
+        raise argparse.ArgumentTypeError(f"must be at most {MAX_TIMEOUT:g} s, got {text}")
+    return value
 
 
 def _run(args) -> int:

@@ -88,23 +88,26 @@ class RunResult:
         return {name: [float(r[k]) for r in rows[1:]] for k, name in enumerate(rows[0])}
 
 
-def load_results(root: str | Path) -> tuple[Campaign, list[RunResult]]:
-    """The campaign of a results folder and each of its runs with its record, if finished."""
+def load_results(root: str | Path) -> tuple[Campaign, list[RunResult], list[str]]:
+    """The campaign of a results folder, each of its runs with its record if finished, and what
+    could not be read (a record, a time series: one line each; those runs are left out)."""
     store = ResultStore(root)
     campaign = store.load_campaign()
-    records = store.records()
-    return campaign, [RunResult(r, records.get(r.name), store.runs / r.name) for r in campaign.runs]
+    records, bad = store.read()
+    unreadable = [f"`{name}`: runs/{name}.json: {problem}" for name, problem in bad.items()]
+    return campaign, [RunResult(r, records.get(r.name), store.runs / r.name) for r in campaign.runs], unreadable
 
 
 def write_report(root: str | Path, out: str | Path | None = None, figures: bool = True,
                  wrote: Callable[[Path], None] = lambda path: None) -> Path:
     """Write the report of a results folder; returns its folder. ``wrote`` is called with each
     table and figure as it is written (a figure takes a second or more), before report.md."""
-    campaign, results = load_results(root)
+    campaign, results, unreadable = load_results(root)
     out = Path(out) if out else Path(root) / "report"
     out.mkdir(parents=True, exist_ok=True)
     sections = [f"# Campaign {campaign.name}", "", *([campaign.description, ""] if campaign.description else []),
                 _status_line(results), ""]
+    after_status = len(sections)
     failed = [r for r in results if r.status == "failed"]
     if failed:
         sections += ["## Failed runs", ""] + [f"- `{r.spec.name}`: {r.record['error']}" for r in failed] + [""]
@@ -130,7 +133,11 @@ def write_report(root: str | Path, out: str | Path | None = None, figures: bool 
             table = _write_table(out / stem, *_paper_table(runs, paper, metrics), wrote)
             sections += [f"## The paper's {title}", "", table, "", PAPER_NOTES[scenario], ""]
     if figures:
-        sections += _figures(campaign, results, out / "figures", wrote)
+        sections += _figures(campaign, results, out / "figures", wrote, unreadable)
+    if unreadable:  # after the figures, which may find a series unreadable; shown under the counts
+        sections[after_status:after_status] = [
+            "## Unreadable files", "", "A run whose record is unreadable counts as not run here (`quadftc campaign "
+            "run --retry-failed` flies it again):", "", *(f"- {u}" for u in unreadable), ""]
     (out / "report.md").write_text("\n".join(sections).rstrip() + "\n")
     return out
 
@@ -221,8 +228,10 @@ def _cell(value) -> str:
 
 # --- figures -------------------------------------------------------------------------------------------
 
-def _figures(campaign: Campaign, results: list[RunResult], folder: Path, wrote: Callable[[Path], None]) -> list[str]:
-    """Draw every figure; returns the Markdown section that shows them."""
+def _figures(campaign: Campaign, results: list[RunResult], folder: Path, wrote: Callable[[Path], None],
+             unreadable: list[str]) -> list[str]:
+    """Draw every figure; returns the Markdown section that shows them. A time series that cannot
+    be read is not drawn, and said so in ``unreadable``."""
     try:
         import matplotlib
     except ImportError:
@@ -235,7 +244,12 @@ def _figures(campaign: Campaign, results: list[RunResult], folder: Path, wrote: 
     groups: dict[str, list[tuple[RunResult, dict]]] = {}
     for r in results:
         # a failed run is not a result: its partial series (if any) stays in its folder, undrawn
-        series = r.series() if r.spec.sweep is None and r.status != "failed" else None
+        try:
+            series = r.series() if r.spec.sweep is None and r.status != "failed" else None
+        except (OSError, ValueError, IndexError) as exc:  # a file damaged after the run was stored
+            unreadable.append(f"`{r.spec.name}`: runs/{r.spec.name}/series.csv: unreadable "
+                              f"({type(exc).__name__}: {exc}); not drawn")
+            continue
         if series:
             groups.setdefault(r.spec.group, []).append((r, series))
     for group, runs in groups.items():

@@ -9,15 +9,21 @@ campaign's, writes the results folder::
                              flight.json (the metrics and the schedule as `quadftc fly` wrote them)
     DIR/runs/NAME.json       a run's record, written last and atomically: a run is finished
                              exactly when this file exists
+    DIR/.lock                held (flock) by the one `campaign run` writing the folder
 
 A killed campaign loses only the runs in flight; running it again flies those that have no
-record and reuses the others (after checking that their flight spec is unchanged).
+record and reuses the others (after checking that their flight spec is unchanged). A record that
+cannot be read (truncated by a crash, hand-edited) stops ``run`` with one line unless
+``retry_failed``, which sets it aside as NAME.json.unreadable and flies the run again; the
+report leaves such a run out and says so.
 """
 
 from __future__ import annotations
 
+import fcntl
 import functools
 import json
+import os
 import shutil
 import socket
 import sys
@@ -36,6 +42,8 @@ from quadftc.reproduce import write_json_atomic
 
 RUN_FILES = ("vehicle.tlog", "series.csv", "flight.json")
 STATUSES = ("ok", "diverged", "failed")
+LOCK_FILE = ".lock"  #: in the results folder: held by the campaign process that writes it
+UNREADABLE = ".unreadable"  #: suffix a record that cannot be read is set aside with (retry_failed)
 
 
 @dataclass
@@ -133,32 +141,70 @@ def _fly(run: RunSpec, tmp: Path, timeout: float, warm: bool) -> dict:
 # --- the results folder ----------------------------------------------------------------------------------
 
 class ResultStore:
-    """The results folder of one campaign (layout in the module docstring). One writer at a time."""
+    """The results folder of one campaign (layout in the module docstring). One writer at a time:
+    :meth:`open` takes the folder's lock, which the kernel releases when the writer ends, however."""
 
     def __init__(self, root: str | Path):
         self.root = Path(root)
         self.runs = self.root / "runs"
+        self.lock_fd: int | None = None
 
     def open(self) -> "ResultStore":
-        """Create the folder and remove what an interrupted commit left (hidden temporaries)."""
+        """Create the folder, take its lock (CampaignError if another process writes it), and
+        remove what an interrupted commit left (hidden temporaries)."""
         self.runs.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.root / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 32).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise CampaignError(f"{self.root}: another campaign run (pid {holder}) is writing this folder; "
+                                "wait for it to end, or use another --out") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self.lock_fd = fd
         for leftover in self.runs.glob(".*"):
             shutil.rmtree(leftover) if leftover.is_dir() else leftover.unlink()
         return self
 
-    def records(self) -> dict[str, dict]:
-        """The record of every finished run, by name."""
-        out = {}
+    def close(self) -> None:
+        """Release the lock (a process that ends releases it too)."""
+        if self.lock_fd is not None:
+            os.close(self.lock_fd)
+            self.lock_fd = None
+
+    def read(self) -> tuple[dict[str, dict], dict[str, str]]:
+        """The record of every finished run by name, and what is wrong with each file in the
+        place of a record that is not one (unreadable, or not of the shape fly_run writes), by name."""
+        good, bad = {}, {}
         for path in sorted(self.runs.glob("[!.]*.json")):
             try:
                 record = json.loads(path.read_text())
-            except (OSError, json.JSONDecodeError) as exc:
-                raise CampaignError(f"{path}: unreadable run record ({exc}); delete it to fly the run again") from None
+            except (OSError, ValueError, RecursionError) as exc:  # ValueError: bad JSON or UTF-8
+                bad[path.stem] = f"unreadable run record ({type(exc).__name__}: {exc})"
+                continue
             problem = record_problem(record)
             if problem:
-                raise CampaignError(f"{path}: not a run record ({problem}); delete it to fly the run again")
-            out[path.stem] = record
-        return out
+                bad[path.stem] = f"not a run record ({problem})"
+            else:
+                good[path.stem] = record
+        return good, bad
+
+    def records(self) -> dict[str, dict]:
+        """The record of every finished run, by name (CampaignError naming the first file that is not one)."""
+        good, bad = self.read()
+        if bad:
+            name, problem = next(iter(bad.items()))
+            raise CampaignError(f"{self.runs / name}.json: {problem}; fly the run again with --retry-failed "
+                                f"(the file is kept as {name}.json{UNREADABLE}), or delete it")
+        return good
+
+    def set_aside(self, name: str) -> Path:
+        """Move the file in the place of run ``name``'s record to NAME.json.unreadable; its new path."""
+        aside = self.runs / f"{name}.json{UNREADABLE}"
+        os.replace(self.runs / f"{name}.json", aside)
+        return aside
 
     def commit(self, outcome: RunOutcome) -> None:
         """Store a finished run: its files first (a folder renamed into place), then its record."""
@@ -173,6 +219,14 @@ class ResultStore:
         write_json_atomic(self.runs / f"{name}.json", outcome.record)
 
     def save_campaign(self, campaign: Campaign) -> None:
+        """Write the campaign; CampaignError if the folder holds the results of another one (by name)."""
+        try:
+            before = json.loads((self.root / "campaign.json").read_text()).get("name")
+        except (OSError, ValueError, RecursionError, AttributeError):
+            before = None  # none yet, or unreadable: rewritten
+        if isinstance(before, str) and before != campaign.name:
+            raise CampaignError(f"{self.root}: holds the results of campaign '{before}', not '{campaign.name}'; "
+                                "use another --out")
         write_json_atomic(self.root / "campaign.json", campaign.to_dict())
 
     def load_campaign(self) -> Campaign:
@@ -181,8 +235,9 @@ class ResultStore:
             return Campaign.from_dict(json.loads(path.read_text()))
         except FileNotFoundError:
             raise CampaignError(f"{self.root}: not a campaign results folder (no campaign.json)") from None
-        except (OSError, json.JSONDecodeError, KeyError, TypeError) as exc:
-            raise CampaignError(f"{path}: unreadable ({exc})") from None
+        except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError) as exc:
+            raise CampaignError(f"{path}: unreadable ({type(exc).__name__}: {exc}); `quadftc campaign run` with "
+                                "the campaign's file into this folder writes it again") from None
 
 
 def record_problem(record) -> str:
@@ -234,24 +289,31 @@ def run_campaign(campaign: Campaign, out: str | Path, executor, timeout: float |
     ``flown``. ``retry_failed`` flies the failed runs again.
     """
     store = ResultStore(out).open()
-    records = store.records()
-    check_resumable(campaign, records, store.root)
-    store.save_campaign(campaign)
-    todo = [r for r in campaign.runs if r.name not in records
-            or (retry_failed and records[r.name]["status"] == "failed")]
-    names = {r.name for r in todo}
-    counts = Counter(records[r.name]["status"] for r in campaign.runs if r.name in records and r.name not in names)
-    counts["skipped"] = sum(counts[s] for s in STATUSES)
-    bar = Progress(campaign.name, len(todo), enabled=progress)
     try:
-        patience = max((timeout or default_timeout(r) for r in todo), default=0.0) + 60.0  # runs stop themselves
-        for outcome in executor.map(functools.partial(fly_run, timeout=timeout, warm=warm), todo, patience):
-            store.commit(outcome)
-            counts[outcome.record["status"]] += 1
-            counts["flown"] += 1
-            bar.update(outcome.record)
+        records = store.read()[0] if retry_failed else store.records()
+        check_resumable(campaign, records, store.root)
+        store.save_campaign(campaign)
+        for name, problem in store.read()[1].items():  # retry_failed: not finished, flown again
+            aside = store.set_aside(name)
+            print(f"campaign {campaign.name}: {store.runs / name}.json: {problem}; set aside as {aside.name}, "
+                  "the run flies again", file=sys.stderr)
+        todo = [r for r in campaign.runs if r.name not in records
+                or (retry_failed and records[r.name]["status"] == "failed")]
+        names = {r.name for r in todo}
+        counts = Counter(records[r.name]["status"] for r in campaign.runs if r.name in records and r.name not in names)
+        counts["skipped"] = sum(counts[s] for s in STATUSES)
+        bar = Progress(campaign.name, len(todo), enabled=progress)
+        try:
+            patience = max((timeout or default_timeout(r) for r in todo), default=0.0) + 60.0  # runs stop themselves
+            for outcome in executor.map(functools.partial(fly_run, timeout=timeout, warm=warm), todo, patience):
+                store.commit(outcome)
+                counts[outcome.record["status"]] += 1
+                counts["flown"] += 1
+                bar.update(outcome.record)
+        finally:
+            bar.close()
     finally:
-        bar.close()
+        store.close()
     return counts
 
 

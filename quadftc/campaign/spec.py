@@ -27,8 +27,9 @@ import copy
 from pathlib import Path
 
 from quadftc.campaign import checks
-from quadftc.campaign.model import (BUILTIN, DEFAULT_SWEEP_METRICS, MAX_RUNS, METRIC_NAMES, PX4_AIRFRAME,
-                                    PX4_MISSION, RUN_FIELDS, TARGETS, Campaign, CampaignError, RunSpec, Sweep)
+from quadftc.campaign.model import (BUILTIN, DEFAULT_SWEEP_METRICS, DURATION_RANGE, MAX_RUNS, METRIC_NAMES,
+                                    PX4_AIRFRAME, PX4_MISSION, RUN_FIELDS, TARGETS, Campaign, CampaignError, RunSpec,
+                                    Sweep)
 from quadftc.campaign.schedule import compile_schedule
 from quadftc.campaign.sweeps import set_path, sweep_points
 from quadftc.common.airframe import Airframe, AirframeError, load_airframe
@@ -219,9 +220,7 @@ class _Builder:
             raise CampaignError(f"informed: expected true or false, got {informed!r}")
         airframe, frame = self.airframe(t["airframe"])
         trajectory = checks.choice(t["trajectory"], "trajectory", tuple(TRAJECTORIES))
-        duration = checks.number(t["duration"], "duration")
-        if duration <= 0:
-            raise CampaignError(f"duration: must be a positive number of seconds, got {duration:g}")
+        duration = _duration(t["duration"])
         seed = checks.integer(t["seed"], "seed")
         try:
             build_controller(controller, frame, config, informed, gains)
@@ -229,6 +228,8 @@ class _Builder:
             message = str(exc)
             raise CampaignError("gains" + message[len(controller):] if message.startswith(controller)
                                 else f"gains: {message}") from None
+        except Exception as exc:  # noqa: BLE001  a plug-in (module:Class) that fails to build: its bug, one line
+            raise CampaignError(f"controller: {controller} could not be built ({type(exc).__name__}: {exc})") from None
         group = checks.name(t.get("group", scenario or name), "group")
         schedule = compile_schedule(duration, t["faults"], t["events"])
         return RunSpec(name, group, controller, config, gains, informed, airframe, trajectory, duration, seed,
@@ -250,7 +251,7 @@ class _Builder:
     def px4_spec(self, t: dict, name: str, scenario: str, sweep: dict | None) -> RunSpec:
         """Validate a merged run table of a PX4 run: PX4 flies the mission, the controller fields do not apply."""
         airframe, _ = self.airframe(t["airframe"])
-        duration = checks.number(t["duration"], "duration")
+        duration = _duration(t["duration"])
         mission = checks.table(t["px4"], "px4")
         checks.known_fields(mission, tuple(PX4_MISSION), "px4")
         mission = {k: checks.number(mission.get(k, v), f"px4.{k}") for k, v in PX4_MISSION.items()}
@@ -263,6 +264,15 @@ class _Builder:
         schedule = compile_schedule(duration, t["faults"], t["events"])
         return RunSpec(name, group, "px4", "", {}, False, airframe, "", duration, seed, schedule, scenario, sweep,
                        target="px4", px4=mission)
+
+
+def _duration(value) -> float:
+    """A run's ``duration``, s of simulated time within DURATION_RANGE."""
+    duration = checks.number(value, "duration")
+    low, high = DURATION_RANGE
+    if not low <= duration <= high:
+        raise CampaignError(f"duration: must be from {low:g} to {high:g} s, got {duration:g}")
+    return duration
 
 
 def _model_error(value) -> dict:
