@@ -47,6 +47,7 @@ class RigidBody:
         self.gyro = (af.rotor_inertia / ix, af.rotor_inertia / iy)
         self.inv_inertia = (1.0 / ix, 1.0 / iy, 1.0 / iz)
         self._acc = [0.0] * 6
+        self._stage = [0.0] * 12  #: an RK4 stage's state (its positions stay unused)
 
     def accelerations(self, s, u1: float, u2: float, u3: float, u4: float, varpi: float, out: list) -> None:
         """Eq. (1) without d: x'', y'', z'' (m/s^2), phi'', theta'', psi'' (rad/s^2) of state ``s``
@@ -78,15 +79,26 @@ class RigidBody:
 
     def rk4_step(self, s: list, dt: float, u1, u2, u3, u4, varpi, d) -> None:
         """Advance the 12-list ``s`` in place by ``dt`` seconds (classic RK4, zero-order-hold input)."""
-        f = self.derivative
-        k1 = f(s, u1, u2, u3, u4, varpi, d)
         h = 0.5 * dt
-        k2 = f([a + h * b for a, b in zip(s, k1)], u1, u2, u3, u4, varpi, d)
-        k3 = f([a + h * b for a, b in zip(s, k2)], u1, u2, u3, u4, varpi, d)
-        k4 = f([a + dt * b for a, b in zip(s, k3)], u1, u2, u3, u4, varpi, d)
+        k1 = self.derivative(s, u1, u2, u3, u4, varpi, d)
+        k2 = self._slope(s, h, k1, u1, u2, u3, u4, varpi, d)
+        k3 = self._slope(s, h, k2, u1, u2, u3, u4, varpi, d)
+        k4 = self._slope(s, dt, k3, u1, u2, u3, u4, varpi, d)
         w = dt / 6.0
         for i in range(12):
             s[i] += w * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
+
+    def _slope(self, s, c: float, k, u1, u2, u3, u4, varpi, d):
+        """The derivative at s + c k (an RK4 stage), the values ``derivative`` gives there bit for
+        bit, without a list of the stage's state: its positions, which nothing depends on, are
+        never formed."""
+        st, acc = self._stage, self._acc
+        st[3], st[4], st[5] = s[3] + c * k[3], s[4] + c * k[4], s[5] + c * k[5]
+        st[6], st[7], st[8] = s[6] + c * k[6], s[7] + c * k[7], s[8] + c * k[8]
+        st[9], st[10], st[11] = s[9] + c * k[9], s[10] + c * k[10], s[11] + c * k[11]
+        self.accelerations(st, u1, u2, u3, u4, varpi, acc)
+        return (st[3], st[4], st[5], acc[0] + d[0], acc[1] + d[1], acc[2] + d[2],
+                st[9], st[10], st[11], acc[3] + d[3], acc[4] + d[4], acc[5] + d[5])
 
 
 def perturbed(airframe: Airframe, mass: float = 1.0, inertia: float = 1.0, drag: float = 1.0) -> Airframe:
