@@ -209,17 +209,28 @@ class HotFrames:
     arrays flattened). Unsigned frames only: anything else is left to pymavlink.
     """
 
+    #: per message class: (struct of the header and the whole payload, payload size, CRC_EXTRA byte)
+    _layouts: dict = {}
+
     def __init__(self, encoder: "Encoder"):
         self.mav = encoder.mav
 
     def pack(self, cls, *wire_values) -> bytes:
-        payload = cls.unpacker.pack(*wire_values).rstrip(b"\0") or b"\0"  # MAVLink 2 truncation
+        layout = self._layouts.get(cls)
+        if layout is None:
+            layout = self._layouts[cls] = (struct.Struct(_HEADER.format + cls.unpacker.format.lstrip("<")),
+                                           cls.unpacker.size, _BYTE[cls.crc_extra])
+        whole, size, extra = layout
         mav = self.mav
         seq, msgid = mav.seq, cls.id
         mav.seq = (seq + 1) & 0xFF
-        frame = _HEADER.pack(0xFD, len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent, msgid & 0xFFFF,
-                             msgid >> 16) + payload
-        return frame + _CRC.pack(_crc(frame[1:] + _BYTE[cls.crc_extra]))
+        frame = whole.pack(0xFD, size, 0, 0, seq, mav.srcSystem, mav.srcComponent, msgid & 0xFFFF, msgid >> 16,
+                           *wire_values)
+        if frame[-1] == 0:  # MAVLink 2 truncation: no trailing zero bytes, but at least one byte of payload
+            payload = frame[10:].rstrip(b"\0") or b"\0"
+            frame = _HEADER.pack(0xFD, len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent, msgid & 0xFFFF,
+                                 msgid >> 16) + payload
+        return frame + _CRC.pack(_crc(frame[1:] + extra))
 
     @staticmethod
     def unpack(data: bytes, classes: dict):
