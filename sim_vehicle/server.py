@@ -15,7 +15,9 @@
 - Lockstep: publish a sample, wait for the command whose time_usec echoes it, step, repeat. An
   unanswered sample is re-sent after ``resend_interval`` s of wall time, then at doubling
   intervals up to RESEND_MAX, so a lost datagram costs milliseconds and an idle vehicle stays
-  quiet. With ``speed`` X the steps are paced: the sample of simulated time t never leaves before
+  quiet. A sample the vehicle itself loses (a sensor dropout, a SIM_LINK_* loss) is waited for
+  like any other, for ``resend_interval``, and then the held command steps on: the same
+  silence as a real link's, and never a vehicle racing through its samples. With ``speed`` X the steps are paced: the sample of simulated time t never leaves before
   (wall time at the start) + t / X, and the physics stays exactly that of unpaced lockstep.
 - Real time: step on the wall clock, hold the last command; a watchdog applies the failsafe when
   commands stop. At most RECEIVE_BATCH datagrams are handled between two physics ticks.
@@ -189,8 +191,10 @@ class VehicleServer(Routing, Telemetry, Parameters):
         self.pending: list = []  #: delayed commands: heap of (simulated time due, order, U1..U4)
         self.measurement = [0.0] * 12
         self.ned = [0.0] * 12
+        self._sample_frames = [None, None, None]  #: publish_sample: the frames of a sample the tlog keeps
         self.sample_ms = -1  #: time_boot_ms of the last published sample
         self.awaiting = False  #: lockstep: the last sample still waits for its command
+        self.sample_lost = False  #: the last sample was lost (a sensor dropout or the link): nothing will answer it
         self.last_publish_wall = 0.0
         self.publish_wall: dict[int, float] = {}  #: sample ms -> wall time it left (latency, real time)
         self.latency_hist = [0] * LATENCY_BINS  #: command latency histogram, 10 us bins (fixed memory)
@@ -256,6 +260,9 @@ class VehicleServer(Routing, Telemetry, Parameters):
         """Report what the last steps did to the vehicle (a touchdown, a crash, a divergence) and
         disarm it after a crash, a divergence, or the land failsafe's touchdown. The vehicle's own
         news: charged to no peer's reply budget, whichever command made it step."""
+        v = self.vehicle
+        if v.divergences == self.divergences_seen and v.touchdowns == self.touchdowns_seen and not self.in_failsafe:
+            return  # nothing happened (every step of a flight)
         payer, self.payer = self.payer, None
         try:
             self._report_vehicle()
@@ -626,8 +633,10 @@ class VehicleServer(Routing, Telemetry, Parameters):
                             self.receive(block=True)
                     else:  # answered, or the sample was lost: step, as soon as the pace allows
                         wait = self.pace_wait(now)
+                        if self.sample_lost:  # silence, as for a sample that arrived nowhere: one re-send interval
+                            wait = max(wait, self.last_publish_wall + self.resend_wait - now)
                         if wait <= 0.0 and self.poller.poll(0.0):
-                            self.receive(block=False)  # lost samples wait for nothing: still hear what came
+                            self.receive(block=False)  # still hear what came before stepping
                         elif wait <= 0.0:
                             self.advance()
                         elif self.poller.poll(min(wait, beat - now) * 1000.0):

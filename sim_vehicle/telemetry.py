@@ -3,7 +3,8 @@ ATTITUDE_QUATERNION) it sends every peer, each at its own rate, measured through
 
 :class:`Telemetry` is that part of the vehicle server (sim_vehicle.server.VehicleServer); it uses
 the server's ``vehicle``, ``peers``, ``link``, ``counters``, ``signing``, ``tlog``, ``mode`` and
-sample state (``measurement``, ``ned``, ``sample_ms``, ``awaiting``, ``publish_wall``).
+sample state (``measurement``, ``ned``, ``sample_ms``, ``awaiting``, ``sample_lost``, ``publish_wall``,
+``_sample_frames``).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from sim_vehicle.peers import Peer
 
 LPN, ATT, ATQ = (mavlink.MAVLink_local_position_ned_message, mavlink.MAVLink_attitude_message,
                  mavlink.MAVLink_attitude_quaternion_message)
+LPN_ID, ATT_ID, ATQ_ID = LPN.id, ATT.id, ATQ.id
 
 
 class Telemetry:
@@ -33,32 +35,34 @@ class Telemetry:
         self.broadcast_msg(msg)
 
     def publish_sample(self) -> None:
-        """Measure (sensor faults apply) and send the telemetry of the current instant."""
+        """Measure (sensor faults apply) and send the telemetry of the current instant.
+
+        In lockstep the controller is waiting for this: the datagrams go out first, the books
+        (counters, tlog, the real-time latency clock) are kept after them."""
         v = self.vehicle
         ms = int(round(v.t * 1000.0))
         self.sample_ms = ms
-        self.last_publish_wall = time.monotonic()
+        self.last_publish_wall = now = time.monotonic()
         self.resend_wait = self.resend_interval
+        self.awaiting = False
+        self.sample_lost = True  # until sent: nothing will answer it, the vehicle moves on (after a wait, in lockstep)
         if not v.measure(self.measurement):
-            self.awaiting = False  # a lost sample: nothing to answer, the vehicle moves on
-            return
-        if self.link.active and self.link.lost("down"):
+            return  # a sensor dropout
+        link = self.link
+        if link.active and link.lost("down"):
             self.counters.link_lost_down += 1
-            self.awaiting = False  # lost on the way: nothing will answer it
-            return
+            return  # lost on the way
+        self.sample_lost = False
         n = self.ned
         paper_to_ned(self.measurement, n)
         k = self.counters.samples
-        self.counters.samples += 1
-        copies = 2 if self.link.dup and self.link.rng.random() < self.link.dup else 1
-        self.counters.link_duplicated += copies - 1
-        logged = [False, False, False]  # the tlog keeps one copy of each message of the sample
+        copies = 2 if link.dup and link.rng.random() < link.dup else 1
+        logged = self._sample_frames  # the first copy of each message, for the tlog
         quaternion = None
         budgeted = self.signing is not None  # signed frames are dear: unsigned peers get their budget's worth
-        now = self.last_publish_wall
         for address, peer in self.peers.items():
             dec = peer.decimation
-            lpn, att, atq = k % dec[LPN.id] == 0, k % dec[ATT.id] == 0, k % dec[ATQ.id] == 0
+            lpn, att, atq = k % dec[LPN_ID] == 0, k % dec[ATT_ID] == 0, k % dec[ATQ_ID] == 0
             if not (lpn or att or atq):
                 continue
             limited = budgeted and not peer.signed
@@ -66,27 +70,36 @@ class Telemetry:
                 self.counters.telemetry_dropped += 1
                 continue
             pack = self._packer(peer)
-            parts = []
+            data = b""
             if lpn:
-                parts.append(pack(LPN, ms, n[0], n[1], n[2], n[3], n[4], n[5]))
-                self._log_once(logged, 0, parts[-1])
+                data = frame = pack(LPN, ms, n[0], n[1], n[2], n[3], n[4], n[5])
+                logged[0] = logged[0] or frame
             if att:
-                parts.append(pack(ATT, ms, n[6], n[7], n[8], n[9], n[10], n[11]))
-                self._log_once(logged, 1, parts[-1])
+                frame = pack(ATT, ms, n[6], n[7], n[8], n[9], n[10], n[11])
+                logged[1] = logged[1] or frame
+                data += frame
             if atq:
                 if quaternion is None:
                     quaternion = euler_to_quaternion(n[6], n[7], n[8])
                 q0, q1, q2, q3 = quaternion
-                parts.append(pack(ATQ, ms, q0, q1, q2, q3, n[9], n[10], n[11], 0.0, 0.0, 0.0, 0.0))
-                self._log_once(logged, 2, parts[-1])
-            data = b"".join(parts)
+                frame = pack(ATQ, ms, q0, q1, q2, q3, n[9], n[10], n[11], 0.0, 0.0, 0.0, 0.0)
+                logged[2] = logged[2] or frame
+                data += frame
+            self._send(data, address)
+            if copies == 2:
+                self._send(data, address)
             if limited:
                 peer.sending.tokens -= len(data) * copies
-            for _ in range(copies):
-                self._send(data, address)
+        self.counters.samples = k + 1
+        self.counters.link_duplicated += copies - 1
+        for which in range(3):
+            if logged[which] is not None:
+                if self.tlog:
+                    self.tlog.write(logged[which])
+                logged[which] = None
         self.awaiting = self.mode == "lockstep"
         if self.mode == "realtime":
-            self.publish_wall[ms] = self.last_publish_wall
+            self.publish_wall[ms] = now
             if len(self.publish_wall) > 64:
                 self.publish_wall.pop(next(iter(self.publish_wall)))
 
@@ -96,11 +109,6 @@ class Telemetry:
         if peer.hot is not None:
             return peer.hot.pack
         return lambda cls, *values: peer.enc.pack(cls(*_constructor_order(cls, values)))
-
-    def _log_once(self, logged: list, which: int, frame: bytes) -> None:
-        if self.tlog and not logged[which]:
-            self.tlog.write(frame)
-            logged[which] = True
 
     def resend_sample(self) -> None:
         """Lockstep: send the waiting sample again (a late peer or a lost datagram)."""

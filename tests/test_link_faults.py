@@ -111,3 +111,24 @@ def test_gilbert_elliott_loss_has_the_asked_rate_and_burst_length(loss, burst, m
 
 def test_loss_one_loses_every_datagram():
     assert all(_draws(1.0, 1.0, 10_000)) and all(_draws(1.0, 50.0, 10_000))
+
+
+def test_a_lockstep_vehicle_waits_for_the_samples_it_loses():
+    """SIM_LINK_LOSS 1 loses every sample and command: after the one command it sees (lost too,
+    so the held command steps on), every sample the vehicle publishes is lost. It waits its
+    re-send interval (5 ms) for each, as a real link's silence, instead of stepping through them
+    as fast as it can (a core spinning) until its idle timeout: in that 1 s it steps at most
+    1 s / 5 ms = 200 samples, fewer on a busy machine; racing, it stepped thousands."""
+    v = VehicleProcess("--armed", "--idle-timeout", "1")
+    try:
+        link = connected_ground_link(v)
+        link.set_params({"SIM_LINK_LOSS": 1.0})
+        drive_lockstep(link, [0.0, 0.0, 0.0, 0.5], 1)  # the sample of t = 0 (re-sent, so it got through)
+        link.close()
+        assert v.proc.wait(timeout=60) == 3  # the idle timeout: no command ever arrived
+    finally:
+        stats = v.stats()
+    assert stats["commands_applied"] == 0 and stats["link_lost_up"] >= 1
+    steps = round(stats["sim_time"] * 1000.0)
+    assert 1 <= steps <= 1.0 / 0.005 + 10
+    assert stats["link_lost_down"] == steps  # each step's sample lost, each waited for
