@@ -302,13 +302,12 @@ class ControllerNode:
         """The state at ``time_usec`` (vehicle clock) as 12 NED/FRD values: control and answer."""
         self._last_sample_wall = now = time.monotonic()
         loop = self.loop
-        ms = time_usec // 1000
-        self.sample_age.record(now, time_usec / 1e6)
+        t = time_usec / 1e6
         if not math.isfinite(sum(ned)):
             self.bad_samples += 1
+            self.sample_age.record(now, t)
             return
         ned_to_paper(ned, loop.state)
-        t = time_usec / 1e6
         if self._t0 is None:
             self._t0 = self._t_prev = t
             self.wall_start = time.monotonic()
@@ -319,6 +318,7 @@ class ControllerNode:
             loop.start(t)
         if t >= self._t0 + self.duration - 1e-9:
             self._done = True
+            self.sample_age.record(now, t)
             return
         while self.schedule and self.schedule[0]["t"] <= t + 1e-9:
             self.run_event(self.schedule.pop(0), t)
@@ -332,6 +332,7 @@ class ControllerNode:
                 bias[i] = window[1](acts)
         self.send_command(time_usec, loop.control(t))
         # off the critical path: the vehicle is stepping while we book-keep
+        self.sample_age.record(now, t)
         dt = t - self._t_prev if t > self._t_prev else self.first_period
         self._t_prev = t
         k = self.samples
@@ -342,7 +343,7 @@ class ControllerNode:
         if self._log_every and k % self._log_every == 0:
             loop.log_row(t)
         if self._diag_every and k % self._diag_every == 0:
-            self.send_diagnostics(ms, t)
+            self.send_diagnostics(time_usec // 1000, t)
 
     def on_vehicle_failure(self, text: str) -> None:
         """The vehicle crashed or diverged (its EMERGENCY STATUSTEXT): the flight ends as diverged at
