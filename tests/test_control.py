@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from quadftc.control import nlesoppftc
-from quadftc.control.funnel import Funnel, inverse_transform, transform_error
+from quadftc.control.funnel import Funnel
 from quadftc.control.observer import NLESO, fal
 from quadftc.control.sliding import TWO_OVER_PI, LinearSlidingLaw, TerminalPPCLaw
 from quadftc.reference import make_trajectory
@@ -16,6 +16,17 @@ from sim_vehicle.vehicle import Vehicle
 
 
 # --- PPC -----------------------------------------------------------------------------------------
+
+def transform_error(v: float, a: float = 1.0, b: float = 1.0) -> float:
+    """eps = E^-1(v) of eq. (14) for the normalised error v in (-a, b) (the oracle's)."""
+    return 0.5 * math.log((v + a) / (b - v))
+
+
+def inverse_transform(eps: float, a: float = 1.0, b: float = 1.0) -> float:
+    """v = E(eps) of eq. (12): the normalised error from the transformed one (the oracle's)."""
+    ep, em = math.exp(eps), math.exp(-eps)
+    return (b * ep - a * em) / (ep + em)
+
 
 @settings(max_examples=300, deadline=None)
 @given(v=st.floats(-0.999, 0.999), m=st.floats(0.2, 1.0))
@@ -80,11 +91,16 @@ class Transform:
         self.chi_dot = (xi_prime * w - xi * rho_d) / (rho * rho)
         self.eps_dot = self.chi * w
 
-    def error_accel(self, e_dot: float, eps_ddot: float) -> float:
-        """e'' that makes eps'' equal ``eps_ddot`` (eq. 16 solved for e'')."""
+    def error_accel_terms(self, e_dot: float, eps_ddot: float) -> tuple[float, ...]:
+        """The terms of eq. (16) solved for e'', whose sum is the e'' that makes eps'' equal
+        ``eps_ddot``: (eps'' - chi' w)/chi, e' g, e rho''/rho, -e g^2 with g = rho'/rho."""
         e, rho = self.e, self.rho
         g = self.rho_d / rho
-        return (eps_ddot - self.chi_dot * self.w) / self.chi + e_dot * g + e * self.rho_dd / rho - e * g * g
+        return (eps_ddot - self.chi_dot * self.w) / self.chi, e_dot * g, e * self.rho_dd / rho, -e * g * g
+
+    def error_accel(self, e_dot: float, eps_ddot: float) -> float:
+        """e'' that makes eps'' equal ``eps_ddot`` (eq. 16 solved for e'')."""
+        return sum(self.error_accel_terms(e_dot, eps_ddot))
 
 
 def test_funnel_derivatives_match_finite_differences():
@@ -189,6 +205,9 @@ def test_terminal_ppc_law_sliding_derivative_equals_reaching_law():
     assert worst < 1e-3 * scale
 
 
+ROUNDING = 1e-12  #: the law against its oracle, relative to the magnitudes of the summed terms
+
+
 @pytest.mark.parametrize("policy", ["rebase", "clamp"])
 @settings(max_examples=60, deadline=None)
 @given(samples=st.lists(st.tuples(st.floats(0.0, 0.01), st.floats(-3.0, 3.0), st.floats(-20.0, 20.0)),
@@ -196,8 +215,10 @@ def test_terminal_ppc_law_sliding_derivative_equals_reaching_law():
        m=st.sampled_from([1.0, 0.5]))
 def test_terminal_ppc_law_is_the_funnel_transform_the_law_and_eq_16(policy, samples, m):
     """The law's one-pass hot path against its parts written plainly: the transform (the oracle
-    above), eqs. (30)-(34) as quadftc.control.sliding's docstring prints them, eq. (16) solved;
-    equal bit for bit, exits and re-anchoring too."""
+    above), eqs. (30)-(34) as quadftc.control.sliding's docstring prints them, eq. (16) solved.
+    The law computes eq. (16) rewritten with fewer operations, so the two agree to rounding: to
+    1e-12 of the sum of the magnitudes of the terms (seen: 6e-15; a wrong or missing term is off
+    by about its own size). Exits and re-anchoring are equal exactly."""
     gains = dict(b=2.0, c=1.5, n=23, m=25, k1=5.0, k2=2.0)
     law = TerminalPPCLaw(Funnel(1.0, 0.05, 1.0, m_factor=m, on_exit=policy), **gains)
     parts = Funnel(1.0, 0.05, 1.0, m_factor=m, on_exit=policy)
@@ -211,8 +232,9 @@ def test_terminal_ppc_law_is_the_funnel_transform_the_law_and_eq_16(policy, samp
         s = eps_dot + law.b * eps + law.c * sig(eps, p)
         terminal_rate = law.c * p * max(abs(eps), law.eps_floor) ** (p - 1.0) * eps_dot
         eps_ddot = -law.k1 * s - law.k2 * delta(s) - law.b * eps_dot - terminal_rate
-        assert law.accel(t, e, e_dot) == x.error_accel(e_dot, eps_ddot)
-        assert law.s == s
+        terms = x.error_accel_terms(e_dot, eps_ddot)
+        assert law.accel(t, e, e_dot) == pytest.approx(sum(terms), rel=0.0, abs=ROUNDING * sum(map(abs, terms)))
+        assert law.s == pytest.approx(s, rel=0.0, abs=ROUNDING * (abs(eps_dot) + abs(law.b * eps) + abs(law.c * sig(eps, p))))
         f = law.funnel
         assert (f.inside, f.exits, f.first_exit, f.t0, f.rho0) == (parts.inside, parts.exits, parts.first_exit,
                                                                    parts.t0, parts.rho0)

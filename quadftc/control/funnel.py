@@ -33,7 +33,7 @@ from math import exp
 
 
 class Funnel:
-    """Performance function rho(t) = (rho0 - rho_inf) exp(-l t) + rho_inf (eq. 10) and the transform.
+    """Performance function rho(t) = (rho0 - rho_inf) exp(-l t) + rho_inf (eq. 10), its bounds a, b and clamp of v.
 
     Parameters: ``rho0`` and ``rho_inf`` in the error's unit, ``rate`` l in 1/s, ``m_factor`` M
     (dimensionless), ``init_fill`` and ``v_limit`` fractions of the bound.
@@ -51,6 +51,7 @@ class Funnel:
         self.rho0_nominal, self.rho_inf, self.rate = rho0, rho_inf, rate
         self.m_factor, self.init_fill, self.v_limit = m_factor, init_fill, v_limit
         self.neg_rate, self.rate_sq = -rate, rate * rate  #: -l and l^2: rho' and rho'' per unit of decay
+        self.half_sum = 0.5 * (1.0 + m_factor)  #: (a + b)/2, the same for either sign of e(0)
         self._rebase = on_exit == "rebase" and init_fill is not None
         self.start(0.0, 0.0)
 
@@ -99,13 +100,3 @@ class Funnel:
             return True
         return False
 
-
-def transform_error(v: float, a: float = 1.0, b: float = 1.0) -> float:
-    """eps = E^-1(v) of eq. (14) for the normalised error v in (-a, b)."""
-    return 0.5 * math.log((v + a) / (b - v))
-
-
-def inverse_transform(eps: float, a: float = 1.0, b: float = 1.0) -> float:
-    """v = E(eps) of eq. (12): the normalised error from the transformed one."""
-    ep, em = math.exp(eps), math.exp(-eps)
-    return (b * ep - a * em) / (ep + em)

@@ -22,7 +22,7 @@ thrust and torques. Two laws share that interface:
 from __future__ import annotations
 
 import math
-from math import atan, copysign, exp, log
+from math import atan, exp, log
 
 from quadftc.control.funnel import Funnel
 
@@ -43,7 +43,9 @@ class TerminalPPCLaw:
         self.b, self.c, self.p, self.k1, self.k2 = b, c, n / m, k1, k2
         self.eps_floor = eps_floor
         self.s = 0.0  #: sliding variable at the last call
-        self._cp, self._p1, self._neg_k1 = c * self.p, self.p - 1.0, -k1  # constants of accel
+        #: constants of accel: c n/m, -k1, eps_floor^(n/m - 1)
+        self._cp, self._neg_k1, self._floor_slope = c * self.p, -k1, eps_floor ** (self.p - 1.0)
+        self._k2_delta = k2 * TWO_OVER_PI  # k2 delta(s) = (2 k2/pi) arctan(s)
 
     def start(self, t0: float, e0: float) -> None:
         """Anchor the funnel on the initial error."""
@@ -54,15 +56,24 @@ class TerminalPPCLaw:
 
         One pass, NLESOPPFTC's hot path (six calls a step): rho(t) of the funnel (eq. 10,
         :meth:`Funnel.bound`), its exit rule (:meth:`Funnel.exited`), the transform to eps, eps'
-        (eqs. 11-15, quadftc.control.funnel), the law above, and eq. (16) solved for e'':
-        ``e'' = (eps'' - chi' w)/chi + e' rho'/rho + e rho''/rho - e rho'^2/rho^2``
-        (tests/test_control.py checks it against those parts written plainly, bit for bit).
+        (eqs. 11-15, quadftc.control.funnel), the law above, and eq. (16) solved for e''. That
+        solution, ``e'' = (eps'' - chi' w)/chi + e' g + e rho''/rho - e g^2`` with g = rho'/rho, is
+        computed rewritten with fewer operations (the same value up to rounding;
+        tests/test_control.py holds it to those parts written plainly):
+
+        - chi = xi/rho and chi' = xi'(v) w/rho^2 - xi rho'/rho^2 give chi' w/chi = (xi'/xi) w v' - g w,
+          where v' = w/rho and xi'/xi = 1/(b - v) - 1/(v + a) (quadftc.control.funnel's xi, xi');
+        - e' = w + e g turns e' g - e g^2 into g w, and rho''/rho = l^2 decay/rho = -l g;
+
+        so ``e'' = eps'' rho/xi - (1/(b - v) - 1/(v + a)) w v' + g (2 w - l e)``, with eps' = xi v'.
+        |eps|^(n/m - 1) is |eps|^(n/m)/|eps| (one power for both), eps_floor^(n/m - 1) below the floor.
         """
         f = self.funnel
         elapsed = t - f.t0
         if elapsed < 0.0:
             elapsed = 0.0
-        decay = f.span * exp(f.neg_rate * elapsed)
+        neg_rate = f.neg_rate  # -l
+        decay = f.span * exp(neg_rate * elapsed)
         rho = decay + f.rho_inf
         a, b = f.a, f.b
         v = e / rho
@@ -73,28 +84,33 @@ class TerminalPPCLaw:
             rho = decay + f.rho_inf
             v = e / rho
         f.inside = inside
-        if v < f.v_lo:
+        if v < f.v_lo:  # clamped to the funnel: e too
             v = f.v_lo
+            e = v * rho
         elif v > f.v_hi:
             v = f.v_hi
-        rho_d = f.neg_rate * decay
-        e = v * rho
-        w = e_dot - e * rho_d / rho
+            e = v * rho
+        g = neg_rate * decay / rho  # rho'/rho
+        w = e_dot - e * g
+        v_dot = w / rho
         low, high = v + a, b - v
-        inv_lo, inv_hi = 1.0 / low, 1.0 / high
-        xi = 0.5 * (inv_lo + inv_hi)
+        cross = 1.0 / (low * high)
+        xi = f.half_sum * cross  # 0.5 (1/(v + a) + 1/(b - v)) = ((a + b)/2) / ((v + a)(b - v))
         eps = 0.5 * log(low / high)
-        chi = xi / rho
-        chi_dot = (0.5 * (inv_hi * inv_hi - inv_lo * inv_lo) * w - xi * rho_d) / (rho * rho)
-        eps_dot = chi * w
-        size = abs(eps)
+        eps_dot = xi * v_dot
+        if eps >= 0.0:
+            size = eps
+            sig = size ** self.p  # sig(eps)^(n/m)
+        else:
+            size = -eps
+            sig = -size ** self.p
         k = self.b
-        self.s = s = eps_dot + k * eps + self.c * copysign(size ** self.p, eps)
-        if size < self.eps_floor:
-            size = self.eps_floor
-        eps_ddot = self._neg_k1 * s - self.k2 * (TWO_OVER_PI * atan(s)) - k * eps_dot - self._cp * size ** self._p1 * eps_dot
-        g = rho_d / rho
-        return (eps_ddot - chi_dot * w) / chi + e_dot * g + e * (f.rate_sq * decay) / rho - e * g * g
+        self.s = s = eps_dot + k * eps + self.c * sig
+        # |eps|^(n/m - 1) = sig/eps, floored; b eps' + c (n/m) |eps|^(n/m - 1) eps' as one product
+        slope = sig / eps if size >= self.eps_floor else self._floor_slope
+        eps_ddot = self._neg_k1 * s - self._k2_delta * atan(s) - (k + self._cp * slope) * eps_dot
+        # xi'/xi = 1/(b - v) - 1/(v + a) = ((v + a) - (b - v)) / ((v + a)(b - v))
+        return eps_ddot * rho / xi - (low - high) * cross * w * v_dot + g * (2.0 * w + neg_rate * e)
 
 
 class LinearSlidingLaw:
