@@ -122,9 +122,10 @@ class CascadeController:
         self.bias = [0.0] * 4
         self.attitude_target = [0.0] * 3  #: filtered phi_d, theta_d and psi_d, rad
         self.virtual = [0.0] * 3  #: virtual controls U1x, U1y, U1z of eq. (5), m/s^2
-        self._known = [0.0] * 6  #: model acceleration per observer channel (reused every step)
+        #: model acceleration per channel (reused every step): first without torques (f_i of eqs.
+        #: (46)-(48) in [3:6]), then with the torques' share, for the observers
+        self._known = [0.0] * 6
         self._inv_inertia = self.model.inv_inertia  #: 1/I_x, 1/I_y, 1/I_z: the torques' share of eq. (1)
-        self._terms = [0.0] * 6  #: model acceleration without torques: f_i of eqs. (46)-(48) in [3:6]
         #: (channel, observer, index of its measured rate in the state) of each channel observed
         self._observed = tuple((i, obs, (3, 4, 5, 9, 10, 11)[i]) for i, obs in enumerate(self.observers)
                                if obs is not None)
@@ -181,10 +182,8 @@ class CascadeController:
         self.t_prev = t
         tau, bias = self.tau, self.bias
         if self.informed and faults is not None:
-            told = faults.tau
-            tau[0], tau[1], tau[2], tau[3] = told[0], told[1], told[2], told[3]
-            told = faults.bias
-            bias[0], bias[1], bias[2], bias[3] = told[0], told[1], told[2], told[3]
+            tau[:] = faults.tau  # 4 floats each: copied in place
+            bias[:] = faults.bias
         else:
             tau[0] = tau[1] = tau[2] = tau[3] = bias[0] = bias[1] = bias[2] = bias[3] = 0.0
 
@@ -194,16 +193,15 @@ class CascadeController:
         cps, sps = cos(psi), sin(psi)
         eff = self.effective
         t1, t2, t3, t4 = channels_to_motors(af, eff[0], eff[1], eff[2], eff[3])
-        terms = self._terms
-        self.model.accelerations(y, eff[0], 0.0, 0.0, 0.0, rotor_speed_residual(af, t1, t2, t3, t4), terms)
-        f_phi, f_theta, f_psi = terms[3], terms[4], terms[5]
+        known = self._known
+        self.model.accelerations(y, eff[0], 0.0, 0.0, 0.0, rotor_speed_residual(af, t1, t2, t3, t4), known)
+        f_phi, f_theta, f_psi = known[3], known[4], known[5]
 
         # 1. observers, on the acceleration the last effective command gives in the model: the
         # terms above plus the torques' share U_i/I_i (the same sum eq. (1) makes)
         d_hat = self.d_hat
         if dt > 0.0 and self._observed:
-            known, (jx, jy, jz) = self._known, self._inv_inertia
-            known[0], known[1], known[2] = terms[0], terms[1], terms[2]
+            jx, jy, jz = self._inv_inertia
             known[3], known[4], known[5] = f_phi + eff[1] * jx, f_theta + eff[2] * jy, f_psi + eff[3] * jz
             for i, obs, k in self._observed:
                 d_hat[i] = obs.update(dt, y[k], known[i])
@@ -242,7 +240,8 @@ class CascadeController:
         targets = self.attitude_target
         phi_d, theta_d = fphi.x, ftheta.x
         targets[0], targets[1], targets[2] = phi_d, theta_d, psi_d
-        e_phi, e_theta, e_psi = phi - phi_d, theta - theta_d, wrap_angle(psi - psi_d)
+        e_phi, e_theta = phi - phi_d, theta - theta_d
+        e_psi = (psi - psi_d + PI) % TWO_PI - PI  # wrap_angle(psi - psi_d), written out: a call less
         err[3], err[4], err[5] = e_phi, e_theta, e_psi
         ix, iy, iz = self.inertia
         eff[0] = thrust

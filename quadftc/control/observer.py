@@ -21,7 +21,6 @@ about 2, so a call with a longer dt (a slower controller) is split into sub-step
 from __future__ import annotations
 
 import math
-from math import copysign
 
 
 def fal(sigma: float, alpha: float, h: float) -> float:
@@ -55,8 +54,10 @@ class NLESO:
             sigma = z1 - rate
             if -h <= sigma <= h:
                 fe = sigma / self._linear
+            elif sigma > 0.0:  # |sigma|^alpha sign(sigma) by its sign (no abs, copysign calls)
+                fe = sigma ** self.alpha
             else:
-                fe = copysign(abs(sigma) ** self.alpha, sigma)
+                fe = -(-sigma) ** self.alpha
             self.z1 = z1 + dt * (a_known + z2 - self.beta1 * fe)
             self.z2 = z2 = z2 - dt * self.beta2 * fe
             return z2
