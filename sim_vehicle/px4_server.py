@@ -8,6 +8,13 @@ and steps. Every fault of the vehicle still applies (rotor thrusts enter the sam
 command; sensor faults act on what the sensors measure; link faults on this link), and the UDP
 hub keeps serving its peers (parameters, INJECT_FAILURE, the TUI's telemetry).
 
+Connecting: the first TCP client that sends a HEARTBEAT within HANDSHAKE_TIMEOUT s of wall time
+is the autopilot. A client that closes or stays silent before that (a port scan, a stray tool)
+is dropped and counted (``dropped_connections``), and the next one is accepted: it neither ends
+the vehicle nor holds the slot. Once the autopilot has said HEARTBEAT it is the only one; when it
+closes the connection the vehicle's run ends (a restarted PX4 needs a restarted sim-vehicle:
+the vehicle's state is that of the flight PX4 left).
+
 Start-up: an autopilot may send nothing until its clock moves (PX4 takes its time from
 HIL_SENSOR and answers only once its controllers run), so until the first answer the vehicle
 steps on with the motors off, waiting at most STARTUP_WAIT s of wall time for each step; from
@@ -41,13 +48,14 @@ MAG_NED = (0.21, 0.01, 0.43)  #: Earth field, gauss (Zurich: 0.48 G, inclination
 SENSOR_FIELDS = 7 | 56 | 448 | 512 | 2048 | 4096  #: accel, gyro, mag, abs pressure, pressure alt, temperature
 STARTUP_WAIT = 0.02  #: s of wall time to wait for each step's answer until the autopilot first answers
 ANSWER_PATIENCE = 5.0  #: s of wall time to wait for an answer once the autopilot answers (then step on, counted)
+HANDSHAKE_TIMEOUT = 30.0  #: s of wall time a new connection has to send its HEARTBEAT before it is dropped
 
 
 class Px4ApiServer(SimulatorSide):
     """Serve one PX4-API autopilot over TCP next to the vehicle's UDP hub."""
 
     def __init__(self, hub: VehicleServer, listen: tuple[str, int], sensors: SensorModel | None = None,
-                 truth_log=None):
+                 truth_log=None, handshake_timeout: float = HANDSHAKE_TIMEOUT):
         super().__init__(hub, truth_log)
         self.sensors = sensors if sensors is not None else SensorModel()
         self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -55,15 +63,15 @@ class Px4ApiServer(SimulatorSide):
         self.listener.bind(listen)
         self.listener.listen(1)
         self.address = self.listener.getsockname()
-        self.conn = None
+        self.conn = self.parser = None  #: the autopilot's connection and its MAVLink parser
+        self.handshake_timeout = handshake_timeout
         self.enc = Encoder(1, 1)
-        self.parser = mavlink.MAVLink(None, 0, 0)
-        self.parser.robust_parsing = True
         self.autopilot_armed = hub.armed  #: the SAFETY_ARMED flag of the autopilot's last HIL_ACTUATOR_CONTROLS
         self.sample_usec = -1  #: time_usec of the last step sent
         self.answered_once = False  #: the autopilot has answered a step: lockstep from now on
         self.counters = {"steps_answered": 0, "startup_steps": 0, "stale_controls": 0, "bad_controls": 0,
-                         "unanswered_steps": 0, "gps_fixes": 0, "lost_steps": 0, "lost_controls": 0}
+                         "unanswered_steps": 0, "gps_fixes": 0, "lost_steps": 0, "lost_controls": 0,
+                         "dropped_connections": 0}
         self.ned = [0.0] * 12
 
     # -- sending ----------------------------------------------------------------------------------
@@ -182,20 +190,47 @@ class Px4ApiServer(SimulatorSide):
             self.hub.send_statustext(text[:50], mavlink.MAV_SEVERITY_WARNING)
             print(f"sim-vehicle: {text}", file=sys.stderr, flush=True)
 
+    def accept(self) -> bool:
+        """Wait for the autopilot, serving the hub meanwhile: the first connection whose HEARTBEAT
+        comes within ``handshake_timeout`` s (others dropped, counted). False if stopped first."""
+        hub = self.hub
+        while hub.running:
+            self.housekeeping()
+            readable = select.select([self.listener, hub.sock], [], [], 0.2)[0]
+            if hub.sock in readable:
+                hub.receive(block=False)
+            if self.listener not in readable:
+                continue
+            self.conn, _ = self.listener.accept()
+            self.conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.parser = mavlink.MAVLink(None, 0, 0)  # nothing of a dropped connection's bytes
+            self.parser.robust_parsing = True
+            if self._handshake():
+                return True
+            self.counters["dropped_connections"] += 1
+            self.conn.close()
+            self.conn = None
+        return False
+
+    def _handshake(self) -> bool:
+        """True once the new connection has sent a HEARTBEAT; False if it closed, or stayed
+        silent for ``handshake_timeout`` s."""
+        deadline = time.monotonic() + self.handshake_timeout
+        while self.hub.running and time.monotonic() < deadline:
+            self.housekeeping()
+            try:
+                if any(m.get_type() == "HEARTBEAT" for m in self._messages(0.2)):
+                    return True
+            except OSError:  # ConnectionError too: closed (reset) before its HEARTBEAT
+                return False
+        return False
+
     def run(self, until_sim_time: float = math.inf) -> None:
         """Accept an autopilot, then lockstep until it leaves or ``until_sim_time`` is reached."""
         hub = self.hub
         try:
-            while self.conn is None and hub.running:  # wait for an autopilot, serving the hub meanwhile
-                self.housekeeping()
-                readable = select.select([self.listener, hub.sock], [], [], 0.2)[0]
-                if hub.sock in readable:
-                    hub.receive(block=False)
-                if self.listener in readable:
-                    self.conn, _ = self.listener.accept()
-                    self.conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            while hub.running and not any(m.get_type() == "HEARTBEAT" for m in self._messages(0.2)):
-                pass
+            if not self.accept():
+                return
             hub.send_statustext("px4-sim: autopilot connected")
             hub.publish_sample()  # the UDP peers (TUI, tools) see the flight too
             while hub.running and self.vehicle.t < until_sim_time:

@@ -117,6 +117,26 @@ def test_the_vehicle_steps_until_the_autopilot_first_answers_then_waits_for_each
     assert pilot.answered[-answered:] == times[startup:]
 
 
+def test_a_client_that_closes_or_stays_silent_before_its_heartbeat_is_dropped_and_the_autopilot_still_flies():
+    """A port scan (connect, close) ended the vehicle, and a client that never spoke held the only
+    slot for ever; now both are dropped (counted) and the next client, the autopilot, flies."""
+    hub = VehicleServer(Vehicle(load_airframe("jmavsim")), ("127.0.0.1", 0), telemetry_rate=250.0)
+    server = Px4ApiServer(hub, ("127.0.0.1", 0), SensorModel(SensorSpec(), 0), handshake_timeout=0.5)
+    runner = threading.Thread(target=server.run, args=(1.0,), daemon=True)
+    runner.start()
+    socket.create_connection(server.address, timeout=30.0).close()  # connect and close: a port scan
+    with socket.create_connection(server.address, timeout=30.0) as silent:
+        assert silent.recv(1) == b""  # says nothing: closed by the vehicle after its handshake timeout
+    pilot = ScriptedAutopilot(server.address[1], silent=0)
+    pilot.start()
+    runner.join(timeout=60.0)
+    pilot.stop.set()
+    pilot.join(timeout=10.0)
+    assert not runner.is_alive(), "the vehicle's PX4-API server did not reach the end of the flight"
+    assert server.counters["dropped_connections"] == 2 and server.vehicle.t == pytest.approx(1.0)
+    assert len(pilot.sensors) == 250 and len(pilot.answered) == server.counters["steps_answered"] >= 1
+
+
 def test_an_autopilot_that_stops_answering_is_reported_and_the_vehicle_steps_on(monkeypatch, capsys):
     monkeypatch.setattr(px4_server, "ANSWER_PATIENCE", 0.05)
     server, pilot = _serve(0.2, silent=0, answers=10)

@@ -107,6 +107,34 @@ def test_no_simulator_is_reported_clearly():
     assert "no simulator listening" in result.stderr and "Traceback" not in result.stderr
 
 
+def test_a_non_finite_command_reaches_the_simulator_as_motors_off_counted():
+    """A diverged controller (or a simulator's NaN state) must not put NaN into the simulator's
+    physics: jMAVSim and others take HIL_ACTUATOR_CONTROLS as they come."""
+    from quadftc.common.mavlink.codec import mavlink
+    from quadftc.link.px4sim import Px4SimLink
+
+    with socket.socket() as listener:
+        listener.bind(("127.0.0.1", 0))
+        listener.listen(1)
+        link = Px4SimLink(f"tcp:127.0.0.1:{listener.getsockname()[1]}", load_airframe("jmavsim"),
+                          state_interval_us=4000)
+        conn, _ = listener.accept()
+        try:
+            link.send_command(4000, math.nan, 0.0, 0.0, 0.0)
+            link.send_command(8000, 1e9, 0.0, 0.0, 0.0)  # beyond every rotor: clipped to the maximum
+            parser, controls = mavlink.MAVLink(None), []
+            conn.settimeout(30.0)
+            while len(controls) < 2:
+                controls += [m for m in parser.parse_buffer(conn.recv(65536)) or []
+                             if m.get_type() == "HIL_ACTUATOR_CONTROLS"]
+        finally:
+            conn.close()
+            link.close()
+    assert [m.time_usec for m in controls] == [4000, 8000]
+    assert list(controls[0].controls[:4]) == [0.0] * 4 and list(controls[1].controls[:4]) == [1.0] * 4
+    assert link.saturated == 8
+
+
 def test_quaternion_and_airframe_conventions():
     # yaw of 90 degrees (facing east) about NED down
     half = math.sqrt(0.5)

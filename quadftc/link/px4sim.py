@@ -86,7 +86,7 @@ class Px4SimLink:
         self.parser.robust_parsing = True
         self.bad = 0
         self.origin = None  #: (lat, lon, alt) of the first HIL_STATE_QUATERNION
-        self.saturated = 0  #: motor commands clipped to [0, max]
+        self.saturated = 0  #: motor commands clipped to [0, max] (a non-finite one sent as 0)
         self.controls = [0.0] * 16
         self.learn_interval = state_interval_us is None
         self.state_interval_us = state_interval_us or FIRST_STATE_INTERVAL_US  #: interval last asked for
@@ -204,13 +204,15 @@ class Px4SimLink:
         out[9], out[10], out[11] = msg.rollspeed, flip * msg.pitchspeed, flip * msg.yawspeed
 
     def send_command(self, time_usec: int, u1: float, u2: float, u3: float, u4: float) -> None:
-        """Allocate paper-frame U1..U4 to the rotors and send HIL_ACTUATOR_CONTROLS."""
+        """Allocate paper-frame U1..U4 to the rotors and send HIL_ACTUATOR_CONTROLS. A rotor thrust
+        outside [0, max] is clipped and counted (:attr:`saturated`); a non-finite one (a diverged
+        controller, a simulator's NaN state) is sent as 0, counted too: a simulator may not check."""
         af, sim, c = self.airframe, self.airframe.simulator, self.controls
         top = af.motor_thrust_max if af.motor_thrust_max is not None else af.thrust_max / 4.0
         for rotor, thrust in zip(af.rotors, channels_to_motors(af, u1, u2, u3, u4)):
-            if thrust < 0.0 or thrust > top:
+            if not 0.0 <= thrust <= top:  # NaN too
                 self.saturated += 1
-                thrust = min(max(thrust, 0.0), top)
+                thrust = top if thrust > top else 0.0
             if sim.command == "speed":
                 c[rotor.output] = math.sqrt(thrust / af.thrust_coefficient) / sim.rotor_speed_max
             else:
