@@ -18,6 +18,13 @@ velocities between two samples minus what the model gives under the command in e
 with time constant ``residual_tau``; the prediction carries it as a constant d. This is a crude
 disturbance observer of its own, so that a controller without one (SMCFTC) is predicted as well.
 
+Its time constant defaults to the horizon. A disturbance d that sets in is learnt as
+r(t) = d (1 - exp(-t / tau)), and the predicted velocity carries H r(t): a controller's observer,
+fed the predicted state, sees the acceleration d + H r'(t) = d (1 + (H / tau) exp(-t / tau)), the
+prediction catching up the d H it could not know (a pulse of area d H whatever tau). tau = H keeps
+the pulse's peak at d itself; a shorter tau makes it taller and lets the link's loss and jitter
+into the prediction, a longer one leaves the prediction wrong for longer (docs/robustness.md).
+
 Everything is preallocated at construction: the ring of commands in flight holds the newest
 ``capacity`` commands (the send time, U1..U4 the vehicle should feel, N and N m, the rotor speed
 residual they give, and the attitude target that went with it), in lists of floats;
@@ -38,11 +45,12 @@ class StatePredictor:
 
     ``min_period``: the shortest time between two commands (s), which sizes the ring; ``max_step``:
     the longest Euler sub-step of the prediction (s); ``residual_tau``: the time constant of the
-    residual acceleration's low-pass (s; 0 leaves the residual out).
+    residual acceleration's low-pass (s; None: the horizon; 0 leaves the residual out).
     """
 
     def __init__(self, airframe: Airframe, horizon: float, min_period: float, max_step: float = 1e-3,
-                 residual_tau: float = 0.05):
+                 residual_tau: float | None = None):
+        residual_tau = horizon if residual_tau is None else residual_tau
         if not (0.0 < horizon < math.inf and 0.0 < min_period < math.inf and max_step > 0.0 and residual_tau >= 0.0):
             raise ValueError("StatePredictor needs horizon > 0, min_period > 0, max_step > 0 (s), residual_tau >= 0")
         self.airframe, self.horizon, self.max_step, self.residual_tau = airframe, horizon, max_step, residual_tau

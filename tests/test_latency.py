@@ -89,6 +89,34 @@ def test_the_residual_learns_a_disturbance_the_model_does_not_have():
     assert out[5] - s[5] == pytest.approx(2.0 * horizon, rel=0.05)
 
 
+def _apparent_acceleration(residual_tau) -> float:
+    """Hovering at 100 Hz with H = 0.1 s, d_z = 2 m/s^2 from 0.2 s: the largest rate of change of
+    the predicted climb rate, what an observer fed the predicted state takes for an acceleration."""
+    period, horizon = 0.01, 0.1
+    body, s, out = RigidBody(AF), rest(), [0.0] * 12
+    p = StatePredictor(AF, horizon, period, residual_tau=residual_tau)
+    p.reset(0.0, s, HOVER, LEVEL)
+    t, previous, peak = 0.0, 0.0, 0.0
+    for _ in range(100):
+        d = (0.0, 0.0, 2.0 if t >= 0.2 else 0.0, 0.0, 0.0, 0.0)
+        for _ in range(10):
+            body.rk4_step(s, 0.001, *HOVER, 0.0, d)
+        t += period
+        p.observe(t, s)
+        p.predict(t, s, out)
+        p.push(t, HOVER, LEVEL)
+        peak, previous = max(peak, (out[5] - previous) / period), out[5]
+    return peak
+
+
+def test_the_residual_learns_over_the_horizon_so_the_catch_up_stays_within_the_disturbance():
+    """With the default tau = H the prediction's catch-up of a new disturbance d shows an observer
+    at most d + d (module docstring); with tau = H / 4 it shows about d (1 + 4) at its peak."""
+    assert StatePredictor(AF, 0.1, 0.01).residual_tau == 0.1
+    assert 2.0 * 1.5 < _apparent_acceleration(None) <= 2.0 * 2.05
+    assert _apparent_acceleration(0.025) > 2.0 * 3.0
+
+
 def test_the_ring_keeps_what_is_in_flight_and_allocates_nothing_more():
     p = StatePredictor(AF, 0.1, 0.01)
     assert p.capacity == 12  # 10 commands within the horizon, the one acting before them, one spare
@@ -157,19 +185,18 @@ def _inside_after(metrics: dict, transient: float) -> dict:
     return {a: t for a, t in metrics["last_exit"].items() if t is not None and t > transient}
 
 
-FAULT_ONSET = 8.0  #: s, case 3's faults start (quadftc/data/scenarios/case3.toml)
-
-
 @pytest.mark.slow
+@pytest.mark.parametrize("rate, one_way_ms", [(250, 25.0), (100, 50.0)])
 @pytest.mark.parametrize("controller", ["nlesoppftc", "smcftc"])
-def test_case3_at_250hz_over_25ms_each_way_with_jitter_and_loss(controller):
-    """The issue's case: 250 Hz, 25 ms one way each way (50 ms from sample to command), 5 ms of
-    jitter and 10 % loss each way, seeded. Compensated: no divergence, and after the 3 s start-up
-    every error stays inside its funnel (simulated-time quantities from the flight log)."""
-    flown = bench.fly(controller, 250, 25.0, True, 20.0)
+def test_case3_over_a_slow_link_with_jitter_and_loss(controller, rate, one_way_ms):
+    """The issue's cases: 250 Hz with 25 ms one way each way (50 ms from sample to command), 100 Hz
+    with 50 ms (100 ms), 5 ms of jitter and 10 % loss each way, seeded. Compensated: no divergence,
+    and after the 3 s start-up every error stays inside its funnel, through the faults' onset at
+    8 s (simulated-time quantities from the flight log)."""
+    flown = bench.fly(controller, rate, one_way_ms, True, 20.0)
     assert not flown["diverged"], flown["divergence_reason"]
-    assert flown["duration"] == pytest.approx(20.0, abs=0.01)
-    assert flown["stats"]["horizon_ms"] == pytest.approx(52.5)
+    assert flown["duration"] == pytest.approx(20.0, abs=1.5 / rate)
+    assert flown["stats"]["horizon_ms"] == pytest.approx(2 * one_way_ms + 2.5)
     assert _inside_after(flown, 3.0) == {}
 
 
@@ -179,21 +206,6 @@ def test_without_compensation_the_same_link_diverges():
     flown = bench.fly("nlesoppftc", 250, 25.0, False, 3.0)
     assert flown["diverged"] and flown["divergence_time"] < 1.0
     assert flown["stats"]["horizon_ms"] == 0.0
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("controller", ["nlesoppftc", "smcftc"])
-def test_case3_at_100hz_over_50ms_each_way_with_jitter_and_loss(controller):
-    """100 Hz, 50 ms one way each way (100 ms from sample to command), 5 ms of jitter, 10 % loss:
-    no divergence, and outside the start-up the errors leave their funnels only within 1.5 s of
-    the faults' onset (the vehicle feels them at once, the commands acting in the next 100 ms were
-    computed without them)."""
-    flown = bench.fly(controller, 100, 50.0, True, 20.0)
-    assert not flown["diverged"], flown["divergence_reason"]
-    assert flown["duration"] == pytest.approx(20.0, abs=0.02)
-    assert flown["stats"]["horizon_ms"] == pytest.approx(102.5)
-    assert _inside_after(flown, FAULT_ONSET + 1.5) == {}
-    assert all(t < 3.0 or FAULT_ONSET <= t for t in _inside_after(flown, 0.0).values())
 
 
 @pytest.mark.parametrize("args, message", [
