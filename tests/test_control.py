@@ -18,8 +18,10 @@ from sim_vehicle.vehicle import Vehicle
 # --- PPC -----------------------------------------------------------------------------------------
 
 def transform_error(v: float, a: float = 1.0, b: float = 1.0) -> float:
-    """eps = E^-1(v) of eq. (14) for the normalised error v in (-a, b) (the oracle's)."""
-    return 0.5 * math.log((v + a) / (b - v))
+    """eps = E^-1(v) = 1/2 ln((v + a)/(b - v)) of eq. (14) for the normalised error v in (-a, b)
+    (the oracle's), as 1/2 (ln(a/b) + ln(1 + v/a) - ln(1 - v/b)): a log of the quotient loses the
+    digits of a small eps (the quotient rounds near 1), log1p keeps them as the law's atanh does."""
+    return 0.5 * (math.log(a / b) + math.log1p(v / a) - math.log1p(-v / b))
 
 
 def inverse_transform(eps: float, a: float = 1.0, b: float = 1.0) -> float:

@@ -51,7 +51,8 @@ class Funnel:
         self.rho0_nominal, self.rho_inf, self.rate = rho0, rho_inf, rate
         self.m_factor, self.init_fill, self.v_limit = m_factor, init_fill, v_limit
         self.neg_rate, self.rate_sq = -rate, rate * rate  #: -l and l^2: rho' and rho'' per unit of decay
-        self.half_sum = 0.5 * (1.0 + m_factor)  #: (a + b)/2, the same for either sign of e(0)
+        #: (a + b)/2 and 1/(a + b), the same for either sign of e(0)
+        self.half_sum, self.inv_sum = 0.5 * (1.0 + m_factor), 1.0 / (1.0 + m_factor)
         self._rebase = on_exit == "rebase" and init_fill is not None
         self.start(0.0, 0.0)
 
@@ -77,6 +78,7 @@ class Funnel:
                 raise ValueError(f"|e(0)| = {abs(e0):g} is outside the funnel mouth {bound * self.rho0:g}")
             self.rho0 = max(abs(e0) / (self.init_fill * bound), self.rho_inf * 1.0001)
         self.span = self.rho0 - self.rho_inf  #: rho0 - rho_inf of the funnel in force
+        self.skew = self.a - self.b  #: a - b: (v + a) - (b - v) = 2 v + a - b
         self.v_lo, self.v_hi = -self.a * self.v_limit, self.b * self.v_limit  #: the clamp of v (on_exit)
 
     def bound(self, t: float) -> tuple[float, float, float]:

@@ -22,7 +22,7 @@ thrust and torques. Two laws share that interface:
 from __future__ import annotations
 
 import math
-from math import atan, exp, log
+from math import atan, atanh, exp
 
 from quadftc.control.funnel import Funnel
 
@@ -96,7 +96,10 @@ class TerminalPPCLaw:
         low, high = v + a, b - v
         cross = 1.0 / (low * high)
         xi = f.half_sum * cross  # 0.5 (1/(v + a) + 1/(b - v)) = ((a + b)/2) / ((v + a)(b - v))
-        eps = 0.5 * log(low / high)
+        # eps = 1/2 ln(low/high) = atanh((low - high)/(low + high)) with low - high = 2 v + a - b
+        # and low + high = a + b: half the cost of log here, and the digits of a small v are kept
+        spread = 2.0 * v + f.skew
+        eps = atanh(spread * f.inv_sum)
         eps_dot = xi * v_dot
         if eps >= 0.0:
             size = eps
@@ -109,8 +112,8 @@ class TerminalPPCLaw:
         # |eps|^(n/m - 1) = sig/eps, floored; b eps' + c (n/m) |eps|^(n/m - 1) eps' as one product
         slope = sig / eps if size >= self.eps_floor else self._floor_slope
         eps_ddot = self._neg_k1 * s - self._k2_delta * atan(s) - (k + self._cp * slope) * eps_dot
-        # xi'/xi = 1/(b - v) - 1/(v + a) = ((v + a) - (b - v)) / ((v + a)(b - v))
-        return eps_ddot * rho / xi - (low - high) * cross * w * v_dot + g * (2.0 * w + neg_rate * e)
+        # xi'/xi = 1/(b - v) - 1/(v + a) = ((v + a) - (b - v)) / ((v + a)(b - v)) = spread cross
+        return eps_ddot * rho / xi - spread * cross * w * v_dot + g * (2.0 * w + neg_rate * e)
 
 
 class LinearSlidingLaw:
