@@ -57,9 +57,11 @@ import math
 import select
 import socket
 import struct
+import sys
 import time
 
 from quadftc.common.frames import euler_to_quaternion, paper_to_ned
+from quadftc.common.mavlink.codec import mavlink
 from sim_vehicle.server import VehicleServer
 from sim_vehicle.simulator_side import SimulatorSide, specific_force_frd
 from sim_vehicle.vehicle import Vehicle
@@ -156,7 +158,7 @@ class ArduPilotJsonServer(SimulatorSide):
         now = time.monotonic()
         if address != self.peer:
             if self.peer is not None and now - self.last_packet_wall <= self.peer_timeout:
-                self.counters["foreign_packets"] += 1
+                self._foreign(address)
                 return
             self._take_peer(address, now)
         rate, count, pwm = packet
@@ -232,6 +234,16 @@ class ArduPilotJsonServer(SimulatorSide):
                 self.sock.sendto(line, address)
             except OSError:
                 return  # ArduPilot gone (ICMP unreachable): it sends again when it is back
+
+    def _foreign(self, address) -> None:
+        """Count a good packet from another sender than the peer; say so the first time (a stray
+        sender that came first would otherwise lock ArduPilot out without a word)."""
+        self.counters["foreign_packets"] += 1
+        if self.counters["foreign_packets"] == 1:
+            text = (f"ardupilot-json: servo packets from {address[0]}:{address[1]} ignored: the peer is "
+                    f"{self.peer[0]}:{self.peer[1]} (another takes over after {self.peer_timeout:g} s of its silence)")
+            self.hub.send_statustext(text[:50], mavlink.MAV_SEVERITY_WARNING)
+            print(f"sim-vehicle: {text}", file=sys.stderr, flush=True)
 
     def _take_peer(self, address, now: float) -> None:
         """``address`` becomes the peer: the first one, or one after the peer fell silent (a

@@ -440,11 +440,12 @@ def json_side_in_process(peer_timeout: float):
         side.close()
 
 
-def test_after_the_peer_falls_silent_a_new_sender_takes_over_with_a_new_flight():
+def test_after_the_peer_falls_silent_a_new_sender_takes_over_with_a_new_flight(capsys):
     """A restarted ArduPilot comes back on a new port: within the peer timeout it is ignored (its
     re-sends wait), after it the new sender is the peer and flies a new flight from the start."""
     with json_side_in_process(peer_timeout=0.2) as (side, serve):
         old, new = ArduPilotPeer(side.address[1]), ArduPilotPeer(side.address[1])
+        old_port = old.sock.getsockname()[1]
         try:
             for k in range(50):
                 old.send(k, [1800] * 4)
@@ -471,6 +472,8 @@ def test_after_the_peer_falls_silent_a_new_sender_takes_over_with_a_new_flight()
             new.close()
         assert side.counters["peer_changes"] == 1 and side.counters["foreign_packets"] == 2
         assert side.counters["frames"] == 52 and side.counters["resets"] == 0
+    err = capsys.readouterr().err  # the first foreign packet is reported once, naming both
+    assert err.count("ignored: the peer is") == 1 and f"127.0.0.1:{old_port} (another" in err
 
 
 def test_a_lost_answer_repeats_the_last_state_and_the_clock_catches_up(json_vehicle):

@@ -29,8 +29,8 @@ PX4_METRIC_KEYS = ("tracking", "max_height", "landed_at_end", "hold_point")
 def fly_px4_run(run: RunSpec, timeout: float | None = None) -> RunOutcome:
     """Fly one PX4 run; never raises for a failed run (the record says why)."""
     started = time.monotonic()
-    record = {"name": run.name, "status": "failed", "error": "", "metrics": None, "events": [],
-              "vehicle_stats": {}, "fly_stats": {}, "host": socket.gethostname(), "spec": run.to_dict()}
+    record = {"name": run.name, "status": "failed", "error": "", "secondary_errors": [], "metrics": None,
+              "events": [], "vehicle_stats": {}, "fly_stats": {}, "host": socket.gethostname(), "spec": run.to_dict()}
     files: dict[str, bytes] = {}
     px4_dir = find_px4()
     if px4_dir is None:
