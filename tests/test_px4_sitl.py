@@ -25,7 +25,7 @@ import pytest
 
 from quadftc.common.airframe import load_airframe
 from quadftc.common.mavlink.codec import Encoder, mavlink
-from quadftc.link.mavlink import ground_link
+from quadftc.link.mavlink import LinkError, ground_link
 from quadftc.px4sitl import Mission, find_px4, fly_mission
 from sim_vehicle import px4_server
 from sim_vehicle.px4_server import MAG_NED, ORIGIN, Px4ApiServer
@@ -482,6 +482,32 @@ class FakePx4(threading.Thread):
 
     def got(self, kind: str) -> list[tuple[int, object]]:
         return [(ms, m) for ms, m in self.received if m.get_type() == kind]
+
+
+def test_a_restarted_px4_is_named_in_the_drivers_last_messages():
+    """A PX4 that restarts under the driver (its clock back to 0) left the driver waiting on a clock
+    that no longer moves and a timeout that did not say why; now the restart is counted and said."""
+    from quadftc.link.px4 import Px4Driver
+
+    px4 = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    px4.bind(("127.0.0.1", 0))
+    px4.settimeout(30.0)
+    driver = Px4Driver(f"udpout:127.0.0.1:{px4.getsockname()[1]}", manual_control=False)
+    try:
+        _, ground = px4.recvfrom(2048)  # the driver's first heartbeat: where PX4 answers
+        enc = Encoder(1, 1)
+        for boot_ms in (5000, 4990, 6000, 20, 40):  # a late datagram (4990), then a restart (20)
+            px4.sendto(enc.pack(mavlink.MAVLink_attitude_message(boot_ms, 0, 0, 0, 0, 0, 0)), ground)
+        px4.sendto(enc.pack(mavlink.MAVLink_statustext_message(6, b"done")), ground)
+        driver.wait(lambda d: "done" in d.texts, 30.0, "done")
+        with pytest.raises(LinkError, match=r"not at 7 s within 0.1 s \(PX4 restarted 1 time\(s\) meanwhile; "):
+            driver.wait(lambda d: d.time_boot_ms >= 7000, 0.1, "at 7 s")
+    finally:
+        driver.close()
+        px4.close()
+    assert driver.restarts == 1 and driver.time_boot_ms == 6000
+    assert [t for t in driver.texts if "restarted" in t] == [
+        "(quadftc: PX4 restarted: its clock went back from 6.000 to 0.020 s; its state is no longer the flight's)"]
 
 
 def test_the_offboard_node_flies_the_position_loop_through_attitude_targets():

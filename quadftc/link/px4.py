@@ -32,6 +32,7 @@ MAIN_MODES = {"manual": 1, "altctl": 2, "posctl": 3, "auto": 4, "acro": 5, "offb
 AUTO_MODES = {"ready": 1, "takeoff": 2, "loiter": 3, "mission": 4, "rtl": 5, "land": 6}
 LANDED_STATES = {0: "undefined", 1: "on_ground", 2: "in_air", 3: "takeoff", 4: "landing"}
 HEARTBEAT_PERIOD = 1.0  #: s of wall time between our heartbeats (PX4's data link)
+RESTART_STEP_MS = 1000  #: ms PX4's clock must go back to be taken as a restart of PX4 (not a late datagram)
 MANUAL_PERIOD = 0.05  #: s of wall time between MANUAL_CONTROL messages (PX4's RC substitute)
 #: SET_ATTITUDE_TARGET.type_mask: body rates ignored, attitude and thrust used
 ATTITUDE_AND_THRUST = (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
@@ -67,7 +68,9 @@ class Px4Driver:
         #: the last SET_ATTITUDE_TARGET sent (offboard); the thread repeats it every MANUAL_PERIOD of
         #: silence, so that PX4's offboard-loss timeout never sees a gap while a command waits for its ACK
         self.attitude_target = None
-        self.time_boot_ms = 0  #: PX4's clock, from its telemetry
+        self.time_boot_ms = 0  #: PX4's clock, from its telemetry (never goes back: a restarted PX4's is ignored)
+        self.restarts = 0  #: times PX4's clock went back by RESTART_STEP_MS or more (PX4 restarted; said in texts)
+        self._last_boot_ms = 0  #: the clock of PX4's last message, to see it go back
         self.texts: deque[str] = deque(maxlen=200)  #: PX4's STATUSTEXTs, newest last
         self.acks: dict[int, int] = {}  #: command -> MAV_RESULT of its last COMMAND_ACK
         self.params: dict[str, float] = {}  #: PARAM_VALUEs seen
@@ -117,6 +120,11 @@ class Px4Driver:
             return
         boot_ms = getattr(msg, "time_boot_ms", None)
         if boot_ms is not None:
+            if boot_ms <= self._last_boot_ms - RESTART_STEP_MS:  # once per restart: the clock then moves on
+                self.restarts += 1
+                self.texts.append(f"(quadftc: PX4 restarted: its clock went back from {self._last_boot_ms / 1000:.3f} "
+                                  f"to {boot_ms / 1000:.3f} s; its state is no longer the flight's)")
+            self._last_boot_ms = boot_ms
             self.time_boot_ms = max(self.time_boot_ms, boot_ms)
         if kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
             self.heartbeat = msg
@@ -162,7 +170,8 @@ class Px4Driver:
                     return value
                 left = deadline - time.monotonic()
                 if left <= 0.0:
-                    raise LinkError(f"PX4: not {what} within {timeout:g} s (mode {self.mode or '?'}, "
+                    restarted = f"PX4 restarted {self.restarts} time(s) meanwhile; " if self.restarts else ""
+                    raise LinkError(f"PX4: not {what} within {timeout:g} s ({restarted}mode {self.mode or '?'}, "
                                     f"{'armed' if self.armed else 'disarmed'}, {self.landed}; "
                                     f"last messages: {' | '.join(list(self.texts)[-4:]) or 'none'})")
                 self.lock.wait(min(left, 0.5))
