@@ -8,7 +8,11 @@ auto`. Cells: worst position RMSE (m) / worst attitude RMSE (rad), then the last
 was outside its funnel (`-`: never after the transient), or the divergence time.
 `--cost` prints instead the compute cost of the predictor per control step (observe, predict,
 push: median of 2,000 steps on a hovering state, in microseconds) at each rate and horizon.
-Usage: python bench/latency.py [--seconds 20] [--cells small|full] [--loss 0.1] [--jitter 5] [--seed 1] [--blind] [--cost]
+`--timesync` measures instead the transport's own round trip to a real-time sim-vehicle (250 Hz
+telemetry, no link fault, disarmed) with MAVLink TIMESYNC: a request every 20 ms for --seconds,
+the round trip's percentiles and the vehicle's clock offset (quadftc.latency.ClockSync).
+Usage: python bench/latency.py [--seconds 20] [--cells small|full] [--loss 0.1] [--jitter 5] [--seed 1] [--blind]
+                               [--cost] [--timesync]
 """
 
 from __future__ import annotations
@@ -26,7 +30,8 @@ from quadftc.common.mavlink.conventions import params_for_faults
 from quadftc.common.airframe import load_airframe
 from quadftc.control.contract import AXES
 from quadftc.demo import fly_arguments, start_vehicle, stop_process
-from quadftc.latency import StatePredictor
+from quadftc.common.mavlink.codec import mavlink
+from quadftc.latency import ClockSync, StatePredictor
 from quadftc.link.mavlink import ground_link
 from quadftc.scenario import load_scenario
 
@@ -98,6 +103,29 @@ def predictor_cost_us(rate: float, horizon: float, steps: int = 2000) -> float:
     return sorted(times)[len(times) // 2] * 1e6
 
 
+def timesync_round_trips(seconds: float, interval: float = 0.02) -> ClockSync:
+    """TIMESYNC exchanges with a real-time sim-vehicle for ``seconds`` s of wall time, one request
+    every ``interval`` s, its telemetry flowing meanwhile; the answers in a ClockSync."""
+    vehicle, port = start_vehicle("paper", None, ("--mode", "realtime", "--telemetry-rate", "250"))
+    clock = ClockSync()
+    try:
+        link = ground_link(f"udpout:127.0.0.1:{port}")
+        link.wait_heartbeat(10.0)
+        next_request = time.monotonic()
+        end = next_request + seconds
+        while time.monotonic() < end:
+            if time.monotonic() >= next_request:
+                link.send(mavlink.MAVLink_timesync_message(0, time.monotonic_ns()))
+                next_request += interval
+            for msg in link.receive(interval / 4):
+                if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_TIMESYNC and msg.tc1 != 0:
+                    clock.record(msg.ts1, msg.tc1, time.monotonic_ns())
+        link.close()
+    finally:
+        stop_process(vehicle)
+    return clock
+
+
 def cell(m: dict, transient: float) -> str:
     pos = max(m["rmse"][k] for k in ("x", "y", "z"))
     att = max(m["rmse"][k] for k in ("phi", "theta", "psi"))
@@ -119,7 +147,16 @@ def main() -> None:
     ap.add_argument("--transient", type=float, default=3.0, help="s of start-up transient the funnel column ignores")
     ap.add_argument("--controller", action="append", choices=("nlesoppftc", "smcftc"))
     ap.add_argument("--cost", action="store_true", help="print the predictor's cost per step instead")
+    ap.add_argument("--timesync", action="store_true", help="measure the transport's round trip instead")
     args = ap.parse_args()
+    if args.timesync:
+        clock = timesync_round_trips(args.seconds)
+        trips = clock.round_trips
+        print(f"TIMESYNC to a real-time sim-vehicle over loopback UDP, {trips.samples} answers in {args.seconds:g} s: "
+              f"round trip p50 {trips.percentile_ms(0.5):.3f} ms, p99 {trips.percentile_ms(0.99):.3f} ms, "
+              f"max {trips.percentile_ms(1.0):.3f} ms, shortest {1000 * clock.best_round_trip:.3f} ms; "
+              f"vehicle clock minus ours {clock.offset:.6f} s")
+        return
     if args.cost:
         print("| rate | horizon | predictor per control step (median) |\n|---|---|---|")
         for rate, horizon in ((1000, 0.005), (250, 0.0525), (100, 0.1025)):

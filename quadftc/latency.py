@@ -170,7 +170,33 @@ class StatePredictor:
             out[i] = s[i]
 
 
-class SampleAge:
+class Histogram:
+    """Durations (s) counted in a fixed histogram of ``bin`` s up to ``span`` s (the last bin holds
+    everything longer): allocated once, whatever is recorded."""
+
+    def __init__(self, bin: float, span: float):
+        self.bin = bin
+        self.counts = [0] * (int(span / bin) + 1)
+        self.samples = 0
+
+    def add(self, duration: float) -> None:
+        """Count one duration (s; a negative one in the first bin)."""
+        self.counts[max(0, min(int(duration / self.bin), len(self.counts) - 1))] += 1
+        self.samples += 1
+
+    def percentile_ms(self, q: float) -> float:
+        """The duration (ms) below which a fraction q of the counted ones lie (upper edge of its bin)."""
+        if not self.samples:
+            return math.nan
+        need, seen = q * self.samples, 0
+        for k, count in enumerate(self.counts):
+            seen += count
+            if seen >= need:
+                return round((k + 1) * self.bin * 1000.0, 3)
+        return round(len(self.counts) * self.bin * 1000.0, 3)
+
+
+class SampleAge(Histogram):
     """The age of each sample on arrival, from its time_usec (the vehicle's clock) and the
     controller's clock (time.monotonic), in a fixed histogram of ``bin`` s up to ``span`` s.
 
@@ -186,9 +212,8 @@ class SampleAge:
     """
 
     def __init__(self, bin: float = 1e-4, span: float = 1.0, window: float = 0.2):
-        self.bin, self.window = bin, window
-        self.counts = [0] * (int(span / bin) + 1)
-        self.samples = 0
+        super().__init__(bin, span)
+        self.window = window
         self._block_start = -math.inf  #: vehicle time (s) the current block began
         self._block_min = self._previous_min = math.inf  #: smallest clock difference of each block, s
 
@@ -199,20 +224,31 @@ class SampleAge:
             self._block_start, self._previous_min, self._block_min = t, self._block_min, math.inf
         if difference < self._block_min:
             self._block_min = difference
-        offset = min(self._block_min, self._previous_min)
-        self.counts[min(int((difference - offset) / self.bin), len(self.counts) - 1)] += 1
-        self.samples += 1
+        self.add(difference - min(self._block_min, self._previous_min))
 
-    def percentile_ms(self, q: float) -> float:
-        """The age (ms) below which a fraction q of the samples arrived (upper edge of its bin)."""
-        if not self.samples:
-            return math.nan
-        need, seen = q * self.samples, 0
-        for k, count in enumerate(self.counts):
-            seen += count
-            if seen >= need:
-                return round((k + 1) * self.bin * 1000.0, 3)
-        return round(len(self.counts) * self.bin * 1000.0, 3)
+
+class ClockSync:
+    """Round trip and clock offset from MAVLink TIMESYNC exchanges (sim_vehicle.timesync).
+
+    Each answer gives the round trip (our clock on arrival minus its mirrored ts1) and an offset
+    of the vehicle's clock from ours (its tc1 minus the midpoint of ts1 and the arrival), exact if
+    both ways take equally long; the offset kept is the one of the shortest round trip seen, the
+    least queued exchange (as NTP's clock filter). Times in ns, as the protocol's.
+    """
+
+    def __init__(self, bin: float = 1e-5, span: float = 1.0):
+        self.round_trips = Histogram(bin, span)  #: the round trips (s), percentiles in ms
+        self.best_round_trip = math.inf  #: s, the shortest seen
+        self.offset = math.nan  #: s, vehicle clock minus ours, from that exchange
+
+    def record(self, ts1: int, tc1: int, now: int) -> None:
+        """An answer mirroring our ts1 (ns) with the vehicle's tc1 (ns), received at ``now`` (ns)."""
+        round_trip = (now - ts1) * 1e-9
+        if round_trip < 0.0:  # not an answer to a request of ours: ts1 from our future
+            return
+        self.round_trips.add(round_trip)
+        if round_trip < self.best_round_trip:
+            self.best_round_trip, self.offset = round_trip, (tc1 - (ts1 + now) / 2) * 1e-9
 
 
 def link_horizon(params) -> float:

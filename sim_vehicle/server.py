@@ -49,6 +49,7 @@ from sim_vehicle.linkfault import LinkFault
 from sim_vehicle.parameters import Parameters, enum_param, integer_param
 from sim_vehicle.peers import TELEMETRY_IDS, Peer, Routing
 from sim_vehicle.telemetry import Telemetry
+from sim_vehicle.timesync import on_timesync
 from sim_vehicle.vehicle import Vehicle
 
 FAILSAFE_ACTIONS = ("land", "cut", "hold")
@@ -62,7 +63,7 @@ COMMAND = mavlink.MAVLink_set_actuator_control_target_message
 #: requests the vehicle answers (PARAM_VALUE, COMMAND_ACK, STATUSTEXT): paid from the sender's budget
 ANSWERED = frozenset({mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
                       mavlink.MAVLINK_MSG_ID_PARAM_SET, mavlink.MAVLINK_MSG_ID_COMMAND_LONG,
-                      mavlink.MAVLINK_MSG_ID_COMMAND_INT})
+                      mavlink.MAVLINK_MSG_ID_COMMAND_INT, mavlink.MAVLINK_MSG_ID_TIMESYNC})
 COMMAND_FRAME = {COMMAND.id: COMMAND}
 
 MAX_MESSAGE_ID = (1 << 24) - 1  #: MAVLink 2 message ids have 24 bits
@@ -77,6 +78,7 @@ class Counters:
     bad_frames: int = 0
     unknown_ids: int = 0
     ignored: int = 0
+    timesync_answers: int = 0  #: TIMESYNC requests answered (sim_vehicle.timesync)
     bad_commands: int = 0
     stale_commands: int = 0
     commands_applied: int = 0
@@ -592,6 +594,7 @@ class VehicleServer(Routing, Telemetry, Parameters):
         mavlink.MAVLINK_MSG_ID_PARAM_SET: Parameters.on_param_set,
         mavlink.MAVLINK_MSG_ID_COMMAND_LONG: on_command,
         mavlink.MAVLINK_MSG_ID_COMMAND_INT: on_command,
+        mavlink.MAVLINK_MSG_ID_TIMESYNC: on_timesync,
     }
     COMMANDS = {
         mavlink.MAV_CMD_COMPONENT_ARM_DISARM: cmd_arm,

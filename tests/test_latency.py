@@ -3,6 +3,7 @@ flown over a slow lossy link in lockstep (SIM_LINK_* faults, seeded) at 250 and 
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 from pathlib import Path
@@ -11,7 +12,7 @@ import pytest
 
 from quadftc.common.airframe import load_airframe
 from quadftc.common.model import RigidBody
-from quadftc.latency import SampleAge, StatePredictor, link_horizon
+from quadftc.latency import ClockSync, SampleAge, StatePredictor, link_horizon
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 import latency as bench  # noqa: E402  (bench/latency.py: the flights of the table in docs/robustness.md)
@@ -173,6 +174,65 @@ def test_sample_age_follows_a_vehicle_clock_that_drifts():
         age.record(1000.0 + t / 0.95 + 0.001, t)
     assert age.percentile_ms(1.0) <= 1000.0 * (1 / 0.95 - 1) * 2 * (0.2 + 0.004) + 0.2
     assert age.percentile_ms(0.5) > 1.0  # the drift within a window is not hidden either
+
+
+def test_clock_sync_keeps_the_offset_of_the_shortest_round_trip():
+    """Vehicle clock 5 s ahead of ours; exchanges with 1 ms down and 0.2-3 ms up: the round trips
+    are counted, and the offset is the one of the most symmetric (shortest) exchange: 5 s minus
+    half its asymmetry."""
+    clock = ClockSync()
+    for k, up in enumerate((3e-3, 0.2e-3, 1.5e-3, 2e-3)):
+        ts1 = int(10e9) + k * 10**8
+        tc1 = ts1 + int(5e9) + int(1e6)  # answered 1 ms after the request left, on its clock
+        clock.record(ts1, tc1, ts1 + int(1e6) + int(up * 1e9))
+    assert clock.round_trips.samples == 4
+    assert clock.best_round_trip == pytest.approx(1.2e-3)
+    assert clock.offset == pytest.approx(5.0 + (1e-3 - 0.2e-3) / 2)
+    assert clock.round_trips.percentile_ms(1.0) == pytest.approx(4.01, abs=0.011)
+    clock.record(2 * 10**10, 1, 10**10)  # ts1 from our future: not an answer to us
+    assert clock.round_trips.samples == 4
+
+
+def test_the_vehicle_answers_timesync_with_its_clock():
+    """A real-time sim-vehicle over real UDP: a TIMESYNC request (tc1 = 0) is answered with ts1
+    mirrored and tc1 its clock, which lies between the times of the samples around it (simulated
+    time); an answer (tc1 != 0) sent to it is not answered but counted as ignored."""
+    from quadftc.common.mavlink.codec import mavlink
+    from quadftc.demo import start_vehicle, stop_process
+    from quadftc.link.mavlink import ground_link
+
+    vehicle, port = start_vehicle("paper", None, ("--mode", "realtime", "--telemetry-rate", "250"))
+    try:
+        link = ground_link(f"udpout:127.0.0.1:{port}")
+        link.wait_heartbeat(10.0)
+        answers, before, after, deadline = [], None, None, 200
+        for ts1 in (1111, 2222):
+            before = after = None
+            while before is None and deadline:  # the newest sample sent before our request
+                deadline -= 1
+                before = next((m.time_boot_ms for m in link.receive(1.0) if m.get_type() == "LOCAL_POSITION_NED"), None)
+            link.send(mavlink.MAVLink_timesync_message(0, ts1))
+            while after is None and deadline:
+                deadline -= 1
+                for m in link.receive(1.0):
+                    if m.get_type() == "TIMESYNC":
+                        answers.append((before, m))
+                    elif m.get_type() == "LOCAL_POSITION_NED" and answers and answers[-1][1].ts1 == ts1:
+                        after = m.time_boot_ms
+            assert after is not None, "no answer, or no sample after it"
+            sent_before, answer = answers[-1]
+            assert answer.ts1 == ts1
+            assert sent_before * 1e6 <= answer.tc1 <= (after + 1) * 1e6
+        link.send(mavlink.MAVLink_timesync_message(5, 3333))  # an answer, not a request
+        link.send(mavlink.MAVLink_timesync_message(0, 4444))  # handled after it, in order
+        while deadline and not any(m.ts1 == 4444 for _, m in answers):
+            deadline -= 1
+            answers += [(None, m) for m in link.receive(1.0) if m.get_type() == "TIMESYNC"]
+        link.close()
+    finally:
+        out = stop_process(vehicle)
+    assert [m.ts1 for _, m in answers] == [1111, 2222, 4444]  # 3333 was not answered
+    assert json.loads(out.split("stats: ", 1)[1].splitlines()[0])["timesync_answers"] == 3
 
 
 def test_auto_horizon_is_the_link_delay_plus_half_its_jitter():
