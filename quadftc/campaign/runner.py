@@ -195,10 +195,14 @@ class ResultStore:
         """The record of every finished run, by name (CampaignError naming the first file that is not one)."""
         good, bad = self.read()
         if bad:
-            name, problem = next(iter(bad.items()))
-            raise CampaignError(f"{self.runs / name}.json: {problem}; fly the run again with --retry-failed "
-                                f"(the file is kept as {name}.json{UNREADABLE}), or delete it")
+            raise self.unreadable_error(bad)
         return good
+
+    def unreadable_error(self, bad: dict[str, str]) -> CampaignError:
+        """The error that names the first of ``bad`` (:meth:`read`) and the way on."""
+        name, problem = next(iter(bad.items()))
+        return CampaignError(f"{self.runs / name}.json: {problem}; fly the run again with --retry-failed "
+                             f"(the file is kept as {name}.json{UNREADABLE}), or delete it")
 
     def set_aside(self, name: str) -> Path:
         """Move the file in the place of run ``name``'s record to NAME.json.unreadable; its new path."""
@@ -290,10 +294,12 @@ def run_campaign(campaign: Campaign, out: str | Path, executor, timeout: float |
     """
     store = ResultStore(out).open()
     try:
-        records = store.read()[0] if retry_failed else store.records()
+        records, unreadable = store.read()
+        if unreadable and not retry_failed:
+            raise store.unreadable_error(unreadable)
         check_resumable(campaign, records, store.root)
         store.save_campaign(campaign)
-        for name, problem in store.read()[1].items():  # retry_failed: not finished, flown again
+        for name, problem in unreadable.items():  # retry_failed: not finished, flown again
             aside = store.set_aside(name)
             print(f"campaign {campaign.name}: {store.runs / name}.json: {problem}; set aside as {aside.name}, "
                   "the run flies again", file=sys.stderr)
