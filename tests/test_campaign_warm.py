@@ -9,7 +9,9 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import textwrap
+from pathlib import Path
 
 import pytest
 
@@ -93,6 +95,26 @@ def test_a_timed_out_run_reports_the_timeout_first_and_a_missing_tlog_after_it(p
     assert len(record["secondary_errors"]) == 1 and "vehicle's tlog could not be kept" in record["secondary_errors"][0]
     assert "vehicle.tlog" not in stopped.files and b'"complete": false' in stopped.files["flight.json"]
     assert not p.alive()
+
+
+def test_the_folder_of_a_pair_whose_worker_was_killed_is_removed_by_the_next_pair(tmp_path):
+    """A worker killed outright (SIGKILL: no finaliser runs) left its pair's folder in /tmp for ever."""
+    holder = subprocess.Popen([sys.executable, "-c", "import pathlib, sys, time, tempfile; from quadftc.campaign import warm; "
+                               f"f = pathlib.Path(tempfile.mkdtemp(prefix=warm.PAIR_PREFIX, dir={str(tmp_path)!r})); "
+                               "warm._own(f); (f / 'vehicle.tlog').write_bytes(b'x'); print(f, flush=True); time.sleep(600)"],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        killed = Path(holder.stdout.readline().strip())
+        alive = Path(tempfile.mkdtemp(prefix=warm.PAIR_PREFIX, dir=tmp_path))
+        owner = warm._own(alive)  # this process: a worker that lives
+        foreign = Path(tempfile.mkdtemp(prefix=warm.PAIR_PREFIX, dir=tmp_path))  # no owner file: not ours to judge
+        assert warm.remove_abandoned_pairs(tmp_path) == []  # its worker lives too
+    finally:
+        holder.kill()  # SIGKILL
+        holder.wait()
+    assert warm.remove_abandoned_pairs(tmp_path) == [killed] and not killed.exists()
+    assert alive.is_dir() and foreign.is_dir()
+    os.close(owner)
 
 
 def test_a_fly_server_answer_other_than_the_one_awaited_is_a_process_error():
