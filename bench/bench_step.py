@@ -3,7 +3,9 @@
 Prints median and p99 in microseconds over a case-3 flight (faults active from 8 s) of every
 built-in controller, so the timed work is the real one, and whether NLESOPPFTC's median meets its
 target (issue 14: <= 20 us). bench/bench_lockstep.py prints these figures beside the loop's.
-Usage: python bench/bench_step.py [--seconds 20]
+``--repeat N`` flies every controller N times, in turn, and keeps each row's smallest median (with
+its p99): on a machine shared with other work, the run least disturbed.
+Usage: python bench/bench_step.py [--seconds 20] [--repeat 1]
 """
 
 from __future__ import annotations
@@ -32,9 +34,22 @@ def summary(values_ns: list) -> tuple[float, float]:
     return statistics.median(values_ns) / 1e3, percentile(values_ns, 0.99) / 1e3
 
 
-def time_steps(seconds: float) -> dict[str, dict[str, tuple[float, float]]]:
+def time_steps(seconds: float, repeat: int = 1) -> dict[str, dict[str, tuple[float, float]]]:
     """Per built-in controller: {"controller", "vehicle", "rk4"} -> (median, p99) in us, over
-    ``seconds`` of case 3 at 1 kHz. The vehicle and RK4 rows are measured in each flight."""
+    ``seconds`` of case 3 at 1 kHz. The vehicle and RK4 rows are measured in each flight. With
+    ``repeat`` > 1 the controllers fly in turn that many times; each row keeps its smallest median."""
+    figures = {}
+    for _ in range(repeat):
+        for name, rows in _time_each(seconds).items():
+            best = figures.setdefault(name, rows)
+            for key, row in rows.items():
+                if row[0] < best[key][0]:
+                    best[key] = row
+    return figures
+
+
+def _time_each(seconds: float) -> dict[str, dict[str, tuple[float, float]]]:
+    """One flight of every built-in controller: its rows of :func:`time_steps`."""
     scenario = load_scenario("case3")
     clock = time.perf_counter_ns
     figures = {}
@@ -74,7 +89,9 @@ def time_steps(seconds: float) -> dict[str, dict[str, tuple[float, float]]]:
     return figures
 
 
-def print_steps(figures: dict) -> None:
+def print_steps(figures: dict, repeat: int = 1) -> None:
+    if repeat > 1:
+        print(f"(each row: the smallest median of {repeat} flights, with its p99)")
     for name, rows in figures.items():
         for label, key in ((f"{name} controller step", "controller"), ("vehicle step (faults+mixer+RK4)", "vehicle"),
                            ("RK4 dynamics step alone", "rk4")):
@@ -92,10 +109,13 @@ def load_average() -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=20.0, help="simulated seconds (1 kHz)")
+    ap.add_argument("--repeat", type=int, default=1, help="flights of each controller, in turn; the smallest median is kept")
     args = ap.parse_args()
+    if args.repeat < 1:
+        ap.error("--repeat must be at least 1")
     print(f"before: {load_average()}")
-    figures = time_steps(args.seconds)
-    print_steps(figures)
+    figures = time_steps(args.seconds, args.repeat)
+    print_steps(figures, args.repeat)
     print(f"after: {load_average()}")
 
 
