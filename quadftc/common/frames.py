@@ -59,8 +59,9 @@ def paper_to_ned(state, out: list) -> None:
     """Paper-frame 12-state (Euler rates) -> MAVLink values in ``out`` (12 floats):
     x, y, z, vx, vy, vz (NED, m, m/s), roll, pitch, yaw (rad, each wrapped to [-pi, pi]),
     rollspeed, pitchspeed, yawspeed (FRD body rates, rad/s)."""
-    for i in range(6):
-        out[i] = SIGNAL_SIGN[i] * state[i]
+    g = SIGNAL_SIGN
+    out[0], out[1], out[2] = g[0] * state[0], g[1] * state[1], g[2] * state[2]
+    out[3], out[4], out[5] = g[3] * state[3], g[4] * state[4], g[5] * state[5]
     out[6], out[7], out[8] = wrap_pi(state[6]), wrap_pi(-state[7]), wrap_pi(-state[8])
     roll, pitch = out[6], out[7]
     out[9], out[10], out[11] = euler_rates_to_body(roll, pitch, state[9], -state[10], -state[11])
@@ -68,8 +69,10 @@ def paper_to_ned(state, out: list) -> None:
 
 def ned_to_paper(ned, out: list) -> None:
     """Inverse of :func:`paper_to_ned`: MAVLink values -> paper-frame 12-state with Euler rates."""
-    for i in range(9):
-        out[i] = SIGNAL_SIGN[i] * ned[i]
+    g = SIGNAL_SIGN
+    out[0], out[1], out[2] = g[0] * ned[0], g[1] * ned[1], g[2] * ned[2]
+    out[3], out[4], out[5] = g[3] * ned[3], g[4] * ned[4], g[5] * ned[5]
+    out[6], out[7], out[8] = g[6] * ned[6], g[7] * ned[7], g[8] * ned[8]
     phi_d, theta_d, psi_d = body_rates_to_euler(ned[6], ned[7], ned[9], ned[10], ned[11])
     out[9], out[10], out[11] = phi_d, -theta_d, -psi_d
 

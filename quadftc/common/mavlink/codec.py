@@ -198,8 +198,12 @@ _BYTE = tuple(bytes((i,)) for i in range(256))  #: each CRC_EXTRA as the byte th
 _UNWANTED = object()
 
 
-def _crc(buf: bytes) -> int:
-    return mcrf4xx(buf, 0xFFFF) if mcrf4xx is not None else x25crc(buf).crc
+def _x25(buf: bytes, initial: int) -> int:
+    """pymavlink's pure-Python CRC, where fastcrc is missing (``initial`` is always 0xFFFF here)."""
+    return x25crc(buf).crc
+
+
+_crc16 = mcrf4xx if mcrf4xx is not None else _x25  #: CRC-16/MCRF4XX(buf, 0xFFFF) of a MAVLink frame
 
 
 class HotFrames:
@@ -230,7 +234,7 @@ class HotFrames:
             payload = frame[10:].rstrip(b"\0") or b"\0"
             frame = _HEADER.pack(0xFD, len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent, msgid & 0xFFFF,
                                  msgid >> 16) + payload
-        return frame + _CRC.pack(_crc(frame[1:] + extra))
+        return frame + _CRC.pack(_crc16(frame[1:] + extra, 0xFFFF))
 
     @staticmethod
     def unpack(data: bytes, classes: dict):
@@ -250,7 +254,7 @@ class HotFrames:
                 out.append((msgid, None))
             else:
                 unpacker = cls.unpacker
-                if _CRC.unpack_from(data, end - 2)[0] != _crc(data[i + 1:end - 2] + _BYTE[cls.crc_extra]):
+                if _CRC.unpack_from(data, end - 2)[0] != _crc16(data[i + 1:end - 2] + _BYTE[cls.crc_extra], 0xFFFF):
                     return None
                 if plen == unpacker.size:
                     out.append((msgid, unpacker.unpack_from(data, i + 10)))
