@@ -10,8 +10,11 @@ side ever waits for the other and no process is woken: what is timed is the work
 - vehicle: from the command read to the next sample sent (decoding, the vehicle's step, the
   sample measured, framed and sent), and to the end of its handling.
 
-bench/bench_lockstep.py measures the loop as two processes, where the wake-ups add to this.
-Usage: python bench/bench_cycle.py [--cycles 10000]
+It ends with the hand-framed echo of bench/bench_lockstep.py measured in the same run: issue
+14.2's 50 % of that echo leaves both parts together about one echo round trip (the loop's own
+two hops cost about as much as the echo's). bench/bench_lockstep.py measures the loop as two
+processes, where the wake-ups add to this.
+Usage: python bench/bench_cycle.py [--cycles 10000] [--echo-cycles 20000]
 """
 
 from __future__ import annotations
@@ -32,12 +35,14 @@ from sim_vehicle.server import VehicleServer
 from sim_vehicle.vehicle import Vehicle
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_step import load_average  # noqa: E402  (a sibling script)
+from bench_lockstep import echo_rate  # noqa: E402  (sibling scripts)
+from bench_step import load_average  # noqa: E402
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cycles", type=int, default=10000)
+    ap.add_argument("--echo-cycles", type=int, default=20000)
     args = ap.parse_args()
     clock = time.perf_counter_ns
     af = load_airframe("paper")
@@ -79,12 +84,16 @@ def main() -> None:
         whole["controller"].append(b - a)
         to_send["vehicle"].append(sent["vehicle"] - b)
         whole["vehicle"].append(c - b)
+    server.close()
+    link.close()
     for side in ("controller", "vehicle"):
         print(f"{side:10s} to its datagram sent: median {statistics.median(to_send[side]) / 1e3:6.1f} us;  "
               f"whole: median {statistics.median(whole[side]) / 1e3:6.1f} us   (n={args.cycles})")
+    both = (statistics.median(to_send["controller"]) + statistics.median(to_send["vehicle"])) / 1e3
+    round_trip = 1e6 / echo_rate(args.echo_cycles, hot=True)
+    print(f"both parts to their datagram {both:6.1f} us; the hand-framed echo's round trip {round_trip:6.1f} us "
+          f"(50 % of the echo leaves the parts about one round trip: {both / round_trip:.1f} of it)")
     print(f"after: {load_average()}")
-    server.close()
-    link.close()
 
 
 if __name__ == "__main__":
