@@ -93,16 +93,15 @@ class Vehicle:
 
     def step(self) -> None:
         """Advance the truth by one step ``dt`` under the held command and the active faults."""
-        if self.halted:
+        if self.crashed or self.diverged:  # halted
             self._step_halted()
             return
         af, t = self.airframe, self.t
-        c = self.command
+        c0, c1, c2, c3 = self.command
         u = self.applied
-        u[0], u[1], u[2], u[3] = af.clip_channels(c[0], c[1], c[2], c[3])
+        u[0], u[1], u[2], u[3] = u0, u1, u2, u3 = af.clip_channels(c0, c1, c2, c3)
         sat = self.saturated
-        for i in range(4):
-            sat[i] = u[i] != c[i]
+        sat[0], sat[1], sat[2], sat[3] = u0 != c0, u1 != c1, u2 != c2, u3 != c3
         self.faults.apply_channels(t, u)
         thr = self.motor_thrust
         thr[0], thr[1], thr[2], thr[3] = channels_to_motors(af, u[0], u[1], u[2], u[3])
