@@ -219,7 +219,7 @@ def test_terminal_ppc_law_is_the_funnel_transform_the_law_and_eq_16(policy, samp
     """The law's one-pass hot path against its parts written plainly: the transform (the oracle
     above), eqs. (30)-(34) as quadftc.control.sliding's docstring prints them, eq. (16) solved.
     The law computes eq. (16) rewritten with fewer operations, so the two agree to rounding: to
-    1e-12 of the sum of the magnitudes of the terms (seen: 6e-15; a wrong or missing term is off
+    1e-12 of the sum of the magnitudes of the terms (seen: under 1e-14; a wrong or missing term is off
     by about its own size). Exits and re-anchoring are equal exactly."""
     gains = dict(b=2.0, c=1.5, n=23, m=25, k1=5.0, k2=2.0)
     law = TerminalPPCLaw(Funnel(1.0, 0.05, 1.0, m_factor=m, on_exit=policy), **gains)
