@@ -97,24 +97,28 @@ def test_a_timed_out_run_reports_the_timeout_first_and_a_missing_tlog_after_it(p
     assert not p.alive()
 
 
-def test_the_folder_of_a_pair_whose_worker_was_killed_is_removed_by_the_next_pair(tmp_path):
-    """A worker killed outright (SIGKILL: no finaliser runs) left its pair's folder in /tmp for ever."""
-    holder = subprocess.Popen([sys.executable, "-c", "import pathlib, sys, time, tempfile; from quadftc.campaign import warm; "
-                               f"f = pathlib.Path(tempfile.mkdtemp(prefix=warm.PAIR_PREFIX, dir={str(tmp_path)!r})); "
-                               "warm._own(f); (f / 'vehicle.tlog').write_bytes(b'x'); print(f, flush=True); time.sleep(600)"],
+def test_the_scratch_folder_of_a_killed_worker_is_removed_by_the_next_one(tmp_path):
+    """A worker killed outright (SIGKILL: no finaliser, no ``finally``) left its run's and its
+    pair's folders in /tmp for ever; the next scratch folder made removes them."""
+    from quadftc.campaign.scratch import PREFIX, ScratchFolder, remove_abandoned
+
+    holder = subprocess.Popen([sys.executable, "-c", "import pathlib, time; from quadftc.campaign.scratch import "
+                               f"ScratchFolder; f = ScratchFolder('run-x', pathlib.Path({str(tmp_path)!r})); "
+                               "(f.path / 'vehicle.tlog').write_bytes(b'x'); print(f.path, flush=True); time.sleep(600)"],
                               stdout=subprocess.PIPE, text=True)
     try:
         killed = Path(holder.stdout.readline().strip())
-        alive = Path(tempfile.mkdtemp(prefix=warm.PAIR_PREFIX, dir=tmp_path))
-        owner = warm._own(alive)  # this process: a worker that lives
-        foreign = Path(tempfile.mkdtemp(prefix=warm.PAIR_PREFIX, dir=tmp_path))  # no owner file: not ours to judge
-        assert warm.remove_abandoned_pairs(tmp_path) == []  # its worker lives too
+        alive = ScratchFolder("pair", tmp_path)  # this process: a worker that lives
+        foreign = Path(tempfile.mkdtemp(prefix=PREFIX, dir=tmp_path))  # no owner file: not ours to judge
+        assert remove_abandoned(tmp_path) == []  # its owner lives too
     finally:
         holder.kill()  # SIGKILL
         holder.wait()
-    assert warm.remove_abandoned_pairs(tmp_path) == [killed] and not killed.exists()
-    assert alive.is_dir() and foreign.is_dir()
-    os.close(owner)
+    assert killed.parent == tmp_path and (killed / "vehicle.tlog").exists()
+    ScratchFolder("run-y", tmp_path).remove()  # the next one made removes the killed one's
+    assert not killed.exists() and alive.path.is_dir() and foreign.is_dir()
+    alive.remove()
+    assert not alive.path.exists() and remove_abandoned(tmp_path) == []
 
 
 def test_a_fly_server_answer_other_than_the_one_awaited_is_a_process_error():

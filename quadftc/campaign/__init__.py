@@ -10,6 +10,8 @@
   store and the campaign loop (skip what is done, commit each run as it ends);
 - :mod:`quadftc.campaign.warm`: the warm pool: a worker's vehicle and controller processes reused
   from run to run (the vehicle rebooted, each flight forked by ``quadftc fly --serve``);
+- :mod:`quadftc.campaign.scratch`: the temporary folders runs and pairs work in, removed after
+  them, or after a killed worker by the next one made;
 - :mod:`quadftc.campaign.executors`: where runs execute (a local process pool, or Dask);
 - :mod:`quadftc.campaign.report`: summary tables, the paper's tables beside ours, figures;
 - :mod:`quadftc.campaign.cli`: ``quadftc campaign run`` and ``quadftc campaign report``.

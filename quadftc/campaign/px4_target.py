@@ -12,12 +12,11 @@ from __future__ import annotations
 
 import json
 import socket
-import tempfile
 import time
-from pathlib import Path
 
 from quadftc.campaign.runner import RunOutcome
 from quadftc.campaign.model import RunSpec
+from quadftc.campaign.scratch import scratch_folder
 from quadftc.demo import ProcessError
 from quadftc.px4sitl import PX4_DIR_VARIABLE, Mission, find_px4, fly_mission
 
@@ -40,8 +39,7 @@ def fly_px4_run(run: RunSpec, timeout: float | None = None) -> RunOutcome:
         mission = Mission(altitude=run.px4["altitude"], hold=run.duration, settle=run.px4["settle"],
                           schedule=tuple(run.schedule), airframe=run.airframe, speed=run.px4["speed"],
                           sensor_seed=run.seed)
-        with tempfile.TemporaryDirectory(prefix=f"quadftc-{run.name}-") as folder:
-            tmp = Path(folder)
+        with scratch_folder(f"px4-{run.name}") as tmp:
             try:
                 result = fly_mission(px4_dir, tmp, mission, timeout)
             except (ProcessError, OSError) as exc:

@@ -27,13 +27,13 @@ import os
 import shutil
 import socket
 import sys
-import tempfile
 import time
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
 from quadftc.campaign.model import METRIC_NAMES, Campaign, CampaignError, RunSpec
+from quadftc.campaign.scratch import scratch_folder
 from quadftc.campaign.warm import discard_pair, warm_pair
 from quadftc.common.model import model_error_text
 from quadftc.demo import ProcessError, run_child, start_vehicle, stats_line, stop_process
@@ -83,8 +83,7 @@ def fly_run(run: RunSpec, timeout: float | None = None, warm: bool = True) -> Ru
     started = time.monotonic()
     record = {"name": run.name, "status": "failed", "error": "", "secondary_errors": [], "metrics": None,
               "events": [], "vehicle_stats": {}, "fly_stats": {}, "host": socket.gethostname(), "spec": run.to_dict()}
-    with tempfile.TemporaryDirectory(prefix=f"quadftc-{run.name}-") as folder:
-        tmp = Path(folder)
+    with scratch_folder(f"run-{run.name}") as tmp:
         try:
             record.update(_fly(run, tmp, timeout or default_timeout(run), warm))
         except (RunError, ProcessError, OSError) as exc:

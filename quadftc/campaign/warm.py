@@ -16,34 +16,30 @@ warm pool).
   stops the pair, and the next run starts a new one.
 
 Every child dies with its parent (quadftc.common.processes): the vehicle and the fly server with
-the worker, each forked flight with the fly server. A pair's folder (its vehicle's tlog) is
-removed when the pair stops; the folder of a pair whose worker was killed outright is removed by
-the next pair that starts on the machine (:func:`remove_abandoned_pairs`).
+the worker, each forked flight with the fly server. A pair's folder (its vehicle's tlog) is a
+quadftc.campaign.scratch folder: removed when the pair stops, or if its worker was killed
+outright, by the next scratch folder made on the machine.
 """
 
 from __future__ import annotations
 
-import fcntl
 import json
 import os
 import queue
-import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from multiprocessing.util import Finalize
 from pathlib import Path
 
+from quadftc.campaign.scratch import ScratchFolder
 from quadftc.common.mavlink.codec import mavlink
 from quadftc.common.processes import child_env, die_with_parent
 from quadftc.demo import ProcessError, start_vehicle
 from quadftc.link.mavlink import LinkError, ground_link
 
-PAIR_PREFIX = "quadftc-pair-"  #: a pair's folder in the temporary folder
-OWNER_FILE = "owner.lock"  #: in a pair's folder: locked (flock) while its worker lives
 READY = "fly server ready"  #: the first line ``quadftc fly --serve`` prints once it can fork flights
 REBOOT_TIMEOUT = 10.0  #: s of wall time for the vehicle to acknowledge a reboot and print its stats
 START_TIMEOUT = 60.0  #: s of wall time for the fly server to import what it needs
@@ -145,9 +141,8 @@ class WarmPair:
     def __init__(self, airframe: str):
         self.airframe = airframe  #: the vehicle's --airframe: runs with another need another pair
         self.runs = 0  #: runs flown by this pair
-        remove_abandoned_pairs()
-        self.folder = Path(tempfile.mkdtemp(prefix=PAIR_PREFIX))
-        self.owner = _own(self.folder)
+        self.scratch = ScratchFolder("pair")
+        self.folder = self.scratch.path
         self.tlog = self.folder / "vehicle.tlog"
         self.server = self.vehicle = self.link = None
         self.vehicle_output: str | None = None  #: all the vehicle printed after its last reboot, once stopped
@@ -264,40 +259,7 @@ class WarmPair:
                 self.server.wait()
         if self.vehicle is not None:
             self._stop_vehicle()
-        for leftover in self.folder.iterdir():
-            leftover.unlink()
-        self.folder.rmdir()
-        os.close(self.owner)
-
-
-def _own(folder: Path) -> int:
-    """Lock OWNER_FILE in ``folder`` for this process (the kernel releases it when the process
-    ends, however); the open file. Locked before it gets its name, so that nobody sees it unlocked."""
-    fd, staged = tempfile.mkstemp(dir=folder, prefix=".owner-")
-    fcntl.flock(fd, fcntl.LOCK_EX)
-    os.replace(staged, folder / OWNER_FILE)
-    return fd
-
-
-def remove_abandoned_pairs(root: Path | None = None) -> list[Path]:
-    """Remove the pair folders in ``root`` (the temporary folder) whose worker is gone: their
-    OWNER_FILE is not locked any more. Folders without one are left alone. Returns those removed."""
-    removed = []
-    for folder in Path(root or tempfile.gettempdir()).glob(PAIR_PREFIX + "*"):
-        try:
-            fd = os.open(folder / OWNER_FILE, os.O_RDWR)
-        except OSError:  # not a pair of this kind, another user's, or removed meanwhile
-            continue
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:  # BlockingIOError: its worker lives
-            continue
-        else:
-            shutil.rmtree(folder, ignore_errors=True)
-            removed.append(folder)
-        finally:
-            os.close(fd)
-    return removed
+        self.scratch.remove()
 
 
 def _read_output(path: Path, problems: list[str]) -> str:
