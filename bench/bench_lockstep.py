@@ -16,18 +16,26 @@ Ends with a summary: every figure side by side, the load average before and afte
 each target of issue 14.2 is met (NLESOPPFTC step median <= 20 us; lockstep >= 50 % of the
 hand-framed echo).
 
+``--timeline`` flies one more lockstep loop with both processes stamping (one monotonic clock)
+each hot receive and the return of each hot send, and prints where a cycle's time goes: the
+controller from a sample to its command's ``sendto`` returning, the vehicle from a command to its
+sample's, and how often the vehicle had the command before the controller's ``sendto`` of it
+returned (the woken process ran first, on the sender's core).
+
 Usage: python bench/bench_lockstep.py [--echo-cycles 20000] [--seconds 10] [--realtime-seconds 10]
-       [--repeat 3] [--step-seconds 20]
+       [--repeat 3] [--step-seconds 20] [--timeline]
 """
 
 from __future__ import annotations
 
 import argparse
+import bisect
 import json
 import socket
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -98,6 +106,76 @@ def echo_rate(cycles: int, hot: bool = False) -> float:
         proc.wait()
 
 
+#: run in each process of the --timeline loop before its main(): stamps of the hot receives and sends
+STAMPS = r"""
+import atexit, json, sys, time
+clock, received, sent, out = time.perf_counter_ns, [], [], sys.argv.pop(1)
+atexit.register(lambda: json.dump({"received": received, "sent": sent}, open(out, "w")))
+if sys.argv[1] == "vehicle":
+    from sim_vehicle import peers, server
+    hot, send = server.VehicleServer._hot_command, peers.Routing._send
+    def stamped_hot(self, data, address, peer):
+        received.append(clock())
+        return hot(self, data, address, peer)
+    def stamped_send(self, data, address):
+        send(self, data, address)
+        if len(data) > 80:  # a sample (three frames), not a heartbeat or an answer
+            sent.append(clock())
+    server.VehicleServer._hot_command, peers.Routing._send = stamped_hot, stamped_send
+    import signal
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+    from sim_vehicle.cli import main
+else:
+    from quadftc.link import mavlink
+    receive, send = mavlink.VehicleLink.receive_datagram, mavlink.VehicleLink.send_frame
+    def stamped_receive(self, timeout):
+        data = receive(self, timeout)
+        if data is not None and timeout > 0.0:  # the blocking receive of a sample, not the drain
+            received.append(clock())
+        return data
+    def stamped_send(self, frame):
+        send(self, frame)
+        if 40 < len(frame) < 60:  # SET_ACTUATOR_CONTROL_TARGET
+            sent.append(clock())
+    mavlink.VehicleLink.receive_datagram, mavlink.VehicleLink.send_frame = stamped_receive, stamped_send
+    from quadftc.cli import main
+sys.exit(main(sys.argv[2:]))
+"""
+
+
+def timeline(seconds: float) -> None:
+    """One lockstep flight with both processes stamping their hot receives and sends (STAMPS)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        stamps = {side: str(Path(tmp) / f"{side}.json") for side in ("vehicle", "controller")}
+        vehicle = subprocess.Popen([sys.executable, "-c", STAMPS, stamps["vehicle"], "vehicle", "--listen",
+                                    "udpin:127.0.0.1:0", "--airframe", "paper"], stdout=subprocess.PIPE, text=True)
+        try:
+            port = int(vehicle.stdout.readline().split("listening on ", 1)[1].split()[0].rsplit(":", 1)[1])
+            subprocess.run([sys.executable, "-c", STAMPS, stamps["controller"], "controller", "fly", "--connect",
+                            f"udpout:127.0.0.1:{port}", "--trajectory", "hover", "--duration", str(seconds), "--quiet"],
+                           capture_output=True, check=True, timeout=600)
+        finally:
+            stop_process(vehicle)
+        veh, ctl = (json.loads(Path(stamps[side]).read_text()) for side in ("vehicle", "controller"))
+    controller, vehicle_part, early = [], [], 0
+    samples, commands, got, answered = ctl["received"], ctl["sent"], veh["received"], veh["sent"]
+    flown = commands[len(commands) // 10:-1]  # past the set-up, before the end
+    for t in flown:
+        sample = samples[bisect.bisect_right(samples, t) - 1]  # the sample this command answers
+        controller.append(t - sample)
+        arrival = bisect.bisect_right(got, sample)  # the vehicle's receive of this command
+        early += arrival < len(got) and got[arrival] < t
+    for t in got[len(got) // 10:-1]:
+        answer = bisect.bisect_left(answered, t)
+        if answer < len(answered):
+            vehicle_part.append(answered[answer] - t)
+    med = statistics.median
+    print(f"timeline: cycle {med(b - a for a, b in zip(flown, flown[1:])) / 1e3:.1f} us; controller, sample -> its "
+          f"command's sendto returned {med(controller) / 1e3:.1f} us; vehicle, command -> its sample's sendto returned "
+          f"{med(vehicle_part) / 1e3:.1f} us; the vehicle had the command before the controller's sendto returned in "
+          f"{early / len(flown):.0%} of {len(flown)} cycles")
+
+
 def closed_loop(seconds: float, *vehicle_args: str) -> tuple[dict, dict]:
     """Fly hover for ``seconds`` of vehicle time; returns (fly stats, vehicle stats)."""
     vehicle, port = start_vehicle("paper", None, vehicle_args)
@@ -121,6 +199,7 @@ def main() -> None:
     ap.add_argument("--realtime-seconds", type=float, default=10.0)
     ap.add_argument("--repeat", type=int, default=3, help="interleaved repetitions of echo and lockstep")
     ap.add_argument("--step-seconds", type=float, default=20.0, help="simulated seconds of each step timing (1 kHz)")
+    ap.add_argument("--timeline", action="store_true", help="also fly one loop with both processes stamped (docstring)")
     args = ap.parse_args()
     before = load_average()
     steps = time_steps(args.step_seconds)
@@ -138,6 +217,8 @@ def main() -> None:
         hot_ratios.append(rate / hot)
         print(f"  run: pymavlink echo {echo:6.0f}/s, hand-framed echo {hot:6.0f}/s, lockstep {rate:6.0f} cycles/s "
               f"({fly['samples']} cycles in {fly['wall_s']:.2f} s)")
+    if args.timeline:
+        timeline(args.seconds)
     fly, veh = closed_loop(args.realtime_seconds, "--mode", "realtime", "--armed", "--rate", "500",
                            "--telemetry-rate", "500")
     med = statistics.median
