@@ -17,7 +17,8 @@
   intervals up to RESEND_MAX, so a lost datagram costs milliseconds and an idle vehicle stays
   quiet. A sample the vehicle itself loses (a sensor dropout, a SIM_LINK_* loss) is waited for
   like any other, for ``resend_interval``, and then the held command steps on: the same
-  silence as a real link's, and never a vehicle racing through its samples. With ``speed`` X the steps are paced: the sample of simulated time t never leaves before
+  silence as a real link's, and never a vehicle racing through its samples (paced, it waits
+  for the pace, as after an answer). With ``speed`` X the steps are paced: the sample of simulated time t never leaves before
   (wall time at the start) + t / X, and the physics stays exactly that of unpaced lockstep.
 - Real time: step on the wall clock, hold the last command; a watchdog applies the failsafe when
   commands stop. At most RECEIVE_BATCH datagrams are handled between two physics ticks.
@@ -636,8 +637,8 @@ class VehicleServer(Routing, Telemetry, Parameters):
                             self.receive(block=True)
                     else:  # answered, or the sample was lost: step, as soon as the pace allows
                         wait = self.pace_wait(now)
-                        if self.sample_lost:  # silence, as for a sample that arrived nowhere: one re-send interval
-                            wait = max(wait, self.last_publish_wall + self.resend_wait - now)
+                        if self.sample_lost and self.speed is None:  # as for a sample that arrived nowhere
+                            wait = self.last_publish_wall + self.resend_wait - now  # (paced: the pace is the wait)
                         if wait <= 0.0 and self.poller.poll(0.0):
                             self.receive(block=False)  # still hear what came before stepping
                         elif wait <= 0.0:
