@@ -12,9 +12,9 @@ class LinkFault:
 
     Loss follows a Gilbert-Elliott model: each datagram is lost with probability LOSS on average,
     in bursts of mean length BURST, or independently when BURST is 1 (or shorter than independent
-    losses' own mean burst, 1 / (1 - LOSS)). A lost sample is not sent (in unpaced lockstep the
-    vehicle waits its re-send interval, as for any unanswered sample, then steps on with the
-    last command); a lost command is dropped, so the last one holds. Commands take effect
+    losses' own mean burst, 1 / (1 - LOSS)). A lost sample is not sent (in unpaced lockstep, once no
+    sample has gone out for a re-send interval of simulated time, the vehicle waits its re-send
+    interval for each, as for an unanswered sample, then steps on with the last command); a lost command is dropped, so the last one holds. Commands take effect
     DELAY + U(0, JITTER) ms of simulated time after the sample they answer (jitter reorders
     them); DUP sends a sample twice. All draws come from one generator seeded by SEED, so a lockstep run repeats exactly.
     """

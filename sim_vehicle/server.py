@@ -103,6 +103,7 @@ class Counters:
     command_failures: int = 0  #: commands whose handler failed unexpectedly (a bug: FAILED, traceback on stderr)
     link_lost_down: int = 0  #: samples a link fault lost
     link_lost_up: int = 0  #: commands a link fault lost
+    lost_sample_waits: int = 0  #: lockstep: lost samples waited for, the link silent for a re-send interval
     link_duplicated: int = 0
     touchdowns: int = 0  #: contacts with the ground of an airborne vehicle (crashes included)
     crashes: int = 0  #: touchdowns beyond the crash speed or tilt
@@ -198,6 +199,7 @@ class VehicleServer(Routing, Telemetry, Parameters):
         self.sample_ms = -1  #: time_boot_ms of the last published sample
         self.awaiting = False  #: lockstep: the last sample still waits for its command
         self.sample_lost = False  #: the last sample was lost (a sensor dropout or the link): nothing will answer it
+        self.sent_ms = 0  #: time_boot_ms of the last sample that went out (lockstep: how long the link has been silent)
         self.last_publish_wall = 0.0
         self.publish_wall: dict[int, float] = {}  #: sample ms -> wall time it left (latency, real time)
         self.latency_hist = [0] * LATENCY_BINS  #: command latency histogram, 10 us bins (fixed memory)
@@ -613,6 +615,13 @@ class VehicleServer(Routing, Telemetry, Parameters):
         self._save_signing()
         self.expire_peers(now)
 
+    def link_silent(self) -> bool:
+        """Lockstep: no sample has gone out for a re-send interval of simulated time, so a lost
+        sample is waited for (one re-send interval of wall time, as a sample that arrived nowhere)
+        instead of stepped through at once. A short run of losses costs no wall time; a link
+        that loses everything paces the vehicle at one sample per re-send interval."""
+        return self.sample_ms - self.sent_ms >= self.resend_interval * 1000.0
+
     def run(self, until_sim_time: float = math.inf) -> None:
         """Serve until :meth:`stop`, or until the simulated time reaches ``until_sim_time`` s."""
         self.start_serving()
@@ -637,11 +646,13 @@ class VehicleServer(Routing, Telemetry, Parameters):
                             self.receive(block=True)
                     else:  # answered, or the sample was lost: step, as soon as the pace allows
                         wait = self.pace_wait(now)
-                        if self.sample_lost and self.speed is None:  # as for a sample that arrived nowhere
-                            wait = self.last_publish_wall + self.resend_wait - now  # (paced: the pace is the wait)
+                        silent = self.sample_lost and self.speed is None and self.link_silent()
+                        if silent:  # (paced: the pace is the wait)
+                            wait = self.last_publish_wall + self.resend_wait - now
                         if wait <= 0.0 and self.poller.poll(0.0):
                             self.receive(block=False)  # still hear what came before stepping
                         elif wait <= 0.0:
+                            self.counters.lost_sample_waits += silent
                             self.advance()
                         elif self.poller.poll(min(wait, beat - now) * 1000.0):
                             self.receive(block=False)

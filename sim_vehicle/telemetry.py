@@ -45,7 +45,7 @@ class Telemetry:
         self.last_publish_wall = now = time.monotonic()
         self.resend_wait = self.resend_interval
         self.awaiting = False
-        self.sample_lost = True  # until sent: nothing will answer it, the vehicle moves on (after a wait, in lockstep)
+        self.sample_lost = True  # until sent: nothing will answer it, the vehicle moves on (after a wait, in lockstep, once the link is silent)
         if not v.measure(self.measurement):
             return  # a sensor dropout
         link = self.link
@@ -53,6 +53,7 @@ class Telemetry:
             self.counters.link_lost_down += 1
             return  # lost on the way
         self.sample_lost = False
+        self.sent_ms = ms
         n = self.ned
         paper_to_ned(self.measurement, n)
         k = self.counters.samples

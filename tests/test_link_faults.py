@@ -38,8 +38,12 @@ def test_loss_is_counted_repeatable_and_tolerated(tmp_path):
     # every step got its command or lost a datagram; after the flight's last answer the vehicle
     # steps on over samples lost on the way down (nobody waits for them) until one is sent
     assert samples <= stats["commands_applied"] + lost <= samples + 10
-    simulated = ("link_lost_down", "link_lost_up", "commands_applied", "samples", "sim_time")  # not wall-clock counts
+    simulated = ("link_lost_down", "link_lost_up", "commands_applied", "samples", "sim_time",
+                 "lost_sample_waits")  # not wall-clock counts
     assert {k: stats[k] for k in simulated} == {k: stats_again[k] for k in simulated}
+    # a lost sample is waited for (wall time) only after 5 ms without one sent: five lost in a
+    # row, about 0.2^5 of the steps here, not one in five
+    assert stats["lost_sample_waits"] <= 10
     assert lossy == again  # the same seed repeats exactly
     assert not lossy["diverged"] and lossy["itae"] != clean["itae"]
 
@@ -115,10 +119,11 @@ def test_loss_one_loses_every_datagram():
 
 def test_a_lockstep_vehicle_waits_for_the_samples_it_loses():
     """SIM_LINK_LOSS 1 loses every sample and command: after the one command it sees (lost too,
-    so the held command steps on), every sample the vehicle publishes is lost. It waits its
-    re-send interval (5 ms) for each, as a real link's silence, instead of stepping through them
-    as fast as it can (a core spinning) until its idle timeout: in that 1 s it steps at most
-    1 s / 5 ms = 200 samples, fewer on a busy machine; racing, it stepped thousands."""
+    so the held command steps on), every sample the vehicle publishes is lost. Once 5 ms of
+    simulated time have passed without a sample going out, it waits its re-send interval (5 ms)
+    for each, as a real link's silence, instead of stepping through them as fast as it can (a
+    core spinning) until its idle timeout: in that 1 s it steps at most 5 + 1 s / 5 ms = 205
+    samples, fewer on a busy machine; racing, it stepped thousands."""
     v = VehicleProcess("--armed", "--idle-timeout", "1")
     try:
         link = connected_ground_link(v)
@@ -131,4 +136,5 @@ def test_a_lockstep_vehicle_waits_for_the_samples_it_loses():
     assert stats["commands_applied"] == 0 and stats["link_lost_up"] >= 1
     steps = round(stats["sim_time"] * 1000.0)
     assert 1 <= steps <= 1.0 / 0.005 + 10
-    assert stats["link_lost_down"] == steps  # each step's sample lost, each waited for
+    assert stats["link_lost_down"] == steps  # each step's sample lost
+    assert steps - 6 <= stats["lost_sample_waits"] <= steps  # each waited for, but the first few
