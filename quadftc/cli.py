@@ -9,7 +9,7 @@ import sys
 import time
 
 from quadftc.common.airframe import AirframeError
-from quadftc.common.cliargs import NON_NEGATIVE, POSITIVE, output_file, output_folder
+from quadftc.common.cliargs import DURATION, NON_NEGATIVE, POSITIVE, output_file, output_folder
 from quadftc.control.registry import BUILTIN as BUILTIN_CONTROLLERS, DEFAULT_CONTROLLER
 from quadftc.reference import TRAJECTORIES
 from quadftc.scenario import ScenarioError
@@ -313,7 +313,7 @@ def build_parser() -> argparse.ArgumentParser:
                      "tuned for these)")
     _add_mode(rep)
     _add_model_error(rep)
-    rep.add_argument("--duration", type=POSITIVE, default=None, help="seconds to fly (default: the case's 20 s)")
+    rep.add_argument("--duration", type=DURATION, default=None, help="seconds to fly (default: the case's 20 s)")
     rep.add_argument("--all", action="store_true",
                      help="fly every configuration in every mode (tuned and paper, informed and blind), one table each")
     rep.add_argument("--json", metavar="PATH", type=output_file, help="write the metrics as JSON (with --all: every run)")
@@ -347,7 +347,7 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--trajectory-params", metavar="JSON",
                      help="keyword parameters of the trajectory, e.g. '{\"radius\": 0.5, \"z\": 1.0}'")
     fly.add_argument("--airframe", default="paper", help="the controller's model of the vehicle (default paper)")
-    fly.add_argument("--duration", type=POSITIVE, default=20.0, help="simulated seconds to fly (default 20)")
+    fly.add_argument("--duration", type=DURATION, default=20.0, help="simulated seconds to fly (default 20)")
     fly.add_argument("--timeout", type=POSITIVE, default=10.0, help="seconds to wait for the vehicle's heartbeat")
     fly.add_argument("--diag-rate", type=NON_NEGATIVE, default=20.0,
                      help="DEBUG_FLOAT_ARRAY diagnostics per simulated second, 0 for none (default 20)")
@@ -382,7 +382,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--config", default=None, help="named configuration of each controller (default: its own)")
     _add_mode(demo)
     _add_model_error(demo)
-    demo.add_argument("--duration", type=POSITIVE, default=None, help="simulated seconds (default 20)")
+    demo.add_argument("--duration", type=DURATION, default=None, help="simulated seconds (default 20)")
     demo.add_argument("--tui", action="store_true",
                       help="fly NLESOPPFTC at the wall clock's pace (lockstep, sim-vehicle --speed 1) with the TUI "
                            "attached (q quits and stops everything)")

@@ -79,6 +79,8 @@ def write_json_atomic(path: str | Path, document: dict) -> None:
         with os.fdopen(fd, "w") as fh:
             json.dump(document, fh, indent=2, allow_nan=False)
             fh.write("\n")
+            fh.flush()
+            os.fsync(fh.fileno())  # on disk before the rename: a power cut leaves the old file or the new
         os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:

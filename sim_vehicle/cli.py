@@ -9,7 +9,7 @@ import signal
 import sys
 
 from quadftc.common.airframe import AirframeError, builtin_airframes, load_airframe
-from quadftc.common.cliargs import FINITE, NON_NEGATIVE, POSITIVE, output_file
+from quadftc.common.cliargs import DURATION, FINITE, NON_NEGATIVE, POSITIVE, output_file
 from quadftc.common.mavlink.codec import SigningStore, load_key, parse_address
 from quadftc.common.processes import die_with_parent
 from sim_vehicle.ground import CRASH_SPEED, Ground
@@ -55,7 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--crash-speed", type=POSITIVE, default=CRASH_SPEED, metavar="M/S",
                    help="a touchdown faster than this (vertical speed) is a crash: motors stopped, disarmed "
                         "(default %(default)s)")
-    p.add_argument("--duration", type=POSITIVE, default=None, help="stop after this many simulated seconds")
+    p.add_argument("--duration", type=DURATION, default=None, help="stop after this many simulated seconds")
     p.add_argument("--idle-timeout", type=NON_NEGATIVE, default=IDLE_TIMEOUT, metavar="S",
                    help="lockstep: exit (status 3) when no command came for S s of wall time, so that a vehicle "
                         "whose controller is gone does not wait for ever; 0: never (default %(default)g)")

@@ -126,8 +126,11 @@ BAD_OPTIONS = [
     (["fly", "--connect", NO_VEHICLE, "--timeout", "0.2", "--csv", "/"], "--csv"),
     (["reproduce", "--duration", "0"], "--duration"),
     (["reproduce", "--duration", "-5"], "--duration"),
+    (["reproduce", "--duration", "1e308"], "--duration"),  # steps = duration x rate overflowed
+    (["fly", "--connect", NO_VEHICLE, "--timeout", "0.2", "--duration", "86401"], "--duration"),
     (["reproduce", "--json", "/nonexistent-folder/r.json"], "--json"),
     (["demo", "--duration", "nan"], "--duration"),
+    (["demo", "--duration", "1e308"], "--duration"),
     (["tui", "--rate", "0"], "--rate"),
     (["tui", "--rate", "-inf"], "--rate"),
     (["campaign", "run", "paper", "--out", "x", "--timeout", "nan"], "--timeout"),
@@ -148,7 +151,8 @@ def test_quadftc_refuses_bad_numbers_and_paths_before_it_starts(argv, option, ca
 
 
 @pytest.mark.parametrize("argv,option", [
-    (["--duration", "-5"], "--duration"), (["--duration", "nan"], "--duration"), (["--rate", "0"], "--rate"),
+    (["--duration", "-5"], "--duration"), (["--duration", "nan"], "--duration"), (["--duration", "1e9"], "--duration"),
+    (["--rate", "0"], "--rate"),
     (["--rate", "inf"], "--rate"), (["--telemetry-rate", "-1"], "--telemetry-rate"),
     (["--failsafe-timeout", "nan"], "--failsafe-timeout"), (["--initial", "0", "nan", "0"], "--initial"),
     (["--log", "/nonexistent-folder/v.tlog"], "--log"),

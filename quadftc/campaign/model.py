@@ -10,13 +10,13 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from quadftc.common.cliargs import MAX_DURATION
 from quadftc.control.registry import DEFAULT_CONTROLLER
 from quadftc.metrics import ERROR_CHANNELS, INPUT_CHANNELS
 
 MAX_RUNS = 10_000  #: runs per campaign (and values per sweep axis)
-#: s of simulated time a run may last: at least one row of the 100 Hz series, at most a day (a
-#: lockstep run flies a few thousand steps a second: a day takes hours of wall time)
-DURATION_RANGE = (0.01, 86_400.0)
+#: s of simulated time a run may last: at least one row of the 100 Hz series, at most a day
+DURATION_RANGE = (0.01, MAX_DURATION)
 RUN_FIELDS = ("name", "group", "scenario", "target", "controller", "config", "gains", "informed", "airframe",
               "trajectory", "duration", "seed", "faults", "events", "funnels", "model_error", "px4")
 #: what a run is when nothing says otherwise (config None: the controller's default configuration)

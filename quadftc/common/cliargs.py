@@ -13,9 +13,10 @@ import os
 from pathlib import Path
 
 
-def number(kind=float, *, above: float | None = None, at_least: float | None = None):
-    """An argparse type: a finite number of ``kind`` (float or int), greater than ``above`` and
-    at least ``at_least`` where given (NaN and infinities are always refused)."""
+def number(kind=float, *, above: float | None = None, at_least: float | None = None,
+           at_most: float | None = None):
+    """An argparse type: a finite number of ``kind`` (float or int), greater than ``above``, at
+    least ``at_least`` and at most ``at_most`` where given (NaN and infinities are always refused)."""
     noun = "an integer" if kind is int else "a number"
 
     def convert(text: str):
@@ -29,6 +30,8 @@ def number(kind=float, *, above: float | None = None, at_least: float | None = N
             raise argparse.ArgumentTypeError(f"must be greater than {above:g}, got {text}")
         if at_least is not None and not value >= at_least:
             raise argparse.ArgumentTypeError(f"must be at least {at_least:g}, got {text}")
+        if at_most is not None and not value <= at_most:
+            raise argparse.ArgumentTypeError(f"must be at most {at_most:g}, got {text}")
         return value
 
     convert.__name__ = kind.__name__
@@ -36,7 +39,11 @@ def number(kind=float, *, above: float | None = None, at_least: float | None = N
 
 
 FINITE = number(float)
-POSITIVE = number(float, above=0.0)  #: durations, rates, timeouts
+POSITIVE = number(float, above=0.0)  #: rates, timeouts
+#: s of simulated time a flight may last: a day (a lockstep flight steps a few thousand times a
+#: second of wall time, so a day takes hours; beyond, step counts overflow)
+MAX_DURATION = 86_400.0
+DURATION = number(float, above=0.0, at_most=MAX_DURATION)  #: simulated seconds to fly
 NON_NEGATIVE = number(float, at_least=0.0)  #: where 0 means "none" or "never"
 POSITIVE_INT = number(int, above=0)
 
