@@ -582,11 +582,13 @@ class VehicleServer(Routing, Telemetry, Parameters):
         return mavlink.MAV_RESULT_ACCEPTED
 
     def reboot(self) -> None:
-        """End this boot (its stats on stdout, its tlog closed) and start a fresh one (cmd_reboot)."""
-        print(f"stats: {self.stats_json()}", flush=True)
+        """End this boot (its tlog closed, then its stats on stdout) and start a fresh one
+        (cmd_reboot). Whoever waits for the stats line finds the boot's tlog whole: its last
+        records were still in the writer's buffer for up to a flush interval before."""
         self._save_signing(now=True)
         if self.tlog:
             self.tlog.close()
+        print(f"stats: {self.stats_json()}", flush=True)
         self.boot(copy.deepcopy(self.pristine_vehicle))
         self.start_serving()
 

@@ -14,6 +14,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from pymavlink import mavutil
 
 from mavlink_helpers import VehicleProcess, drive_lockstep
 from process_helpers import running, still_running, wait_for
@@ -170,6 +171,15 @@ def test_the_reboot_restores_a_fresh_start_and_refuses_in_flight_unless_forced(t
         assert link.command(reboot, 1, 0, 0, 0, 0, mavlink.REBOOT_SHUTDOWN_CONDITIONS_FORCE) == mavlink.MAV_RESULT_ACCEPTED
         boot = vehicle.proc.stdout.readline()  # the finished boot's stats
         assert boot.startswith("stats: ") and json.loads(boot[7:])["param_sets"] == 2
+        # by then the boot's tlog is whole, to the reboot that ended it (a warm campaign pair
+        # keeps it as soon as the line comes: it lost the flight's last records before)
+        log = mavutil.mavlink_connection(str(tmp_path / "first.tlog"))
+        kept = []
+        while (msg := log.recv_match(type=["PARAM_SET", "COMMAND_LONG"])) is not None:
+            kept.append(msg.param_id if msg.get_type() == "PARAM_SET" else (msg.command, msg.param1, msg.param6))
+        log.close()
+        assert {"SIM_LINK_DELAY", "SIM_CF2_TAU"} <= set(kept)
+        assert kept[-1] == (reboot, 1.0, mavlink.REBOOT_SHUTDOWN_CONDITIONS_FORCE)  # the last record: the reboot
         link.heartbeat()  # a new peer of the new boot
         hb = wait_for(lambda: next((m for m in link.receive(0.1) if m.get_type() == "HEARTBEAT"), None), "heartbeat")
         assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # --armed, as at the start

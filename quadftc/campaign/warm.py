@@ -9,8 +9,9 @@ warm pool).
   files, sockets) can leak into the next.
 - The vehicle side is one ``sim-vehicle`` process, rebooted after each run with
   MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (forced): that restores exactly the state of a fresh start
-  with the same command line (docs/mavlink.md, Commands). The reboot prints the finished boot's
-  stats and closes its tlog, which the pair moved into the run's folder just before.
+  with the same command line (docs/mavlink.md, Commands). The reboot closes the finished boot's
+  tlog, which the pair moved into the run's folder just before, and then prints its stats: the
+  line the pair waits for, so the run's files are read whole.
 - :class:`WarmPair` drives the two for a worker; a run that fails or times out, a process that
   died, a reboot that was not acknowledged, or a run with another airframe (a vehicle argument)
   stops the pair, and the next run starts a new one.
