@@ -30,8 +30,7 @@ from quadftc.common.mavlink.conventions import params_for_faults
 from quadftc.common.airframe import load_airframe
 from quadftc.control.contract import AXES
 from quadftc.demo import fly_arguments, start_vehicle, stop_process
-from quadftc.common.mavlink.codec import mavlink
-from quadftc.latency import ClockSync, StatePredictor
+from quadftc.latency import ClockSync, StatePredictor, measure_round_trips
 from quadftc.link.mavlink import ground_link
 from quadftc.scenario import load_scenario
 
@@ -104,22 +103,14 @@ def predictor_cost_us(rate: float, horizon: float, steps: int = 2000) -> float:
 
 
 def timesync_round_trips(seconds: float, interval: float = 0.02) -> ClockSync:
-    """TIMESYNC exchanges with a real-time sim-vehicle for ``seconds`` s of wall time, one request
-    every ``interval`` s, its telemetry flowing meanwhile; the answers in a ClockSync."""
+    """TIMESYNC exchanges with a real-time sim-vehicle, one request every ``interval`` s (each
+    waited for, as quadftc fly's set-up does) for about ``seconds`` s of wall time, its telemetry
+    flowing meanwhile; the answers in a ClockSync."""
     vehicle, port = start_vehicle("paper", None, ("--mode", "realtime", "--telemetry-rate", "250"))
-    clock = ClockSync()
     try:
         link = ground_link(f"udpout:127.0.0.1:{port}")
         link.wait_heartbeat(10.0)
-        next_request = time.monotonic()
-        end = next_request + seconds
-        while time.monotonic() < end:
-            if time.monotonic() >= next_request:
-                link.send(mavlink.MAVLink_timesync_message(0, time.monotonic_ns()))
-                next_request += interval
-            for msg in link.receive(interval / 4):
-                if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_TIMESYNC and msg.tc1 != 0:
-                    clock.record(msg.ts1, msg.tc1, time.monotonic_ns())
+        clock = measure_round_trips(link, round(seconds / interval), timeout=interval, interval=interval)
         link.close()
     finally:
         stop_process(vehicle)

@@ -146,6 +146,7 @@ def _fly(args) -> int:
         predictor = node.loop.predictor
         stats.update(bad_frames=link.bad_frames, unknown_ids=link.parser.unknown, foreign_datagrams=link.foreign,
                      horizon_ms=round(predictor.horizon * 1000.0, 3) if predictor else 0.0,
+                     round_trip_ms=round(node.round_trip * 1000.0, 3),
                      sample_age_ms_p50=age.percentile_ms(0.5), sample_age_ms_p99=age.percentile_ms(0.99),
                      sample_age_ms_max=age.percentile_ms(1.0))
     print(f"stats: {json.dumps(stats, sort_keys=True)}", flush=True)

@@ -35,8 +35,10 @@ arithmetic.
 from __future__ import annotations
 
 import math
+import time
 
 from quadftc.common.airframe import Airframe, rotor_speed_residual
+from quadftc.common.mavlink.codec import mavlink
 from quadftc.common.model import RigidBody
 
 
@@ -249,6 +251,28 @@ class ClockSync:
         self.round_trips.add(round_trip)
         if round_trip < self.best_round_trip:
             self.best_round_trip, self.offset = round_trip, (tc1 - (ts1 + now) / 2) * 1e-9
+
+
+def measure_round_trips(link, exchanges: int, timeout: float = 0.2, interval: float = 0.0) -> ClockSync:
+    """``exchanges`` MAVLink TIMESYNC exchanges with the vehicle on ``link`` (a
+    quadftc.link.mavlink.VehicleLink), one at a time: each request waits up to ``timeout`` s for
+    its answer (a lost one costs that, no more), the next leaves ``interval`` s after it at the
+    earliest. The answers in a ClockSync; whatever else arrives meanwhile is dropped."""
+    clock = ClockSync()
+    for _ in range(exchanges):
+        sent = time.monotonic_ns()
+        link.send(mavlink.MAVLink_timesync_message(0, sent))
+        deadline = sent * 1e-9 + timeout
+        answered = False
+        while not answered and time.monotonic() < deadline:
+            for msg in link.receive(0.01):
+                if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_TIMESYNC and msg.tc1 != 0 and msg.ts1 == sent:
+                    clock.record(msg.ts1, msg.tc1, time.monotonic_ns())
+                    answered = True
+        pause = sent * 1e-9 + interval - time.monotonic()
+        if pause > 0.0:
+            time.sleep(pause)
+    return clock
 
 
 def link_horizon(params) -> float:

@@ -25,7 +25,9 @@ every LAYOUT_EVERY arrays, so that a viewer that joins late learns them.
 Latency compensation (``compensation``, quadftc.latency): the loop gets a state predictor over a
 horizon H, the seconds given or, with ``"auto"``, the latency of the vehicle's link fault
 (SIM_LINK_DELAY plus half SIM_LINK_JITTER, read at set-up; in lockstep the whole latency of a
-command is that, in simulated time); fault-informed mode is then told the channel fault status
+command is that, in simulated time) plus, with a real-time vehicle (its HEARTBEAT's custom_mode
+1), the transport's round trip: the median of AUTO_EXCHANGES MAVLink TIMESYNC exchanges at
+set-up (none answered: the link fault alone); fault-informed mode is then told the channel fault status
 at t + H, when the command acts (the SIM_CF* windows are functions of time). Every sample's age on arrival is measured on the
 controller's clock (quadftc.latency.SampleAge; meaningful in real time).
 A STATUSTEXT of severity EMERGENCY from the vehicle (it crashed or diverged) ends the flight as
@@ -50,7 +52,7 @@ from quadftc.common.mavlink import conventions as conv
 from quadftc.common.mavlink.codec import HotFrames, mavlink
 from quadftc.link.mavlink import LinkError, VehicleLink
 from quadftc.link.px4sim import SimulatorLost
-from quadftc.latency import SampleAge, StatePredictor, link_horizon
+from quadftc.latency import SampleAge, StatePredictor, link_horizon, measure_round_trips
 from quadftc.loop import ControlLoop
 from quadftc.metrics import Yardstick, load_yardstick
 from quadftc.reference import Trajectory
@@ -64,6 +66,7 @@ COMMAND = mavlink.MAVLink_set_actuator_control_target_message
 #: then: a lockstep vehicle only gets ahead by the samples a link fault lost, a real-time one by the
 #: wall clock. A later sample is no vehicle's step (a forgery, or a broken clock): counted, ignored.
 MAX_SAMPLE_GAP_MS = 1000
+AUTO_EXCHANGES = 8  #: TIMESYNC exchanges at set-up for compensation "auto" in real time (each waits 0.2 s at most)
 DRAIN_LIMIT = 256  #: datagrams read before answering the newest sample among them (a flood cannot stall us)
 LAYOUT_EVERY = 50  #: diagnostics arrays between two announcements of their layout
 
@@ -144,10 +147,12 @@ class ControllerNode:
         self.first_period = 1e-3
         self.compensation, self.model_airframe = compensation, model_airframe or airframe
         self.sample_age = SampleAge()
+        self.realtime = False  #: the vehicle runs in real time (its HEARTBEAT's custom_mode), not in lockstep
+        self.round_trip = math.nan  #: s, the transport's round trip measured for compensation "auto" in real time
 
     def setup(self, heartbeat_timeout: float = 10.0, arm: bool = True) -> None:
         """Wait for the vehicle, read its limits and fault parameters, arm it."""
-        self.link.wait_heartbeat(heartbeat_timeout)
+        self.realtime = self.link.wait_heartbeat(heartbeat_timeout).custom_mode == conv.REALTIME_MODE
         self.params = self.link.fetch_params()
         try:
             self.limits = tuple(self.params[n] for n in ("QF_THR_MAX", "QF_TRQ_ROLL", "QF_TRQ_PITCH", "QF_TRQ_YAW"))
@@ -166,6 +171,10 @@ class ControllerNode:
         """Give the loop a state predictor (quadftc.latency) over ``compensation`` s, or over the
         latency of the vehicle's link fault for "auto"; none for None or a zero horizon."""
         horizon = link_horizon(self.params) if compensation == "auto" else compensation or 0.0
+        if compensation == "auto" and self.realtime:  # the transport's own latency counts too
+            self.round_trip = measure_round_trips(self.link, AUTO_EXCHANGES).round_trips.percentile_ms(0.5) / 1000.0
+            if self.round_trip == self.round_trip:  # (NaN: no answer)
+                horizon += self.round_trip
         rate = self.params.get("QF_TLM_HZ", 1000.0)
         if not (0.0 < rate < math.inf and 0.0 <= horizon < math.inf):  # what a vehicle publishes is input
             raise LinkError(f"the vehicle publishes an unusable sample rate ({rate:g} Hz) or link latency "

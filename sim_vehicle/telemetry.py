@@ -13,6 +13,7 @@ import time
 
 from quadftc.common.frames import euler_to_quaternion, paper_to_ned
 from quadftc.common.mavlink.codec import mavlink
+from quadftc.common.mavlink.conventions import LOCKSTEP_MODE, REALTIME_MODE
 from sim_vehicle.peers import Peer
 
 LPN, ATT, ATQ = (mavlink.MAVLink_local_position_ned_message, mavlink.MAVLink_attitude_message,
@@ -31,7 +32,7 @@ class Telemetry:
                   mavlink.MAV_STATE_CRITICAL if self.in_failsafe else
                   mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY)
         msg = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC, base,
-                                                0 if self.mode == "lockstep" else 1, status, 3)
+                                                LOCKSTEP_MODE if self.mode == "lockstep" else REALTIME_MODE, status, 3)
         self.broadcast_msg(msg)
 
     def publish_sample(self) -> None:

@@ -235,6 +235,36 @@ def test_the_vehicle_answers_timesync_with_its_clock():
     assert json.loads(out.split("stats: ", 1)[1].splitlines()[0])["timesync_answers"] == 3
 
 
+def test_auto_horizon_in_real_time_adds_the_measured_round_trip():
+    """With a real-time vehicle (HEARTBEAT custom_mode 1) `auto` adds to the link fault's latency
+    the median round trip of TIMESYNC exchanges at set-up; in lockstep it does not (the transport
+    costs no simulated time: test_case3_over_a_slow_link_with_jitter_and_loss)."""
+    import subprocess
+    import tempfile
+
+    from quadftc.demo import start_vehicle, stop_process
+    from quadftc.link.mavlink import ground_link
+
+    vehicle, port = start_vehicle("paper", None, ("--mode", "realtime", "--telemetry-rate", "250"))
+    try:
+        link = ground_link(f"udpout:127.0.0.1:{port}")
+        link.wait_heartbeat(10.0)
+        link.set_params({"SIM_LINK_DELAY": 20.0})
+        link.close()
+        with tempfile.TemporaryDirectory() as tmp:
+            result = subprocess.run([sys.executable, "-m", "quadftc", "fly", "--connect", f"udpout:127.0.0.1:{port}",
+                                     "--trajectory", "hover", "--duration", "0.3", "--quiet", "--gains",
+                                     "nlesoppftc-250hz", "--latency-compensation", "auto",
+                                     "--json", str(Path(tmp) / "f.json")],
+                                    capture_output=True, text=True, timeout=120)
+        assert result.returncode in (0, 1), result.stderr
+    finally:
+        stop_process(vehicle)
+    stats = json.loads(result.stdout.split("stats: ", 1)[1].splitlines()[0])
+    assert 0.0 < stats["round_trip_ms"] < 200.0  # 8 answers (each waited for 0.2 s at most)
+    assert stats["horizon_ms"] == pytest.approx(20.0 + stats["round_trip_ms"], abs=1e-3)
+
+
 def test_auto_horizon_is_the_link_delay_plus_half_its_jitter():
     assert link_horizon({"SIM_LINK_DELAY": 50.0, "SIM_LINK_JITTER": 5.0}) == pytest.approx(0.0525)
     assert link_horizon({}) == 0.0
@@ -256,7 +286,8 @@ def test_case3_over_a_slow_link_with_jitter_and_loss(controller, rate, one_way_m
     flown = bench.fly(controller, rate, one_way_ms, True, 20.0)
     assert not flown["diverged"], flown["divergence_reason"]
     assert flown["duration"] == pytest.approx(20.0, abs=1.5 / rate)
-    assert flown["stats"]["horizon_ms"] == pytest.approx(2 * one_way_ms + 2.5)
+    assert flown["stats"]["horizon_ms"] == pytest.approx(2 * one_way_ms + 2.5)  # no transport in lockstep
+    assert math.isnan(flown["stats"]["round_trip_ms"])
     assert _inside_after(flown, 3.0) == {}
 
 
