@@ -44,6 +44,11 @@ def _reproduce(args) -> int:
     return 1 if diverged and args.strict else 0
 
 
+def _measured(value: float) -> float | None:
+    """A figure of the stats line, or None (JSON null) where nothing was measured (NaN)."""
+    return value if math.isfinite(value) else None
+
+
 def _fly(args) -> int:
     if args.serve:
         from quadftc.campaign.warm import serve
@@ -146,9 +151,9 @@ def _fly(args) -> int:
         predictor = node.loop.predictor
         stats.update(bad_frames=link.bad_frames, unknown_ids=link.parser.unknown, foreign_datagrams=link.foreign,
                      horizon_ms=round(predictor.horizon * 1000.0, 3) if predictor else 0.0,
-                     round_trip_ms=round(node.round_trip * 1000.0, 3),
-                     sample_age_ms_p50=age.percentile_ms(0.5), sample_age_ms_p99=age.percentile_ms(0.99),
-                     sample_age_ms_max=age.percentile_ms(1.0))
+                     round_trip_ms=round(node.round_trip * 1000.0, 3) if node.round_trip is not None else None,
+                     **{f"sample_age_ms_{name}": _measured(age.percentile_ms(q))
+                        for name, q in (("p50", 0.5), ("p99", 0.99), ("max", 1.0))})
     print(f"stats: {json.dumps(stats, sort_keys=True)}", flush=True)
     document = {"case": args.trajectory, "config": config, "informed": not args.blind,
                 **({"model_error": args.model_error} if args.model_error else {}), "complete": not stopped,

@@ -82,10 +82,11 @@ def run_child(cmd: list[str], timeout: float, what: str) -> subprocess.Completed
 
 
 def stats_line(text: str) -> dict:
-    """The ``stats: {...}`` line that sim-vehicle and quadftc fly print at the end ({} if none)."""
+    """The ``stats: {...}`` line that sim-vehicle and quadftc fly print at the end ({} if none);
+    a NaN or infinity in it (not JSON, which records must be) is read as None."""
     for line in reversed(text.splitlines()):
         if line.startswith("stats: "):
-            return json.loads(line[len("stats: "):])
+            return json.loads(line[len("stats: "):], parse_constant=lambda _: None)
     return {}
 
 

@@ -148,7 +148,7 @@ class ControllerNode:
         self.compensation, self.model_airframe = compensation, model_airframe or airframe
         self.sample_age = SampleAge()
         self.realtime = False  #: the vehicle runs in real time (its HEARTBEAT's custom_mode), not in lockstep
-        self.round_trip = math.nan  #: s, the transport's round trip measured for compensation "auto" in real time
+        self.round_trip: float | None = None  #: s, the transport's round trip measured for "auto" in real time
 
     def setup(self, heartbeat_timeout: float = 10.0, arm: bool = True) -> None:
         """Wait for the vehicle, read its limits and fault parameters, arm it."""
@@ -172,8 +172,9 @@ class ControllerNode:
         latency of the vehicle's link fault for "auto"; none for None or a zero horizon."""
         horizon = link_horizon(self.params) if compensation == "auto" else compensation or 0.0
         if compensation == "auto" and self.realtime:  # the transport's own latency counts too
-            self.round_trip = measure_round_trips(self.link, AUTO_EXCHANGES).round_trips.percentile_ms(0.5) / 1000.0
-            if self.round_trip == self.round_trip:  # (NaN: no answer)
+            round_trip_ms = measure_round_trips(self.link, AUTO_EXCHANGES).round_trips.percentile_ms(0.5)
+            if math.isfinite(round_trip_ms):  # (NaN: no answer)
+                self.round_trip = round_trip_ms / 1000.0
                 horizon += self.round_trip
         rate = self.params.get("QF_TLM_HZ", 1000.0)
         if not (0.0 < rate < math.inf and 0.0 <= horizon < math.inf):  # what a vehicle publishes is input

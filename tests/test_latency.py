@@ -287,7 +287,7 @@ def test_case3_over_a_slow_link_with_jitter_and_loss(controller, rate, one_way_m
     assert not flown["diverged"], flown["divergence_reason"]
     assert flown["duration"] == pytest.approx(20.0, abs=1.5 / rate)
     assert flown["stats"]["horizon_ms"] == pytest.approx(2 * one_way_ms + 2.5)  # no transport in lockstep
-    assert math.isnan(flown["stats"]["round_trip_ms"])
+    assert flown["stats"]["round_trip_ms"] is None
     assert _inside_after(flown, 3.0) == {}
 
 

@@ -87,7 +87,7 @@ def test_fly_stopped_before_its_flight_starts_writes_an_empty_incomplete_flight(
     try:
         assert fly.stdout.readline().startswith("controller on ")  # printed just before the set-up
         fly.terminate()
-        _, err = fly.communicate(timeout=60)
+        printed, err = fly.communicate(timeout=60)
     finally:
         silent.close()
         if fly.poll() is None:
@@ -96,6 +96,17 @@ def test_fly_stopped_before_its_flight_starts_writes_an_empty_incomplete_flight(
     document = json.loads(out.read_text())
     assert document["complete"] is False and "before the flight started" in document["incomplete_reason"]
     assert document["controllers"]["nlesoppftc"]["duration"] == 0.0
+    # its stats line is JSON (a campaign record keeps it): what nothing measured is null, not NaN
+    line = next(x for x in printed.splitlines() if x.startswith("stats: "))
+    stats = json.loads(line[len("stats: "):], parse_constant=lambda c: pytest.fail(f"{c} in {line}"))
+    assert stats["sample_age_ms_p50"] is None and stats["round_trip_ms"] is None and stats["samples"] == 0
+
+
+def test_a_stats_line_with_nan_reads_as_none():
+    from quadftc.demo import stats_line
+
+    assert stats_line('x\nstats: {"a": NaN, "b": -Infinity, "c": 1.5}\nbye') == {"a": None, "b": None, "c": 1.5}
+    assert stats_line("no stats") == {}
 
 
 def test_fly_writes_the_partial_flight_when_the_vehicle_dies(vehicle, tmp_path):
