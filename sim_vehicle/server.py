@@ -15,10 +15,12 @@
 - Lockstep: publish a sample, wait for the command whose time_usec echoes it, step, repeat. An
   unanswered sample is re-sent after ``resend_interval`` s of wall time, then at doubling
   intervals up to RESEND_MAX, so a lost datagram costs milliseconds and an idle vehicle stays
-  quiet. A sample the vehicle itself loses (a sensor dropout, a SIM_LINK_* loss) is waited for
-  like any other, for ``resend_interval``, and then the held command steps on: the same
-  silence as a real link's, and never a vehicle racing through its samples (paced, it waits
-  for the pace, as after an answer). With ``speed`` X the steps are paced: the sample of simulated time t never leaves before
+  quiet. A sample the vehicle itself loses (a sensor dropout, a SIM_LINK_* loss) holds the last
+  command for its step at once; once no sample has gone out for ``resend_interval`` of simulated
+  time (:meth:`VehicleServer.link_silent`), each lost sample is waited for like an unanswered
+  one, for ``resend_interval`` of wall time: a link that loses everything is a real link's
+  silence, never a vehicle racing through its samples (paced, it waits for the pace, as after an
+  answer). With ``speed`` X the steps are paced: the sample of simulated time t never leaves before
   (wall time at the start) + t / X, and the physics stays exactly that of unpaced lockstep.
 - Real time: step on the wall clock, hold the last command; a watchdog applies the failsafe when
   commands stop. At most RECEIVE_BATCH datagrams are handled between two physics ticks.
