@@ -27,6 +27,7 @@ from pathlib import Path
 
 from quadftc.common.airframe import load_airframe
 from quadftc.common.mavlink import conventions as conv
+from quadftc.common.mavlink.codec import mavlink
 from quadftc.control.registry import build_controller
 from quadftc.link.mavlink import VehicleLink
 from quadftc.node import ControllerNode
@@ -54,6 +55,11 @@ def main() -> None:
     node.limits = tuple(node.params[n] for n in ("QF_THR_MAX", "QF_TRQ_ROLL", "QF_TRQ_PITCH", "QF_TRQ_YAW"))
     node.fault_windows = conv.channel_fault_windows(node._fault_values())
     node._start_run()
+    # what setup() asks too: no ATTITUDE_QUATERNION (the command, handled, then its COMMAND_ACK read)
+    link.send(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                        mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, -1, 0, 0, 0, 0, 0))
+    server.receive(block=True)
+    link.receive_datagram(1.0)
     sent = {}
     link_send, vehicle_send = link.send_frame, server._send
 

@@ -9,7 +9,7 @@ import sys
 import time
 
 from quadftc.common.airframe import AirframeError
-from quadftc.common.cliargs import DURATION, NON_NEGATIVE, POSITIVE, output_file, output_folder
+from quadftc.common.cliargs import DURATION, NON_NEGATIVE, POSITIVE, SPIN_HELP, SPIN_US, output_file, output_folder
 from quadftc.control.registry import BUILTIN as BUILTIN_CONTROLLERS, DEFAULT_CONTROLLER
 from quadftc.reference import TRAJECTORIES
 from quadftc.scenario import ScenarioError
@@ -97,6 +97,7 @@ def _fly(args) -> int:
                               log_rate=100.0 if args.csv else 0.0)
         else:
             link = VehicleLink(args.connect, key=load_key(args.signing_key) if args.signing_key else None)
+            link.spin = args.spin_us * 1e-6
             node = ControllerNode(link, controller, trajectory, args.duration, airframe, funnels,
                                   diag_rate=args.diag_rate, schedule=schedule,
                                   log_rate=100.0 if args.csv else 0.0,  # keep rows only for the CSV
@@ -369,6 +370,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="predict the state at the time the command acts, MS ms after the sample (auto: the "
                           "vehicle's SIM_LINK_DELAY + SIM_LINK_JITTER/2), with the controller's model and the "
                           "commands in flight (quadftc.latency; default off)")
+    fly.add_argument("--spin-us", type=SPIN_US, default=0.0, metavar="US", help=SPIN_HELP + " (--link mavlink)")
     fly.add_argument("--json", metavar="PATH", type=output_file, help="write the metrics as JSON (the form of reproduce)")
     fly.add_argument("--csv", metavar="PATH", type=output_file, help="write the flight's time series as CSV")
     fly.add_argument("--quiet", action="store_true", help="print only the final stats line")

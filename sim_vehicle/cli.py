@@ -9,7 +9,7 @@ import signal
 import sys
 
 from quadftc.common.airframe import AirframeError, builtin_airframes, load_airframe
-from quadftc.common.cliargs import DURATION, FINITE, NON_NEGATIVE, POSITIVE, output_file
+from quadftc.common.cliargs import DURATION, FINITE, NON_NEGATIVE, POSITIVE, SPIN_HELP, SPIN_US, output_file
 from quadftc.common.mavlink.codec import SigningStore, load_key, parse_address
 from quadftc.common.processes import die_with_parent
 from sim_vehicle.ground import CRASH_SPEED, Ground
@@ -59,6 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--idle-timeout", type=NON_NEGATIVE, default=IDLE_TIMEOUT, metavar="S",
                    help="lockstep: exit (status 3) when no command came for S s of wall time, so that a vehicle "
                         "whose controller is gone does not wait for ever; 0: never (default %(default)g)")
+    p.add_argument("--spin-us", type=SPIN_US, default=0.0, metavar="US", help=SPIN_HELP)
     p.add_argument("--px4-sim", metavar="tcpin:HOST:PORT",
                    help="also be the simulator side of the PX4 simulator MAVLink API: wait for a PX4-API autopilot "
                         "(PX4 SITL, quadftc fly --link px4-sim) on this TCP address and run in lockstep with it "
@@ -189,6 +190,7 @@ def main(argv=None) -> int:
             server.close()
             return 2
     server.idle_timeout = args.idle_timeout
+    server.spin = args.spin_us * 1e-6
     for signum in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(signum, lambda *_: server.stop())
     print(f"sim-vehicle listening on {server.address[0]}:{server.address[1]} ({args.mode}, {airframe.name})", flush=True)

@@ -45,7 +45,7 @@ from dataclasses import dataclass
 from quadftc.common.failures import FailureRefused, failure_params
 from quadftc.common.mavlink import conventions as conv
 from quadftc.common.mavlink.codec import (MAX_DATAGRAM, PROTECTED, DatagramParser, HotFrames, SigningStore, mavlink,
-                                 signing_state, udp_socket)
+                                 signing_state, spin_readable, udp_socket)
 from quadftc.common.mavlink.tlog import TlogWriter
 from sim_vehicle.failsafe import land_command
 from sim_vehicle.linkfault import LinkFault
@@ -157,6 +157,8 @@ class VehicleServer(Routing, Telemetry, Parameters):
         #: ``idled`` tells that this is why run() returned
         self.idle_timeout = 0.0
         self.idled = False
+        #: lockstep: s to watch for the command without sleeping before blocking (--spin-us; 0: block at once)
+        self.spin = 0.0
         self.running = True
         self.signing_save_warned = False
         self.boot(vehicle)
@@ -646,7 +648,7 @@ class VehicleServer(Routing, Telemetry, Parameters):
                         if wait <= 0.0:
                             self.resend_sample()
                             self.resend_wait = wait = min(2.0 * self.resend_wait, RESEND_MAX)
-                        if self.poller.poll(wait * 1000.0):
+                        if (self.spin and spin_readable(self.poller, min(self.spin, wait))) or self.poller.poll(wait * 1000.0):
                             self.receive(block=True)
                     else:  # answered, or the sample was lost: step, as soon as the pace allows
                         wait = self.pace_wait(now)

@@ -111,6 +111,54 @@ def test_lockstep_flight_matches_in_process_flight(vehicle, tmp_path):
     assert v.stats()["commands_applied"] == 10000
 
 
+def _tlog_message_ids(path) -> list[int]:
+    """The message id of every record of a .tlog (8-byte stamp, then one MAVLink 2 frame)."""
+    data, ids, i = path.read_bytes(), [], 0
+    while i < len(data):
+        frame = data[i + 8:]
+        ids.append(frame[7] | frame[8] << 8 | frame[9] << 16)
+        i += 8 + 12 + frame[1] + (13 if frame[2] & 1 else 0)
+    return ids
+
+
+def test_a_spinning_lockstep_loop_flies_the_same_flight(vehicle, tmp_path):
+    """--spin-us on both processes changes how they wait, not what they fly: the metrics are
+    bit-identical to the blocking loop's. And quadftc fly stops the ATTITUDE_QUATERNION it never
+    reads (its vehicle's log holds at most the one of the sample before it connected)."""
+    flights = {}
+    for spin in ("0", "200"):
+        log = tmp_path / f"vehicle-{spin}.tlog"
+        v = vehicle("--spin-us", spin, "--log", str(log))
+        out = tmp_path / f"fly-{spin}.json"
+        result = run_fly(v, "--trajectory", "circle", "--duration", "3", "--spin-us", spin, "--json", str(out),
+                         "--quiet")
+        assert result.returncode == 0, result.stderr
+        stats = json.loads(result.stdout.strip().splitlines()[-1][len("stats: "):])
+        assert stats["samples"] == 3000
+        v.stop()
+        flights[spin] = json.loads(out.read_text())["controllers"]["nlesoppftc"]
+        ids = _tlog_message_ids(log)
+        assert ids.count(mavlink.MAVLINK_MSG_ID_ATTITUDE) >= 3000
+        assert ids.count(mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION) <= 1
+    assert flights["200"] == flights["0"]
+
+
+def test_spin_readable_sees_a_waiting_datagram_and_gives_up_without_one():
+    from quadftc.common.mavlink.codec import spin_readable, udp_socket
+    import select
+
+    sock, sender = udp_socket("127.0.0.1", 0), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    poller = select.poll()
+    poller.register(sock, select.POLLIN)
+    assert not spin_readable(poller, 0.001)
+    sender.sendto(b"x", sock.getsockname())
+    assert spin_readable(poller, 5.0)  # (returns as soon as it is there)
+    assert sock.recv(16) == b"x"
+    assert not spin_readable(poller, 0.0)
+    sock.close()
+    sender.close()
+
+
 # --- parameters ----------------------------------------------------------------------------------------
 
 def _mavutil(port):

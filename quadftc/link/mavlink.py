@@ -15,7 +15,7 @@ import time
 
 from quadftc.common.mavlink import conventions as conv
 from quadftc.common.mavlink.codec import (MAX_DATAGRAM, UNSIGNED_OK, DatagramParser, Encoder, HotFrames, mavlink, parse_address,
-                                 signing_state, udp_socket)
+                                 signing_state, spin_readable, udp_socket)
 
 
 class LinkError(RuntimeError):
@@ -49,6 +49,8 @@ class VehicleLink:
         self.foreign = 0  #: datagrams from addresses other than the vehicle's (counted, then dropped)
         self.datagrams = 0
         self.vehicle_signs = False  #: the vehicle's heartbeat was signed (known after wait_heartbeat)
+        #: s to watch for a datagram without sleeping before a receive blocks (--spin-us; 0: block at once)
+        self.spin = 0.0
 
     # -- raw I/O ----------------------------------------------------------------------------------
 
@@ -78,6 +80,8 @@ class VehicleLink:
         """
         deadline = time.monotonic() + timeout
         flags = socket.MSG_DONTWAIT if timeout <= 0 else 0
+        if self.spin and not flags:
+            spin_readable(self._readable, min(self.spin, timeout))
         while True:
             if flags and not self._readable.poll(0):
                 return None

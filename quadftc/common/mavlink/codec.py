@@ -39,6 +39,23 @@ def udp_socket(host: str, port: int) -> socket.socket:
     return sock
 
 
+def spin_readable(poller, seconds: float) -> bool:
+    """Whether a datagram arrives at ``poller``'s socket within ``seconds``, watched without sleeping.
+
+    A busy wait: a process that sleeps in the kernel is woken by the datagram at a cost of about
+    7 us of loopback round trip per hop on these machines (bench/bench_lockstep.py's echoes), which a
+    lockstep loop pays twice a cycle. Worth it only with a free core for each spinning process
+    (``--spin-us`` of sim-vehicle and quadftc fly, off by default); give up after a peer's cycle,
+    then block as usual.
+    """
+    poll, clock = poller.poll, time.monotonic
+    end = clock() + seconds
+    while not poll(0):
+        if clock() >= end:
+            return False
+    return True
+
+
 #: messages a signing vehicle accepts unsigned (MAVLink's advice; PX4 keeps heartbeats unsigned)
 UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
 #: messages that change the vehicle, refused unsigned when a key is set
