@@ -136,6 +136,9 @@ BAD_OPTIONS = [
     (["campaign", "run", "paper", "--out", "x", "--timeout", "nan"], "--timeout"),
     (["campaign", "run", "paper", "--out", "x", "--timeout", "1e308"], "--timeout"),  # overflows every wait
     (["campaign", "run", "paper", "--out", "x", "--workers", "0"], "--workers"),
+    (["campaign", "run", "paper", "--out", "x", "--workers", "65"], "--workers"),  # 3 processes each
+    (["fly", "--connect", NO_VEHICLE, "--timeout", "0.2", "--spin-us", "-1"], "--spin-us"),
+    (["fly", "--connect", NO_VEHICLE, "--timeout", "0.2", "--spin-us", "10001"], "--spin-us"),
 ]
 
 
@@ -156,6 +159,7 @@ def test_quadftc_refuses_bad_numbers_and_paths_before_it_starts(argv, option, ca
     (["--rate", "inf"], "--rate"), (["--telemetry-rate", "-1"], "--telemetry-rate"),
     (["--failsafe-timeout", "nan"], "--failsafe-timeout"), (["--initial", "0", "nan", "0"], "--initial"),
     (["--log", "/nonexistent-folder/v.tlog"], "--log"),
+    (["--spin-us", "nan"], "--spin-us"), (["--spin-us", "1e9"], "--spin-us"),
 ])
 def test_sim_vehicle_refuses_bad_numbers_and_paths(argv, option, capsys):
     from sim_vehicle.cli import main

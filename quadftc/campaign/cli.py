@@ -10,9 +10,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from quadftc.common.cliargs import POSITIVE, POSITIVE_INT, output_folder
+from quadftc.common.cliargs import POSITIVE, number, output_folder
 
 MAX_TIMEOUT = 30 * 86_400.0  #: s, the longest --timeout: a month, well within what a wait can be given
+#: the most --workers: each is three processes (the worker, its sim-vehicle and its quadftc fly), and a
+#: lockstep run keeps about a core busy, so more than a few per core only take turns (and a typo's
+#: --workers 20000 would start 60,000 processes)
+MAX_WORKERS = 64
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -33,8 +37,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                                                    "thrust-loe-onset)")
     run.add_argument("--out", metavar="DIR", type=output_folder,
                      help="results folder (created; reused to resume); required unless --dry-run")
-    run.add_argument("--workers", type=POSITIVE_INT, default=None, metavar="N",
-                     help="runs in parallel (default: one per core)")
+    run.add_argument("--workers", type=number(int, above=0, at_most=MAX_WORKERS), default=None, metavar="N",
+                     help=f"runs in parallel, at most {MAX_WORKERS} (default: one per core)")
     run.add_argument("--executor", choices=("local", "dask"), default="local",
                      help="local: a process pool on this machine (default); dask: a Dask distributed cluster "
                           "(needs the 'dask' extra)")
