@@ -551,7 +551,10 @@ def test_the_offboard_node_flies_the_position_loop_through_attitude_targets():
         roll, pitch, yaw = quaternion_to_euler(*m.q)
         assert yaw == pytest.approx(1.0, abs=1e-3)  # the heading it had
         assert pitch < -0.02 and abs(roll) < 0.1 * abs(pitch)  # nose down: forward, along its heading
-    assert node.metrics.result()["duration"] == pytest.approx(1.0, abs=0.02)
+    # the flight ends at the first sample of 1 s or later of PX4's clock; FakePx4 does not wait for
+    # the node, so on a busy machine the node may take that sample after skipping the last few
+    # before it (a 0.98 s flight was seen beside two busy loops): a shorter flight by those, never a longer
+    assert 0.9 <= node.metrics.result()["duration"] <= 1.0 + 1e-9
     rows = [dict(zip(node.log.columns, row)) for row in node.log.rows]
     assert (rows[0]["x"], rows[0]["y"], rows[0]["psi"]) == (0.0, 0.0, 0.0)  # t = 0: the origin, the heading
     shifted = [r for r in rows if r["t"] >= 0.52]  # PX4's clock: 1,010 ms at t = 0, the step at 1,500 ms
