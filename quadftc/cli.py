@@ -153,7 +153,8 @@ def _fly(args) -> int:
         stats.update(bad_frames=link.bad_frames, unknown_ids=link.parser.unknown, foreign_datagrams=link.foreign,
                      horizon_ms=round(predictor.horizon * 1000.0, 3) if predictor else 0.0,
                      round_trip_ms=round(node.round_trip * 1000.0, 3) if node.round_trip is not None else None,
-                     **{f"sample_age_ms_{name}": _measured(age.percentile_ms(q))
+                     **{f"sample_{kind}_ms_{name}": _measured(histogram.percentile_ms(q))
+                        for kind, histogram in (("age", age), ("delay", age.delays))
                         for name, q in (("p50", 0.5), ("p99", 0.99), ("max", 1.0))})
     print(f"stats: {json.dumps(stats, sort_keys=True)}", flush=True)
     document = {"case": args.trajectory, "config": config, "informed": not args.blind,

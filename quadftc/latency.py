@@ -206,7 +206,12 @@ class SampleAge(Histogram):
     last one to two ``window`` s of vehicle time (two blocks: the least-delayed sample of a window
     counts as age 0), the usual one-way estimate without clock synchronisation, which follows a
     vehicle clock that drifts from ours (a real-time vehicle that falls behind on a busy machine)
-    to within the drift over two windows. Meaningful where the vehicle's clock runs at about the
+    to within the drift over two windows. It shows how much later than the least-delayed one a
+    sample comes (jitter, queueing), not the delay they all share.
+
+    Once the offset is known from TIMESYNC (``offset``: s, the vehicle's clock minus ours, from
+    :class:`ClockSync`), each sample's whole delay, its arrival less its time on our clock, is
+    also counted, in ``delays``. Both are meaningful where the vehicle's clock runs at about the
     wall clock's pace (real time); in lockstep a sample leaves at its own time and the vehicle's
     clock waits for its command, so its age in simulated time is 0 and the link's latency is what
     the vehicle adds to the command (SIM_LINK_DELAY + U(0, SIM_LINK_JITTER), the horizon of
@@ -218,6 +223,8 @@ class SampleAge(Histogram):
         self.window = window
         self._block_start = -math.inf  #: vehicle time (s) the current block began
         self._block_min = self._previous_min = math.inf  #: smallest clock difference of each block, s
+        self.offset = math.nan  #: s, the vehicle's clock minus ours (NaN: not known)
+        self.delays = Histogram(bin, span)  #: each sample's delay on synchronised clocks, s
 
     def record(self, now: float, t: float) -> None:
         """A sample of vehicle time t (s) arrived at controller time ``now`` (s)."""
@@ -227,6 +234,9 @@ class SampleAge(Histogram):
         if difference < self._block_min:
             self._block_min = difference
         self.add(difference - min(self._block_min, self._previous_min))
+        offset = self.offset
+        if offset == offset:  # known (not NaN)
+            self.delays.add(difference + offset)
 
 
 class ClockSync:
@@ -234,13 +244,16 @@ class ClockSync:
 
     Each answer gives the round trip (our clock on arrival minus its mirrored ts1) and an offset
     of the vehicle's clock from ours (its tc1 minus the midpoint of ts1 and the arrival), exact if
-    both ways take equally long; the offset kept is the one of the shortest round trip seen, the
-    least queued exchange (as NTP's clock filter). Times in ns, as the protocol's.
+    both ways take equally long; the offset kept is the one of the shortest round trip among the
+    last ``recent`` answers, the least queued recent exchange (as NTP's clock filter), so that it
+    follows a vehicle clock that drifts from ours. Times in ns, as the protocol's.
     """
 
-    def __init__(self, bin: float = 1e-5, span: float = 1.0):
+    def __init__(self, bin: float = 1e-5, span: float = 1.0, recent: int = 8):
         self.round_trips = Histogram(bin, span)  #: the round trips (s), percentiles in ms
-        self.best_round_trip = math.inf  #: s, the shortest seen
+        self._recent = [(math.inf, math.nan)] * recent  #: (round trip, offset) s of the last answers, a ring
+        self._next = 0
+        self.best_round_trip = math.inf  #: s, the shortest of the recent ones
         self.offset = math.nan  #: s, vehicle clock minus ours, from that exchange
 
     def record(self, ts1: int, tc1: int, now: int) -> None:
@@ -249,8 +262,9 @@ class ClockSync:
         if round_trip < 0.0:  # not an answer to a request of ours: ts1 from our future
             return
         self.round_trips.add(round_trip)
-        if round_trip < self.best_round_trip:
-            self.best_round_trip, self.offset = round_trip, (tc1 - (ts1 + now) / 2) * 1e-9
+        self._recent[self._next] = (round_trip, (tc1 - (ts1 + now) / 2) * 1e-9)
+        self._next = (self._next + 1) % len(self._recent)
+        self.best_round_trip, self.offset = min(self._recent)
 
 
 def measure_round_trips(link, exchanges: int, timeout: float = 0.2, interval: float = 0.0) -> ClockSync:

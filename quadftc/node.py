@@ -52,7 +52,7 @@ from quadftc.common.mavlink import conventions as conv
 from quadftc.common.mavlink.codec import HotFrames, mavlink
 from quadftc.link.mavlink import LinkError, VehicleLink
 from quadftc.link.px4sim import SimulatorLost
-from quadftc.latency import SampleAge, StatePredictor, link_horizon, measure_round_trips
+from quadftc.latency import ClockSync, SampleAge, StatePredictor, link_horizon, measure_round_trips
 from quadftc.loop import ControlLoop
 from quadftc.metrics import Yardstick, load_yardstick
 from quadftc.reference import Trajectory
@@ -69,6 +69,7 @@ MAX_SAMPLE_GAP_MS = 1000
 AUTO_EXCHANGES = 8  #: TIMESYNC exchanges at set-up for compensation "auto" in real time (each waits 0.2 s at most)
 DRAIN_LIMIT = 256  #: datagrams read before answering the newest sample among them (a flood cannot stall us)
 LAYOUT_EVERY = 50  #: diagnostics arrays between two announcements of their layout
+TIMESYNC_PENDING = 4  #: our TIMESYNC requests (one a second) whose answers still count
 
 
 def parse_schedule(document) -> list[dict]:
@@ -149,6 +150,9 @@ class ControllerNode:
         self.sample_age = SampleAge()
         self.realtime = False  #: the vehicle runs in real time (its HEARTBEAT's custom_mode), not in lockstep
         self.round_trip: float | None = None  #: s, the transport's round trip measured for "auto" in real time
+        #: the vehicle's clock against ours (real time: TIMESYNC at set-up for "auto", and each second in flight)
+        self.clock_sync = ClockSync()
+        self._timesync_sent: list[int] = []  #: ts1 (ns) of our recent TIMESYNC requests: what an answer must mirror
 
     def setup(self, heartbeat_timeout: float = 10.0, arm: bool = True) -> None:
         """Wait for the vehicle, read its limits and fault parameters, arm it."""
@@ -168,14 +172,16 @@ class ControllerNode:
         if arm:
             self.link.arm(True)
         self.link.only((LPN, ATT, mavlink.MAVLINK_MSG_ID_PARAM_VALUE, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
-                        mavlink.MAVLINK_MSG_ID_STATUSTEXT))
+                        mavlink.MAVLINK_MSG_ID_STATUSTEXT, mavlink.MAVLINK_MSG_ID_TIMESYNC))
 
     def compensate(self, compensation: float | str | None) -> None:
         """Give the loop a state predictor (quadftc.latency) over ``compensation`` s, or over the
         latency of the vehicle's link fault for "auto"; none for None or a zero horizon."""
         horizon = link_horizon(self.params) if compensation == "auto" else compensation or 0.0
         if compensation == "auto" and self.realtime:  # the transport's own latency counts too
-            round_trip_ms = measure_round_trips(self.link, AUTO_EXCHANGES).round_trips.percentile_ms(0.5)
+            self.clock_sync = measure_round_trips(self.link, AUTO_EXCHANGES)
+            self.sample_age.offset = self.clock_sync.offset
+            round_trip_ms = self.clock_sync.round_trips.percentile_ms(0.5)
             if math.isfinite(round_trip_ms):  # (NaN: no answer)
                 self.round_trip = round_trip_ms / 1000.0
                 horizon += self.round_trip
@@ -198,11 +204,16 @@ class ControllerNode:
         self._next_beat = self.wall_start = self._last_sample_wall = time.monotonic()
 
     def _keep_alive(self, silence: str) -> None:
-        """Our heartbeat at 1 Hz; LinkError when no new sample came for ``sample_timeout`` s."""
+        """Our heartbeat at 1 Hz (and, in real time, a TIMESYNC request: the clocks' offset for the
+        samples' delays); LinkError when no new sample came for ``sample_timeout`` s."""
         now = time.monotonic()
         if now >= self._next_beat:
             self.link.heartbeat()
             self._next_beat = now + 1.0
+            if self.realtime:
+                sent = time.monotonic_ns()
+                self._timesync_sent = [*self._timesync_sent[-(TIMESYNC_PENDING - 1):], sent]
+                self.link.send(mavlink.MAVLink_timesync_message(0, sent))
         if now - self._last_sample_wall > self.sample_timeout:
             if self._repeats_unanswered:
                 raise LinkError(f"the vehicle re-sent the sample of t = {self.last_ms / 1000:g} s "
@@ -261,6 +272,12 @@ class ControllerNode:
             self.foreign_messages += 1
             return None
         kind = msg.get_type()
+        if kind == "TIMESYNC":
+            if msg.tc1 != 0 and msg.ts1 in self._timesync_sent:  # an answer to one of our requests
+                self._timesync_sent.remove(msg.ts1)
+                self.clock_sync.record(msg.ts1, msg.tc1, time.monotonic_ns())
+                self.sample_age.offset = self.clock_sync.offset
+            return None
         if kind == "PARAM_VALUE":
             self.params[msg.param_id] = msg.param_value
             if msg.param_id.startswith("SIM_CF"):

@@ -621,6 +621,15 @@ class VehicleServer(Routing, Telemetry, Parameters):
         self._save_signing()
         self.expire_peers(now)
 
+    def clock(self) -> float:
+        """The vehicle's clock now, s of simulated time: the last step's time, and in real time the
+        wall time since that step was due on top (at most one tick: a late step holds the clock)."""
+        t = self.vehicle.t
+        if self.mode != "realtime":
+            return t
+        tick = self.vehicle.dt * self.steps_per_sample
+        return t + min(max(time.monotonic() - (self.next_tick - tick), 0.0), tick)  # next_tick: the step after
+
     def link_silent(self) -> bool:
         """Lockstep: no sample has gone out for a re-send interval of simulated time, so a lost
         sample is waited for (one re-send interval of wall time, as a sample that arrived nowhere)

@@ -265,6 +265,53 @@ def test_auto_horizon_in_real_time_adds_the_measured_round_trip():
     assert stats["horizon_ms"] == pytest.approx(20.0 + stats["round_trip_ms"], abs=1e-3)
 
 
+def test_real_time_sample_delays_are_measured_on_synchronised_clocks():
+    """A real-time vehicle behind a proxy that holds every datagram 30 ms each way (real UDP): the
+    TIMESYNC round trips are at least 60 ms, and each sample's delay on the clocks they synchronise
+    is about 30 ms (none can come sooner; the offset is off by half the asymmetry of the least
+    queued exchange at most). The unsynchronised age counts from the least-delayed sample, so the
+    delay they all share is not in it."""
+    import subprocess
+
+    from quadftc.demo import start_vehicle, stop_process
+    from udp_proxy import LossyProxy
+
+    vehicle, port = start_vehicle("paper", None, ("--mode", "realtime", "--telemetry-rate", "250"))
+    proxy = LossyProxy(port, delay=0.03)
+    try:
+        result = subprocess.run([sys.executable, "-m", "quadftc", "fly", "--connect", proxy.address, "--trajectory",
+                                 "hover", "--duration", "2", "--quiet", "--gains", "nlesoppftc-250hz",
+                                 "--latency-compensation", "auto"], capture_output=True, text=True, timeout=120)
+        assert result.returncode in (0, 1), result.stderr
+    finally:
+        proxy.close()
+        stop_process(vehicle)
+    stats = json.loads(result.stdout.split("stats: ", 1)[1].splitlines()[0])
+    assert stats["round_trip_ms"] >= 60.0
+    assert 15.0 <= stats["sample_delay_ms_p50"] < 500.0
+    assert stats["sample_age_ms_p50"] < stats["sample_delay_ms_p50"] / 2
+
+
+def test_clock_sync_follows_the_recent_exchanges():
+    """The offset is that of the shortest round trip among the last ``recent`` answers: an old,
+    very short one stops counting once it is out of them (a vehicle clock that drifts is followed)."""
+    clock = ClockSync(recent=3)
+    clock.record(0, int(1e9) + int(5e4), int(1e5))  # 0.1 ms round trip, vehicle 1 s ahead
+    for k in range(1, 4):  # then 1 ms round trips, the vehicle 2 s ahead
+        ts1 = k * 10**9
+        clock.record(ts1, ts1 + int(2e9) + int(5e5), ts1 + int(1e6))
+        assert clock.offset == pytest.approx(1.0 if k < 3 else 2.0, abs=1e-6)
+    assert clock.best_round_trip == pytest.approx(1e-3) and clock.round_trips.samples == 4
+
+
+def test_sample_age_counts_each_delay_once_the_offset_is_known():
+    age = SampleAge()
+    age.record(100.0, 1.0)  # offset unknown: no delay
+    age.offset = -98.98  # the vehicle's clock is 98.98 s behind ours: this sample took 20 ms
+    age.record(100.0, 1.0)
+    assert age.delays.samples == 1 and age.delays.percentile_ms(0.5) == pytest.approx(20.1, abs=0.11)
+
+
 def test_auto_horizon_is_the_link_delay_plus_half_its_jitter():
     assert link_horizon({"SIM_LINK_DELAY": 50.0, "SIM_LINK_JITTER": 5.0}) == pytest.approx(0.0525)
     assert link_horizon({}) == 0.0
@@ -287,7 +334,7 @@ def test_case3_over_a_slow_link_with_jitter_and_loss(controller, rate, one_way_m
     assert not flown["diverged"], flown["divergence_reason"]
     assert flown["duration"] == pytest.approx(20.0, abs=1.5 / rate)
     assert flown["stats"]["horizon_ms"] == pytest.approx(2 * one_way_ms + 2.5)  # no transport in lockstep
-    assert flown["stats"]["round_trip_ms"] is None
+    assert flown["stats"]["round_trip_ms"] is None and flown["stats"]["sample_delay_ms_p50"] is None
     assert _inside_after(flown, 3.0) == {}
 
 

@@ -1,19 +1,22 @@
-"""A lossy UDP proxy on 127.0.0.1 between one controller and one vehicle, for loss tests.
+"""A lossy, delaying UDP proxy on 127.0.0.1 between one controller and one vehicle, for link tests.
 
 The controller connects to ``proxy.address`` instead of the vehicle; the proxy forwards what it
 sends to the vehicle from a socket of its own and sends the vehicle's answers back from
 ``proxy.address``, so each side sees one peer. Seeded drop rules pick which datagrams never
 arrive: the Nth datagram carrying SET_ACTUATOR_CONTROL_TARGET (controller to vehicle), the Nth
 carrying a sample (LOCAL_POSITION_NED, vehicle to controller), and a random fraction of all
-datagrams both ways.
+datagrams both ways. What passes can be held ``delay`` s each way (a link's latency, in order).
 """
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import random
 import select
 import socket
 import threading
+import time
 
 COMMAND_ID = 139  #: SET_ACTUATOR_CONTROL_TARGET
 SAMPLE_ID = 32  #: LOCAL_POSITION_NED, the first message of each of sim-vehicle's samples
@@ -33,14 +36,17 @@ class LossyProxy:
 
     ``drop_command``: drop the datagram carrying the Nth SET_ACTUATOR_CONTROL_TARGET (1-based);
     ``drop_sample``: drop the Nth sample datagram; ``loss``: drop each datagram, either way, with
-    this probability, drawn from ``random.Random(seed)``. Counters: ``commands``, ``samples``,
+    this probability, drawn from ``random.Random(seed)``; ``delay``: forward each datagram that
+    passes this many s after it came, either way. Counters: ``commands``, ``samples``,
     ``dropped_up``, ``dropped_down`` (controller to vehicle, vehicle to controller).
     """
 
     def __init__(self, vehicle_port: int, drop_command: int | None = None, drop_sample: int | None = None,
-                 loss: float = 0.0, seed: int = 0):
+                 loss: float = 0.0, seed: int = 0, delay: float = 0.0):
         self.vehicle = ("127.0.0.1", vehicle_port)
-        self.drop_command, self.drop_sample, self.loss = drop_command, drop_sample, loss
+        self.drop_command, self.drop_sample, self.loss, self.delay = drop_command, drop_sample, loss, delay
+        self._held: list = []  #: (due, order, data, up): what waits for its delay, a heap
+        self._order = itertools.count()
         self.rng = random.Random(seed)
         self.front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the controller's side
         self.front.bind(("127.0.0.1", 0))
@@ -67,7 +73,12 @@ class LossyProxy:
 
     def _serve(self) -> None:
         while self._running:
-            for sock in select.select([self.front, self.back], [], [], 0.05)[0]:
+            held = self._held
+            while held and held[0][0] <= time.monotonic():
+                _, _, data, up = heapq.heappop(held)
+                self._forward(data, up)
+            wait = min(0.05, max(held[0][0] - time.monotonic(), 0.0)) if held else 0.05
+            for sock in select.select([self.front, self.back], [], [], wait)[0]:
                 try:
                     data, address = sock.recvfrom(65535)
                 except OSError:
@@ -81,13 +92,19 @@ class LossyProxy:
                     else:
                         self.dropped_down += 1
                     continue
-                try:
-                    if up:
-                        self.back.sendto(data, self.vehicle)
-                    elif self.controller is not None:
-                        self.front.sendto(data, self.controller)
-                except OSError:
-                    pass  # the other side went away; the test notices
+                if self.delay > 0.0:
+                    heapq.heappush(held, (time.monotonic() + self.delay, next(self._order), data, up))
+                else:
+                    self._forward(data, up)
+
+    def _forward(self, data: bytes, up: bool) -> None:
+        try:
+            if up:
+                self.back.sendto(data, self.vehicle)
+            elif self.controller is not None:
+                self.front.sendto(data, self.controller)
+        except OSError:
+            pass  # the other side went away; the test notices
 
     def close(self) -> None:
         self._running = False
