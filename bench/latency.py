@@ -145,7 +145,7 @@ def main() -> None:
         trips = clock.round_trips
         print(f"TIMESYNC to a real-time sim-vehicle over loopback UDP, {trips.samples} answers in {args.seconds:g} s: "
               f"round trip p50 {trips.percentile_ms(0.5):.3f} ms, p99 {trips.percentile_ms(0.99):.3f} ms, "
-              f"max {trips.percentile_ms(1.0):.3f} ms, shortest {1000 * clock.best_round_trip:.3f} ms; "
+              f"max {trips.percentile_ms(1.0):.3f} ms, shortest {1000 * clock.shortest:.3f} ms; "
               f"vehicle clock minus ours {clock.offset:.6f} s")
         return
     if args.cost:

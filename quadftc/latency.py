@@ -254,6 +254,7 @@ class ClockSync:
         self._recent = [(math.inf, math.nan)] * recent  #: (round trip, offset) s of the last answers, a ring
         self._next = 0
         self.best_round_trip = math.inf  #: s, the shortest of the recent ones
+        self.shortest = math.inf  #: s, the shortest of all
         self.offset = math.nan  #: s, vehicle clock minus ours, from that exchange
 
     def record(self, ts1: int, tc1: int, now: int) -> None:
@@ -262,6 +263,7 @@ class ClockSync:
         if round_trip < 0.0:  # not an answer to a request of ours: ts1 from our future
             return
         self.round_trips.add(round_trip)
+        self.shortest = min(self.shortest, round_trip)
         self._recent[self._next] = (round_trip, (tc1 - (ts1 + now) / 2) * 1e-9)
         self._next = (self._next + 1) % len(self._recent)
         self.best_round_trip, self.offset = min(self._recent)

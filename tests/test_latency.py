@@ -302,6 +302,7 @@ def test_clock_sync_follows_the_recent_exchanges():
         clock.record(ts1, ts1 + int(2e9) + int(5e5), ts1 + int(1e6))
         assert clock.offset == pytest.approx(1.0 if k < 3 else 2.0, abs=1e-6)
     assert clock.best_round_trip == pytest.approx(1e-3) and clock.round_trips.samples == 4
+    assert clock.shortest == pytest.approx(1e-4)  # of all, for bench/latency.py
 
 
 def test_sample_age_counts_each_delay_once_the_offset_is_known():
