@@ -167,8 +167,12 @@ class ControllerNode:
         self.fault_windows = conv.channel_fault_windows(self._fault_values())
         self.compensate(self.compensation)
         # the loop reads no ATTITUDE_QUATERNION: one frame less to frame, send and skip per sample
-        # (a vehicle that cannot stop it answers so, and sends it on: skipped unread)
-        self.link.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, -1)
+        # (a vehicle that cannot stop it answers so, and sends it on: skipped unread). Only a saving:
+        # no answer at all (its COMMAND_ACKs lost) must not end the flight before it starts
+        try:
+            self.link.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, -1)
+        except LinkError:
+            pass
         if arm:
             self.link.arm(True)
         self.link.only((LPN, ATT, mavlink.MAVLINK_MSG_ID_PARAM_VALUE, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,

@@ -143,6 +143,42 @@ def test_a_spinning_lockstep_loop_flies_the_same_flight(vehicle, tmp_path):
     assert flights["200"] == flights["0"]
 
 
+def test_a_vehicle_that_never_acknowledges_the_quaternion_interval_is_still_flown(monkeypatch, paper_airframe):
+    """Turning ATTITUDE_QUATERNION off at set-up saves work, nothing more: a vehicle that never
+    answers that MAV_CMD_SET_MESSAGE_INTERVAL (its COMMAND_ACKs lost) is flown all the same, the
+    quaternion skipped unread."""
+    import threading
+
+    from quadftc.control.registry import build_controller
+    from quadftc.link.mavlink import VehicleLink
+    from quadftc.node import ControllerNode
+    from quadftc.reference import make_trajectory
+    from sim_vehicle.server import VehicleServer
+    from sim_vehicle.vehicle import Vehicle
+
+    on_command = VehicleServer.HANDLERS[mavlink.MAVLINK_MSG_ID_COMMAND_LONG]
+
+    def no_answer_to_intervals(server, msg, address):
+        if msg.command != mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            on_command(server, msg, address)
+
+    monkeypatch.setitem(VehicleServer.HANDLERS, mavlink.MAVLINK_MSG_ID_COMMAND_LONG, no_answer_to_intervals)
+    server = VehicleServer(Vehicle(paper_airframe, dt=1e-3), ("127.0.0.1", 0))
+    runner = threading.Thread(target=server.run, daemon=True)
+    runner.start()
+    node = ControllerNode(VehicleLink(f"udpout:127.0.0.1:{server.address[1]}"),
+                          build_controller("nlesoppftc", paper_airframe), make_trajectory("hover"), 0.2,
+                          paper_airframe, diag_rate=0.0, log_rate=0.0)
+    try:
+        node.setup()
+        node.run()
+    finally:
+        node.finish()
+        server.stop()
+        runner.join(timeout=30)
+    assert node.samples == 200 and not node.metrics.result()["diverged"]
+
+
 def test_spin_readable_sees_a_waiting_datagram_and_gives_up_without_one():
     from quadftc.common.mavlink.codec import spin_readable, udp_socket
     import select
