@@ -273,8 +273,11 @@ def measure_round_trips(link, exchanges: int, timeout: float = 0.2, interval: fl
     """``exchanges`` MAVLink TIMESYNC exchanges with the vehicle on ``link`` (a
     quadftc.link.mavlink.VehicleLink), one at a time: each request waits up to ``timeout`` s for
     its answer (a lost one costs that, no more), the next leaves ``interval`` s after it at the
-    earliest. The answers in a ClockSync; whatever else arrives meanwhile is dropped."""
+    earliest. The vehicle's answers (system ``link.target_system``, component 1) in a ClockSync;
+    whatever else arrives meanwhile is dropped, also another peer's answer the vehicle routes (this
+    dialect's TIMESYNC has no target, so the vehicle forwards our request to its other peers)."""
     clock = ClockSync()
+    vehicle = (link.target_system, 1)
     for _ in range(exchanges):
         sent = time.monotonic_ns()
         link.send(mavlink.MAVLink_timesync_message(0, sent))
@@ -282,7 +285,8 @@ def measure_round_trips(link, exchanges: int, timeout: float = 0.2, interval: fl
         answered = False
         while not answered and time.monotonic() < deadline:
             for msg in link.receive(0.01):
-                if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_TIMESYNC and msg.tc1 != 0 and msg.ts1 == sent:
+                if (msg.get_msgId() == mavlink.MAVLINK_MSG_ID_TIMESYNC and msg.tc1 != 0 and msg.ts1 == sent
+                        and (msg.get_srcSystem(), msg.get_srcComponent()) == vehicle):
                     clock.record(msg.ts1, msg.tc1, time.monotonic_ns())
                     answered = True
         pause = sent * 1e-9 + interval - time.monotonic()

@@ -305,6 +305,30 @@ def test_clock_sync_follows_the_recent_exchanges():
     assert clock.shortest == pytest.approx(1e-4)  # of all, for bench/latency.py
 
 
+def test_the_round_trips_at_set_up_count_only_the_vehicle_s_own_answers():
+    """TIMESYNC carries no target in this dialect, so a vehicle routes a request to its other peers
+    and routes their answers back: an answer from another system (a GCS's clock, or a hostile peer's
+    chosen one) mirroring our ts1 must not set the offset or the round trip of "auto"."""
+    from quadftc.common.mavlink.codec import DatagramParser, Encoder, mavlink
+    from quadftc.latency import measure_round_trips
+
+    class Link:  # a VehicleLink's send/receive; each request answered by a GCS first, then the vehicle
+        target_system, requests = 1, []
+
+        def send(self, msg):
+            self.requests.append(msg.ts1)
+
+        def receive(self, timeout):
+            ts1 = self.requests[-1]
+            gcs = Encoder(255, 190).pack(mavlink.MAVLink_timesync_message(1, ts1))
+            vehicle = Encoder(1, 1).pack(mavlink.MAVLink_timesync_message(ts1 + 10**9, ts1))  # 1 s ahead
+            return DatagramParser().parse(gcs + vehicle)
+
+    clock = measure_round_trips(Link(), 2)
+    assert clock.round_trips.samples == 2
+    assert clock.offset == pytest.approx(1.0, abs=1e-3)
+
+
 def test_sample_age_counts_each_delay_once_the_offset_is_known():
     age = SampleAge()
     age.record(100.0, 1.0)  # offset unknown: no delay
