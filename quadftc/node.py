@@ -157,6 +157,8 @@ class ControllerNode:
     def setup(self, heartbeat_timeout: float = 10.0, arm: bool = True) -> None:
         """Wait for the vehicle, read its limits and fault parameters, arm it."""
         self.realtime = self.link.wait_heartbeat(heartbeat_timeout).custom_mode == conv.REALTIME_MODE
+        if self.realtime:  # --spin-us is for lockstep: in real time the next sample is a period away,
+            self.link.spin = 0.0  # and a busy wait for it would only burn a core
         self.params = self.link.fetch_params()
         try:
             self.limits = tuple(self.params[n] for n in ("QF_THR_MAX", "QF_TRQ_ROLL", "QF_TRQ_PITCH", "QF_TRQ_YAW"))

@@ -143,16 +143,37 @@ def test_a_spinning_lockstep_loop_flies_the_same_flight(vehicle, tmp_path):
     assert flights["200"] == flights["0"]
 
 
-def test_a_vehicle_that_never_acknowledges_the_quaternion_interval_is_still_flown(monkeypatch, paper_airframe):
-    """Turning ATTITUDE_QUATERNION off at set-up saves work, nothing more: a vehicle that never
-    answers that MAV_CMD_SET_MESSAGE_INTERVAL (its COMMAND_ACKs lost) is flown all the same, the
-    quaternion skipped unread."""
+def _fly_in_process(server, airframe, duration: float, spin: float = 0.0, after_setup=lambda: None):
+    """quadftc fly's node (NLESOPPFTC, hover) set up and flown against ``server`` (a
+    sim_vehicle.server.VehicleServer, run in a thread) for ``duration`` s; returns the node."""
     import threading
 
     from quadftc.control.registry import build_controller
     from quadftc.link.mavlink import VehicleLink
     from quadftc.node import ControllerNode
     from quadftc.reference import make_trajectory
+
+    runner = threading.Thread(target=server.run, daemon=True)
+    runner.start()
+    link = VehicleLink(f"udpout:127.0.0.1:{server.address[1]}")
+    link.spin = spin
+    node = ControllerNode(link, build_controller("nlesoppftc", airframe), make_trajectory("hover"), duration, airframe,
+                          diag_rate=0.0, log_rate=0.0)
+    try:
+        node.setup()
+        after_setup()
+        node.run()
+    finally:
+        node.finish()
+        server.stop()
+        runner.join(timeout=30)
+    return node
+
+
+def test_a_vehicle_that_never_acknowledges_the_quaternion_interval_is_still_flown(monkeypatch, paper_airframe):
+    """Turning ATTITUDE_QUATERNION off at set-up saves work, nothing more: a vehicle that never
+    answers that MAV_CMD_SET_MESSAGE_INTERVAL (its COMMAND_ACKs lost) is flown all the same, the
+    quaternion skipped unread."""
     from sim_vehicle.server import VehicleServer
     from sim_vehicle.vehicle import Vehicle
 
@@ -163,20 +184,26 @@ def test_a_vehicle_that_never_acknowledges_the_quaternion_interval_is_still_flow
             on_command(server, msg, address)
 
     monkeypatch.setitem(VehicleServer.HANDLERS, mavlink.MAVLINK_MSG_ID_COMMAND_LONG, no_answer_to_intervals)
-    server = VehicleServer(Vehicle(paper_airframe, dt=1e-3), ("127.0.0.1", 0))
-    runner = threading.Thread(target=server.run, daemon=True)
-    runner.start()
-    node = ControllerNode(VehicleLink(f"udpout:127.0.0.1:{server.address[1]}"),
-                          build_controller("nlesoppftc", paper_airframe), make_trajectory("hover"), 0.2,
-                          paper_airframe, diag_rate=0.0, log_rate=0.0)
-    try:
-        node.setup()
-        node.run()
-    finally:
-        node.finish()
-        server.stop()
-        runner.join(timeout=30)
+    node = _fly_in_process(VehicleServer(Vehicle(paper_airframe, dt=1e-3), ("127.0.0.1", 0)), paper_airframe, 0.2)
     assert node.samples == 200 and not node.metrics.result()["diverged"]
+
+
+def test_quadftc_fly_spins_in_lockstep_only(monkeypatch, paper_airframe):
+    """--spin-us is a lockstep option, as for sim-vehicle: with a real-time vehicle the samples come
+    a period apart, and a busy wait before each receive only burns a core (quadftc fly --spin-us
+    10000 at 250 Hz used 4.3 s of CPU in 4 s, 0.5 s without), so the node never spins there."""
+    import quadftc.link.mavlink as link_module
+    from sim_vehicle.server import VehicleServer
+    from sim_vehicle.vehicle import Vehicle
+
+    spins = []
+    spin_readable = link_module.spin_readable
+    monkeypatch.setattr(link_module, "spin_readable", lambda *args: spins.append(args) or spin_readable(*args))
+    server = VehicleServer(Vehicle(paper_airframe, dt=1e-3), ("127.0.0.1", 0), mode="realtime", telemetry_rate=100.0)
+    # (the set-up's first exchanges come before the vehicle's mode is known)
+    node = _fly_in_process(server, paper_airframe, 0.3, spin=0.01, after_setup=spins.clear)
+    assert node.realtime and node.samples >= 10
+    assert spins == []
 
 
 def test_spin_readable_sees_a_waiting_datagram_and_gives_up_without_one():
