@@ -170,11 +170,13 @@ class ControllerNode:
         self.compensate(self.compensation)
         # the loop reads no ATTITUDE_QUATERNION: one frame less to frame, send and skip per sample
         # (a vehicle that cannot stop it answers so, and sends it on: skipped unread). Only a saving:
-        # no answer at all (its COMMAND_ACKs lost) must not end the flight before it starts
+        # no answer at all (its COMMAND_ACKs lost) must not end the flight before it starts, unless
+        # no command of ours can pass (the key is missing: arming would only fail 3 s later)
         try:
             self.link.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, -1)
         except LinkError:
-            pass
+            if self.link.needs_key:
+                raise
         if arm:
             self.link.arm(True)
         self.link.only((LPN, ATT, mavlink.MAVLINK_MSG_ID_PARAM_VALUE, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,

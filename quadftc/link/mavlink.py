@@ -158,9 +158,14 @@ class VehicleLink:
         finally:
             signing.sign_outgoing = True
 
+    @property
+    def needs_key(self) -> bool:
+        """The vehicle signs its frames and we have no key: it takes no change from us."""
+        return self.vehicle_signs and not self.enc.signed
+
     def _unanswered(self, what: str) -> LinkError:
         """The error for a request the vehicle did not answer; it names a missing key if that is why."""
-        if self.vehicle_signs and not self.enc.signed:
+        if self.needs_key:
             what += ": the vehicle signs its frames and accepts changes only signed with its key (--signing-key)"
         return LinkError(what)
 
