@@ -283,8 +283,10 @@ class ControllerNode:
         if kind == "TIMESYNC":
             if msg.tc1 != 0 and msg.ts1 in self._timesync_sent:  # an answer to one of our requests
                 self._timesync_sent.remove(msg.ts1)
-                self.clock_sync.record(msg.ts1, msg.tc1, time.monotonic_ns())
+                now = time.monotonic_ns()
+                self.clock_sync.record(msg.ts1, msg.tc1, now)
                 self.sample_age.offset = self.clock_sync.offset
+                self._check_restart(msg.tc1, now - msg.ts1)
             return None
         if kind == "PARAM_VALUE":
             self.params[msg.param_id] = msg.param_value
@@ -304,6 +306,17 @@ class ControllerNode:
         if self.position is not None and self.attitude is not None and self.position[0] == self.attitude[0]:
             return self.position, self.attitude
         return None
+
+    def _check_restart(self, clock_ns: int, since_ns: int) -> None:
+        """LinkError if the vehicle's clock ``clock_ns`` (a TIMESYNC answer's tc1, stamped at most
+        ``since_ns`` ago: its request's round trip) lies more than MAX_SAMPLE_GAP_MS behind the last
+        sample taken, where a vehicle that kept running cannot be: it restarted (a reboot), and its
+        new samples, older than those flown, would be skipped until they caught up, then flown on as
+        the same flight. The answer mirrors our request's ts1, so no forger can make one."""
+        behind = self.last_ms / 1000.0 - (clock_ns + since_ns) * 1e-9
+        if self.last_ms >= 0 and behind > MAX_SAMPLE_GAP_MS / 1000.0:
+            raise LinkError(f"the vehicle's clock went back from {self.last_ms / 1000:g} s to {clock_ns * 1e-9:.3f} s "
+                            "(TIMESYNC): it restarted (rebooted?) mid-flight")
 
     def implausible(self, ms: int) -> bool:
         """Whether a sample of time_boot_ms ``ms`` lies further ahead of the last one taken than a

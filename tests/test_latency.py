@@ -292,6 +292,40 @@ def test_real_time_sample_delays_are_measured_on_synchronised_clocks():
     assert stats["sample_age_ms_p50"] < stats["sample_delay_ms_p50"] / 2
 
 
+@pytest.mark.slow
+def test_a_real_time_vehicle_that_reboots_mid_flight_ends_the_flight():
+    """A real-time vehicle rebooted mid-flight starts its clock again at 0: its new samples are older
+    than those flown, skipped until they catch up, and were then flown on (a disarmed vehicle on the
+    ground, the flight's metrics mixing two boots; exit status 0). The next TIMESYNC answer shows the
+    vehicle's clock behind the samples flown, which no vehicle that kept running can be: the flight
+    ends there (exit status 2), long before its duration."""
+    import subprocess
+
+    from mavlink_helpers import wait_for
+    from quadftc.common.mavlink.codec import mavlink
+    from quadftc.demo import start_vehicle, stop_process
+    from quadftc.link.mavlink import ground_link
+
+    vehicle, port = start_vehicle("paper", None, ("--mode", "realtime", "--telemetry-rate", "250"))
+    gcs = ground_link(f"udpout:127.0.0.1:{port}")
+    try:
+        fly = subprocess.Popen([sys.executable, "-m", "quadftc", "fly", "--connect", f"udpout:127.0.0.1:{port}",
+                                "--trajectory", "hover", "--duration", "60", "--quiet"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        gcs.wait_heartbeat(10.0)
+        wait_for(gcs, lambda m: m.get_type() == "ATTITUDE" and m.time_boot_ms >= 3000, "3 s of flight", 60.0)
+        assert gcs.command(mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1, 0, 0, 0, 0,
+                           mavlink.REBOOT_SHUTDOWN_CONDITIONS_FORCE) == mavlink.MAV_RESULT_ACCEPTED
+        out, err = fly.communicate(timeout=120)
+    finally:
+        gcs.close()
+        stop_process(vehicle)
+    assert fly.returncode == 2, err
+    assert "rebooted" in out + err
+    stats = json.loads(out.split("stats: ", 1)[1].splitlines()[0])
+    assert stats["samples"] < 250 * 30  # ended at the reboot, not at 60 s
+
+
 def test_clock_sync_follows_the_recent_exchanges():
     """The offset is that of the shortest round trip among the last ``recent`` answers: an old,
     very short one stops counting once it is out of them (a vehicle clock that drifts is followed)."""
