@@ -153,6 +153,7 @@ class ControllerNode:
         #: the vehicle's clock against ours (real time: TIMESYNC at set-up for "auto", and each second in flight)
         self.clock_sync = ClockSync()
         self._timesync_sent: list[int] = []  #: ts1 (ns) of our recent TIMESYNC requests: what an answer must mirror
+        self._last_answer = (0, -1)  #: (tc1, our clock on arrival) ns of the newest TIMESYNC answer in flight
 
     def setup(self, heartbeat_timeout: float = 10.0, arm: bool = True) -> None:
         """Wait for the vehicle, read its limits and fault parameters, arm it."""
@@ -286,7 +287,7 @@ class ControllerNode:
                 now = time.monotonic_ns()
                 self.clock_sync.record(msg.ts1, msg.tc1, now)
                 self.sample_age.offset = self.clock_sync.offset
-                self._check_restart(msg.tc1, now - msg.ts1)
+                self._check_restart(msg.ts1, msg.tc1, now)
             return None
         if kind == "PARAM_VALUE":
             self.params[msg.param_id] = msg.param_value
@@ -307,15 +308,19 @@ class ControllerNode:
             return self.position, self.attitude
         return None
 
-    def _check_restart(self, clock_ns: int, since_ns: int) -> None:
-        """LinkError if the vehicle's clock ``clock_ns`` (a TIMESYNC answer's tc1, stamped at most
-        ``since_ns`` ago: its request's round trip) lies more than MAX_SAMPLE_GAP_MS behind the last
-        sample taken, where a vehicle that kept running cannot be: it restarted (a reboot), and its
-        new samples, older than those flown, would be skipped until they caught up, then flown on as
-        the same flight. The answer mirrors our request's ts1, so no forger can make one."""
-        behind = self.last_ms / 1000.0 - (clock_ns + since_ns) * 1e-9
-        if self.last_ms >= 0 and behind > MAX_SAMPLE_GAP_MS / 1000.0:
-            raise LinkError(f"the vehicle's clock went back from {self.last_ms / 1000:g} s to {clock_ns * 1e-9:.3f} s "
+    def _check_restart(self, ts1: int, tc1: int, now: int) -> None:
+        """LinkError if the vehicle's clock went back (ns: a TIMESYNC answer's mirrored ts1 and tc1,
+        our clock on its arrival): an answer to a request sent after the previous answer came was
+        stamped later, so its tc1 can be more than MAX_SAMPLE_GAP_MS behind that one's only if the
+        vehicle restarted (a reboot). Its new samples, older than those flown, would be skipped until
+        they caught up, then flown on as the same flight. Only the vehicle can mirror our ts1, so no
+        forger (nor a forged sample) can end a flight so."""
+        previous_tc1, previous_arrival = self._last_answer
+        if ts1 <= previous_arrival:  # requested before that answer came: no order to judge by
+            return
+        self._last_answer = (tc1, now)
+        if tc1 < previous_tc1 - MAX_SAMPLE_GAP_MS * 1_000_000:
+            raise LinkError(f"the vehicle's clock went back from {previous_tc1 * 1e-9:.3f} s to {tc1 * 1e-9:.3f} s "
                             "(TIMESYNC): it restarted (rebooted?) mid-flight")
 
     def implausible(self, ms: int) -> bool:

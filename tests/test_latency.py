@@ -297,8 +297,8 @@ def test_a_real_time_vehicle_that_reboots_mid_flight_ends_the_flight():
     """A real-time vehicle rebooted mid-flight starts its clock again at 0: its new samples are older
     than those flown, skipped until they catch up, and were then flown on (a disarmed vehicle on the
     ground, the flight's metrics mixing two boots; exit status 0). The next TIMESYNC answer shows the
-    vehicle's clock behind the samples flown, which no vehicle that kept running can be: the flight
-    ends there (exit status 2), long before its duration."""
+    vehicle's clock seconds behind the answer before, which no vehicle that kept running can be: the
+    flight ends there (exit status 2), long before its duration."""
     import subprocess
 
     from mavlink_helpers import wait_for
@@ -313,7 +313,7 @@ def test_a_real_time_vehicle_that_reboots_mid_flight_ends_the_flight():
                                 "--trajectory", "hover", "--duration", "60", "--quiet"],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         gcs.wait_heartbeat(10.0)
-        wait_for(gcs, lambda m: m.get_type() == "ATTITUDE" and m.time_boot_ms >= 3000, "3 s of flight", 60.0)
+        wait_for(gcs, lambda m: m.get_type() == "ATTITUDE" and m.time_boot_ms >= 5000, "5 s of flight", 60.0)
         assert gcs.command(mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1, 0, 0, 0, 0,
                            mavlink.REBOOT_SHUTDOWN_CONDITIONS_FORCE) == mavlink.MAV_RESULT_ACCEPTED
         out, err = fly.communicate(timeout=120)
@@ -324,6 +324,28 @@ def test_a_real_time_vehicle_that_reboots_mid_flight_ends_the_flight():
     assert "rebooted" in out + err
     stats = json.loads(out.split("stats: ", 1)[1].splitlines()[0])
     assert stats["samples"] < 250 * 30  # ended at the reboot, not at 60 s
+
+
+def test_only_a_vehicle_clock_going_back_between_ordered_answers_is_a_restart(paper_airframe):
+    """An answer to a request sent before the previous answer came may be stamped earlier than that
+    one (a late answer): no restart. One to a later request stamped more than 1 s earlier is."""
+    from quadftc.control.registry import build_controller
+    from quadftc.link.mavlink import LinkError, VehicleLink
+    from quadftc.node import ControllerNode
+    from quadftc.reference import make_trajectory
+
+    link = VehicleLink("udpout:127.0.0.1:9")
+    node = ControllerNode(link, build_controller("nlesoppftc", paper_airframe), make_trajectory("hover"), 1.0,
+                          paper_airframe)
+    s = 10**9
+    try:
+        node._check_restart(1 * s, 50 * s, 1 * s + 10**6)  # ts1, tc1, arrival (ns)
+        node._check_restart(s // 2, 48 * s, 1 * s + 2 * 10**6)  # a late answer, requested at 0.5 s
+        node._check_restart(2 * s, 51 * s, 2 * s + 10**6)
+        with pytest.raises(LinkError, match="rebooted"):
+            node._check_restart(3 * s, s // 10, 3 * s + 10**6)  # 0.1 s: the clock began again
+    finally:
+        link.close()
 
 
 def test_clock_sync_follows_the_recent_exchanges():
