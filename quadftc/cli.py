@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import signal
 import sys
 import time
 
@@ -33,12 +35,12 @@ def _reproduce(args) -> int:
                            progress=lambda text: print(text, file=sys.stderr, flush=True), model_error=args.model_error)
         mode = "fault-informed" if informed else "blind"
         config = "/".join(dict.fromkeys(r.config for r in results.values()))
-        print(f"case {case} ({CASES[case]}), configuration '{config}', {mode}")
-        print(format_table(case, {name: r.metrics for name, r in results.items()}), flush=True)
         runs.append(to_json(case, results, config, informed) | ({"model_error": args.model_error} if args.model_error else {}))
         diverged = diverged or any(r.metrics["diverged"] for r in results.values())
-        if args.json:  # after every run, so that an interrupted --all leaves the runs flown so far
+        if args.json:  # after every run (and before its table), so that an interrupted --all leaves the runs flown so far
             write_json_atomic(args.json, all_runs_json(case, runs) if args.all else runs[0])
+        print(f"case {case} ({CASES[case]}), configuration '{config}', {mode}")
+        print(format_table(case, {name: r.metrics for name, r in results.items()}), flush=True)
     if args.json:
         print(f"wrote {args.json}")
     return 1 if diverged and args.strict else 0
@@ -131,6 +133,14 @@ def _fly(args) -> int:
     else:
         node.finish()  # offboard, also when stopped: PX4 is handed back its own position control
     metrics = node.metrics.result()
+    # the files first: a stdout that is gone (a closed pipe, a parent killed) must not cost the flight
+    document = {"case": args.trajectory, "config": config, "informed": not args.blind,
+                **({"model_error": args.model_error} if args.model_error else {}), "complete": not stopped,
+                "incomplete_reason": stopped, "controllers": {args.controller: metrics}, "events": node.executed}
+    if args.json:
+        write_json_atomic(args.json, document)
+    if args.csv:
+        node.log.write_csv(args.csv, incomplete=stopped)
     mode = "fault-informed" if not args.blind else "blind"
     if not args.quiet and not stopped:
         print(f"{args.controller} ({config}, {mode}) flew {metrics['duration']:.3f} s of simulated time")
@@ -157,13 +167,6 @@ def _fly(args) -> int:
                         for kind, histogram in (("age", age), ("delay", age.delays))
                         for name, q in (("p50", 0.5), ("p99", 0.99), ("max", 1.0))})
     print(f"stats: {json.dumps(stats, sort_keys=True)}", flush=True)
-    document = {"case": args.trajectory, "config": config, "informed": not args.blind,
-                **({"model_error": args.model_error} if args.model_error else {}), "complete": not stopped,
-                "incomplete_reason": stopped, "controllers": {args.controller: metrics}, "events": node.executed}
-    if args.json:
-        write_json_atomic(args.json, document)
-    if args.csv:
-        node.log.write_csv(args.csv, incomplete=stopped)
     if stopped:
         written = [path for path in (args.json, args.csv) if path]
         print(f"quadftc fly: {stopped}; the flight stopped after {metrics['duration']:.3f} of {args.duration:g} s"
@@ -424,6 +427,9 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
+    except BrokenPipeError:  # stdout closed by its reader (| head): quiet, as a Unix tool killed by SIGPIPE
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # nothing left to flush at exit
+        return 128 + signal.SIGPIPE
     except (AirframeError, ScenarioError, ValueError, OSError) as exc:
         print(f"quadftc {args.command}: {exc}", file=sys.stderr)
         return 2

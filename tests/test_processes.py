@@ -76,6 +76,42 @@ def test_fly_stopped_by_a_signal_writes_the_partial_flight(vehicle, tmp_path, si
     _partial(tmp_path / "f.json", tmp_path / "f.csv", f"interrupted by {name}")
 
 
+def test_fly_whose_stdout_is_gone_still_writes_its_flight(vehicle, tmp_path):
+    """`quadftc fly ... | head -1`, or a parent that died: the reader of stdout is gone before the
+    flight's last lines. The flight's files are written first, and fly ends quietly with the
+    status of a process killed by SIGPIPE (it printed a traceback-free error and wrote no file)."""
+    v = vehicle()
+    out, rows = tmp_path / "f.json", tmp_path / "f.csv"
+    fly = subprocess.Popen([sys.executable, "-m", "quadftc", "fly", "--connect", v.address, "--trajectory", "hover",
+                            "--duration", "1", "--json", str(out), "--csv", str(rows)],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert fly.stdout.readline().startswith("controller on ")  # as head -1 reads it, then goes
+        fly.stdout.close()
+        err = fly.stderr.read()
+        fly.wait(timeout=120)
+    finally:
+        if fly.poll() is None:
+            fly.kill()
+    assert fly.returncode == 128 + signal.SIGPIPE and err == "", err
+    document = json.loads(out.read_text())
+    assert document["complete"] is True and document["controllers"]["nlesoppftc"]["duration"] == pytest.approx(1.0)
+    assert len(rows.read_text().splitlines()) > 50
+
+
+def test_reproduce_whose_stdout_is_gone_still_writes_its_json(tmp_path):
+    out = tmp_path / "r.json"
+    read, write = os.pipe()
+    os.close(read)
+    try:
+        run = subprocess.run([sys.executable, "-m", "quadftc", "reproduce", "--case", "1", "--duration", "0.5",
+                              "--json", str(out)], stdout=write, stderr=subprocess.PIPE, text=True, timeout=120)
+    finally:
+        os.close(write)
+    assert run.returncode == 128 + signal.SIGPIPE and "Traceback" not in run.stderr and "Broken pipe" not in run.stderr
+    assert json.loads(out.read_text())["controllers"]["nlesoppftc"]["duration"] == pytest.approx(0.5)
+
+
 def test_fly_stopped_before_its_flight_starts_writes_an_empty_incomplete_flight(tmp_path):
     import socket
 
@@ -163,14 +199,21 @@ def _wait_children(pid: int, names: tuple[str, ...], deadline: float = 120.0) ->
 
 @pytest.mark.slow
 def test_killing_the_demo_leaves_no_vehicle_or_controller(tmp_path):
+    """SIGKILL: no chance for the demo to stop its children. They stop by themselves, and the
+    controller still writes its flight so far (its stdout, the dead demo's pipe, is gone)."""
     demo = subprocess.Popen([sys.executable, "-m", "quadftc", "demo", "--out", str(tmp_path), "--duration", "600"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         children = _wait_children(demo.pid, ("sim_vehicle", "quadftc fly"))
+        wait_for(lambda: (tmp_path / "nlesoppftc.tlog").exists() and (tmp_path / "nlesoppftc.tlog").stat().st_size > 1e5,
+                 "the first flight under way")
     finally:
-        demo.kill()  # SIGKILL: no chance to stop its children
+        demo.kill()
         demo.wait()
     assert not still_running(children)
+    flight = wait_for(lambda: (tmp_path / "nlesoppftc.json").exists() and json.loads((tmp_path / "nlesoppftc.json").read_text()),
+                      "the controller's partial flight")
+    assert flight["complete"] is False and "SIGTERM" in flight["incomplete_reason"]
 
 
 @pytest.mark.slow
