@@ -313,7 +313,8 @@ def test_a_real_time_vehicle_that_reboots_mid_flight_ends_the_flight():
                                 "--trajectory", "hover", "--duration", "60", "--quiet"],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         gcs.wait_heartbeat(10.0)
-        wait_for(gcs, lambda m: m.get_type() == "ATTITUDE" and m.time_boot_ms >= 5000, "5 s of flight", 60.0)
+        # the flight's diagnostics, routed by the vehicle: flying at 5 s of vehicle time
+        wait_for(gcs, lambda m: m.get_type() == "DEBUG_FLOAT_ARRAY" and m.time_usec >= 5_000_000, "the flight", 60.0)
         assert gcs.command(mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1, 0, 0, 0, 0,
                            mavlink.REBOOT_SHUTDOWN_CONDITIONS_FORCE) == mavlink.MAV_RESULT_ACCEPTED
         out, err = fly.communicate(timeout=120)
