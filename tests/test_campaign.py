@@ -421,3 +421,13 @@ def test_sweep_figures_draw_curves_for_one_numeric_axis(tmp_path):
     with open(report / "groups.csv", newline="") as fh:
         groups = {g["controller"]: g for g in csv.DictReader(fh)}
     assert groups["smcftc"]["diverged"] == "1" and float(groups["smcftc"]["itae.z"]) == 2.0  # mean of the ok runs
+
+
+def test_the_default_workers_are_one_per_core_at_most_the_bound_of_the_option(monkeypatch):
+    from quadftc.campaign.cli import MAX_WORKERS
+    from quadftc.campaign.executors import default_workers
+
+    monkeypatch.setattr(os, "cpu_count", lambda: 256)
+    assert default_workers(None) == MAX_WORKERS and LocalExecutor().workers == MAX_WORKERS
+    monkeypatch.setattr(os, "cpu_count", lambda: None)
+    assert default_workers(None) == 1 and default_workers(3) == 3

@@ -18,8 +18,14 @@ import multiprocessing
 import os
 import signal
 
+from quadftc.campaign.cli import MAX_WORKERS
 from quadftc.campaign.model import CampaignError
 from quadftc.common.processes import die_with_parent
+
+
+def default_workers(workers: int | None) -> int:
+    """``workers``, or one per core, at most MAX_WORKERS (the bound of --workers)."""
+    return workers or min(os.cpu_count() or 1, MAX_WORKERS)
 
 
 class LocalExecutor:
@@ -31,7 +37,7 @@ class LocalExecutor:
     """
 
     def __init__(self, workers: int | None = None):
-        self.workers = workers or os.cpu_count() or 1
+        self.workers = default_workers(workers)
         self.pool = None
 
     def map(self, fn, items, patience: float):
@@ -99,7 +105,7 @@ class DaskExecutor:
     def __init__(self, workers: int | None = None, scheduler: str | None = None):
         if importlib.util.find_spec("distributed") is None:
             raise CampaignError("the dask executor needs the optional extra: pip install 'quadftc[dask]'")
-        self.workers = workers or os.cpu_count() or 1
+        self.workers = default_workers(workers)
         self.scheduler = scheduler
         self.cluster = self.client = None
         self.futures = []
