@@ -359,3 +359,32 @@ def test_recent_data_csv(tmp_path):
         assert lines[0] == "t,north,east,down,roll,pitch,yaw" and lines[3].startswith("2.0,")
     finally:
         monitor.link.close()
+
+
+def test_a_vehicle_that_restarts_is_no_lost_packets():
+    """A vehicle that reboots starts its sequence numbers again: the jump is not counted as lost
+    datagrams (it used to add up to 255), real gaps are, and the event log says it restarted."""
+    from quadftc.common.mavlink.codec import DatagramParser, Encoder
+
+    monitor = VehicleMonitor("udpout:127.0.0.1:9")  # no vehicle: the messages are handed to it
+    enc, parser = Encoder(1, 1), DatagramParser()
+
+    def feed(ms: int) -> None:
+        for msg in (mavlink.MAVLink_local_position_ned_message(ms, 0, 0, 0, 0, 0, 0),
+                    mavlink.MAVLink_attitude_message(ms, 0, 0, 0, 0, 0, 0)):
+            for parsed in parser.parse(enc.pack(msg)):
+                monitor._handle(parsed)
+
+    try:
+        for ms in range(0, 3000, 10):  # 300 samples, 600 frames: seq 0..87 after wrapping twice
+            feed(ms)
+        enc.mav.seq = (enc.mav.seq + 3) % 256  # three datagrams lost on the way
+        feed(3000)
+        assert monitor.lost == 3
+        enc.mav.seq = 0  # rebooted: a new boot's first frames
+        feed(20)
+        feed(30)
+        assert monitor.lost == 3 and monitor.sim_time == pytest.approx(0.03)
+        assert any("restarted" in line for line in monitor.events)
+    finally:
+        monitor.link.close()

@@ -180,6 +180,7 @@ class VehicleMonitor:
         self._chunks: dict[tuple, dict[int, str]] = {}  #: STATUSTEXT chunks by (sender, id)
         self.lost = 0
         self._last_seq = None
+        self._lost_since_sample = 0  #: of ``lost``, what the gaps since the last sample added
         self._rate_count, self._rate_start, self.rate = 0, time.monotonic(), 0.0
         self._pos = self._att = None
         self._outside = [False] * 6
@@ -364,7 +365,9 @@ class VehicleMonitor:
         if from_vehicle:
             seq = msg.get_seq()
             if self._last_seq is not None:
-                self.lost += (seq - self._last_seq - 1) % 256
+                gap = (seq - self._last_seq - 1) % 256
+                self.lost += gap
+                self._lost_since_sample += gap
             self._last_seq = seq
         elif kind == "STATUSTEXT":  # another peer's text: only a diagnostics layout is taken from it
             self._on_layout_chunk(msg)
@@ -442,8 +445,12 @@ class VehicleMonitor:
             if t < self.series["t"][-1] - 1.0:  # the vehicle restarted: a new flight
                 for series in (*self.series.values(), *self.diag.values()):
                     series.clear()
+                # its sequence numbers started again: that jump was no loss
+                self.lost -= self._lost_since_sample
+                self.event(f"the vehicle restarted (its clock went back to {t:.2f} s)")
             else:
                 return
+        self._lost_since_sample = 0
         self.sim_time = t
         for key, value in zip(SERIES, (t, pos.x, pos.y, pos.z, att.roll, att.pitch, att.yaw)):
             self.series[key].append(value)
