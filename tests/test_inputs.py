@@ -170,6 +170,15 @@ def test_sim_vehicle_refuses_bad_numbers_and_paths(argv, option, capsys):
     assert f"argument {option}" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("argv", [["--mode", "realtime"], ["--px4-sim", "tcpin:127.0.0.1:0"],
+                                  ["--ardupilot-json", "udpin:127.0.0.1:0"]])
+def test_sim_vehicle_refuses_a_spin_where_it_would_be_ignored(argv, capsys):
+    from sim_vehicle.cli import main
+
+    assert main(["--listen", "udpin:127.0.0.1:0", "--spin-us", "200", *argv]) == 2
+    assert "--spin-us is for the lockstep hub" in capsys.readouterr().err
+
+
 def test_an_unwritable_output_is_refused_before_the_vehicle_sees_a_command(vehicle, tmp_path):
     v = vehicle()
     result = run_fly(v, "--duration", "1", "--json", str(tmp_path / "missing" / "f.json"))
