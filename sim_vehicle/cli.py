@@ -128,6 +128,9 @@ def main(argv=None) -> int:
             raise ValueError("--listen takes a udpin: address")
         if args.px4_sim and args.ardupilot_json:
             raise ValueError("--px4-sim and --ardupilot-json: one autopilot API at a time")
+        if args.mode != "lockstep" and (args.px4_sim or args.ardupilot_json):
+            raise ValueError("--px4-sim and --ardupilot-json step the vehicle when the autopilot asks (its lockstep): "
+                             "--mode realtime does not apply to them")
         if args.spin_us and (args.mode != "lockstep" or args.px4_sim or args.ardupilot_json):
             raise ValueError("--spin-us is for the lockstep hub's own loop (the wait for quadftc fly's command), "
                              "not for --mode realtime, --px4-sim or --ardupilot-json")

@@ -179,6 +179,16 @@ def test_sim_vehicle_refuses_a_spin_where_it_would_be_ignored(argv, capsys):
     assert "--spin-us is for the lockstep hub" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("side", [["--px4-sim", "tcpin:127.0.0.1:0"], ["--ardupilot-json", "udpin:127.0.0.1:0"]])
+def test_sim_vehicle_refuses_real_time_for_an_autopilot_that_steps_it(side, capsys):
+    """An autopilot side steps the vehicle in its own lockstep: a hub announcing real time (its
+    HEARTBEAT custom_mode) would tell every peer a clock it does not have."""
+    from sim_vehicle.cli import main
+
+    assert main(["--listen", "udpin:127.0.0.1:0", "--mode", "realtime", *side]) == 2
+    assert "--mode realtime does not apply" in capsys.readouterr().err
+
+
 def test_an_unwritable_output_is_refused_before_the_vehicle_sees_a_command(vehicle, tmp_path):
     v = vehicle()
     result = run_fly(v, "--duration", "1", "--json", str(tmp_path / "missing" / "f.json"))
