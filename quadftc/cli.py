@@ -37,7 +37,7 @@ def _reproduce(args) -> int:
         config = "/".join(dict.fromkeys(r.config for r in results.values()))
         runs.append(to_json(case, results, config, informed) | ({"model_error": args.model_error} if args.model_error else {}))
         diverged = diverged or any(r.metrics["diverged"] for r in results.values())
-        if args.json:  # after every run (and before its table), so that an interrupted --all leaves the runs flown so far
+        if args.json:  # after every run, before its table: an interrupted --all leaves the runs flown so far
             write_json_atomic(args.json, all_runs_json(case, runs) if args.all else runs[0])
         print(f"case {case} ({CASES[case]}), configuration '{config}', {mode}")
         print(format_table(case, {name: r.metrics for name, r in results.items()}), flush=True)

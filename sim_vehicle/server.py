@@ -657,7 +657,8 @@ class VehicleServer(Routing, Telemetry, Parameters):
                         if wait <= 0.0:
                             self.resend_sample()
                             self.resend_wait = wait = min(2.0 * self.resend_wait, RESEND_MAX)
-                        if (self.spin and spin_readable(self.poller, min(self.spin, wait))) or self.poller.poll(wait * 1000.0):
+                        spun = self.spin and spin_readable(self.poller, min(self.spin, wait))
+                        if spun or self.poller.poll(wait * 1000.0):
                             self.receive(block=True)
                     else:  # answered, or the sample was lost: step, as soon as the pace allows
                         wait = self.pace_wait(now)

@@ -6,8 +6,9 @@ clock (ns). The requester then has the round trip (its clock on arrival minus ts
 between the clocks (tc1 minus the midpoint of ts1 and the arrival). The vehicle's clock is its
 simulated time, the clock of every sample's time_usec, at least 1 ns since tc1 = 0 marks a
 request; in real time it counts on from the last step by the wall time since that step was due
-(VehicleServer.clock), so that an answer between two steps is not up to a step behind. A TIMESYNC with tc1 != 0 is an answer, not for the vehicle to answer (two vehicles
-answering each other's answers would never stop); it is counted as ignored. The dialect here
+(VehicleServer.clock), so that an answer between two steps is not up to a step behind. A
+TIMESYNC with tc1 != 0 is an answer, not for the vehicle to answer (two vehicles answering
+each other's answers would never stop); it is counted as ignored. The dialect here
 (pymavlink's common) carries no target fields in TIMESYNC: the answer goes to the address the
 request came from.
 """

@@ -170,23 +170,28 @@ def test_sim_vehicle_refuses_bad_numbers_and_paths(argv, option, capsys):
     assert f"argument {option}" in capsys.readouterr().err
 
 
+def _sim_vehicle(*argv: str) -> subprocess.CompletedProcess:
+    """sim-vehicle on a free port as a process: one that accepts its options serves until the
+    timeout (the test fails), not for ever."""
+    return subprocess.run([sys.executable, "-m", "sim_vehicle", "--listen", "udpin:127.0.0.1:0", *argv],
+                          capture_output=True, text=True, timeout=30)
+
+
 @pytest.mark.parametrize("argv", [["--mode", "realtime"], ["--px4-sim", "tcpin:127.0.0.1:0"],
                                   ["--ardupilot-json", "udpin:127.0.0.1:0"]])
-def test_sim_vehicle_refuses_a_spin_where_it_would_be_ignored(argv, capsys):
-    from sim_vehicle.cli import main
-
-    assert main(["--listen", "udpin:127.0.0.1:0", "--spin-us", "200", *argv]) == 2
-    assert "--spin-us is for the lockstep hub" in capsys.readouterr().err
+def test_sim_vehicle_refuses_a_spin_where_it_would_be_ignored(argv):
+    refused = _sim_vehicle("--spin-us", "200", *argv)
+    assert refused.returncode == 2
+    assert "--spin-us is for the lockstep hub" in refused.stderr
 
 
 @pytest.mark.parametrize("side", [["--px4-sim", "tcpin:127.0.0.1:0"], ["--ardupilot-json", "udpin:127.0.0.1:0"]])
-def test_sim_vehicle_refuses_real_time_for_an_autopilot_that_steps_it(side, capsys):
+def test_sim_vehicle_refuses_real_time_for_an_autopilot_that_steps_it(side):
     """An autopilot side steps the vehicle in its own lockstep: a hub announcing real time (its
     HEARTBEAT custom_mode) would tell every peer a clock it does not have."""
-    from sim_vehicle.cli import main
-
-    assert main(["--listen", "udpin:127.0.0.1:0", "--mode", "realtime", *side]) == 2
-    assert "--mode realtime does not apply" in capsys.readouterr().err
+    refused = _sim_vehicle("--mode", "realtime", *side)
+    assert refused.returncode == 2
+    assert "--mode realtime does not apply" in refused.stderr
 
 
 def test_an_unwritable_output_is_refused_before_the_vehicle_sees_a_command(vehicle, tmp_path):

@@ -211,8 +211,8 @@ def test_killing_the_demo_leaves_no_vehicle_or_controller(tmp_path):
         demo.kill()
         demo.wait()
     assert not still_running(children)
-    flight = wait_for(lambda: (tmp_path / "nlesoppftc.json").exists() and json.loads((tmp_path / "nlesoppftc.json").read_text()),
-                      "the controller's partial flight")
+    partial = tmp_path / "nlesoppftc.json"
+    flight = wait_for(lambda: partial.exists() and json.loads(partial.read_text()), "the controller's partial flight")
     assert flight["complete"] is False and "SIGTERM" in flight["incomplete_reason"]
 
 
