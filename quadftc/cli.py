@@ -79,8 +79,10 @@ def _fly(args) -> int:
                                   gains=_gains_arg(args.gains) if args.gains else None)
     funnels = _funnels_arg(args.funnels)
     schedule = parse_schedule(_json_arg(args.schedule, "--schedule")) if args.schedule else None
-    trajectory = make_trajectory(args.trajectory, **(_json_arg(args.trajectory_params, "--trajectory-params")
-                                                     if args.trajectory_params else {}))
+    params = _json_arg(args.trajectory_params, "--trajectory-params") if args.trajectory_params else {}
+    if not isinstance(params, dict):
+        raise ValueError(f"--trajectory-params: expected a JSON object of keyword parameters, got {params!r:.60}")
+    trajectory = make_trajectory(args.trajectory, **params)
     try:
         if args.latency_compensation is not None and args.link != "mavlink":
             raise ValueError("--latency-compensation needs the quadftc MAVLink link (--link mavlink)")
@@ -236,7 +238,7 @@ def _json_arg(text: str, option: str):
             raise ValueError(f"{option}: cannot read {source}: {exc.strerror}") from None
     try:
         return json.loads(text)
-    except json.JSONDecodeError as exc:
+    except (ValueError, RecursionError) as exc:  # (JSONDecodeError; an integer of over 4300 digits; nested too deep)
         raise ValueError(f"{option}: not valid JSON: {exc}") from None
 
 
@@ -400,7 +402,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_model_error(demo)
     demo.add_argument("--duration", type=DURATION, default=None, help="simulated seconds (default 20)")
     demo.add_argument("--tui", action="store_true",
-                      help="fly NLESOPPFTC at the wall clock's pace (lockstep, sim-vehicle --speed 1) with the TUI "
+                      help="fly the first --controller (default nlesoppftc) at the wall clock's pace (lockstep, sim-vehicle --speed 1) with the TUI "
                            "attached (q quits and stops everything)")
     demo.set_defaults(func=_demo)
 

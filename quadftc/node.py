@@ -53,6 +53,8 @@ import math
 import time
 
 from quadftc.common.airframe import Airframe
+from quadftc.common.cliargs import MAX_DURATION
+from quadftc.common.failures import FailureRefused, failure_params
 from quadftc.control.contract import Controller
 from quadftc.common.frames import ned_to_paper
 from quadftc.common.mavlink import conventions as conv
@@ -86,7 +88,9 @@ LINK_LATENCY_PARAMS = ("SIM_LINK_DELAY", "SIM_LINK_JITTER")  #: the parameters "
 
 def parse_schedule(document) -> list[dict]:
     """Validate a schedule ``{"events": [{"t": 8.0, "set": {"SIM_CF1_EN": 1}},
-    {"t": 10.0, "inject": {"unit": 101, "type": 1, "instance": 1}}]}``; returns the events by time."""
+    {"t": 10.0, "inject": {"unit": 101, "type": 1, "instance": 1}}]}``; returns the events by time.
+    Every value is checked as sim-vehicle will check it (its parameter's range, the failures it
+    simulates: quadftc.common.failures), so that no event is refused, or cannot be sent, mid-flight."""
     if not isinstance(document, dict) or not isinstance(document.get("events"), list):
         raise ValueError("schedule: expected {\"events\": [...]}")
     events = []
@@ -95,8 +99,8 @@ def parse_schedule(document) -> list[dict]:
         if not isinstance(event, dict) or set(event) - {"t", "set", "inject"} or len(event) != 2 or "t" not in event:
             raise ValueError(f"{where}: expected {{t, set}} or {{t, inject}}")
         t = event["t"]
-        if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 <= t < math.inf:
-            raise ValueError(f"{where}.t: expected a time >= 0 s")
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 <= t <= MAX_DURATION:
+            raise ValueError(f"{where}.t: expected a time from 0 to {MAX_DURATION:g} s (the longest flight)")
         if "set" in event:
             values = event["set"]
             if not isinstance(values, dict) or not values:
@@ -107,7 +111,10 @@ def parse_schedule(document) -> list[dict]:
                     raise ValueError(f"{where}.set.{name}: unknown parameter")
                 if isinstance(value, bool) or not isinstance(value, (int, float)):
                     raise ValueError(f"{where}.set.{name}: expected a number")
-                reason = spec.check(float(value))
+                try:
+                    reason = spec.check(float(value))
+                except OverflowError:  # an integer beyond any float
+                    reason = f"{name} must lie in [{spec.lo:g}, {spec.hi:g}]"
                 if reason:
                     raise ValueError(f"{where}.set.{name}: {reason}")
             events.append({"t": float(t), "set": {k: float(v) for k, v in values.items()}})
@@ -116,6 +123,10 @@ def parse_schedule(document) -> list[dict]:
             if not isinstance(inject, dict) or set(inject) != {"unit", "type", "instance"} or not all(
                     isinstance(inject[k], int) and not isinstance(inject[k], bool) for k in inject):
                 raise ValueError(f"{where}.inject: expected integers unit, type, instance")
+            try:  # as sim-vehicle will check it: refused now, not mid-flight
+                failure_params(inject["unit"], inject["type"], inject["instance"], float(t))
+            except FailureRefused as refused:
+                raise ValueError(f"{where}.inject.{refused.field}: {refused}") from None
             events.append({"t": float(t), "inject": dict(inject)})
     return sorted(events, key=lambda e: e["t"])
 

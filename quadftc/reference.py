@@ -15,6 +15,26 @@ from __future__ import annotations
 import math
 
 REFERENCE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "ax", "ay", "az", "psi", "psi_dot", "psi_ddot")
+#: the largest magnitude of any trajectory parameter (m, rad, s, rad/s): beyond any flight, and small
+#: enough that no derivative overflows (r w^2 <= 1e18) over a flight of any duration
+MAX_PARAMETER = 1e6
+MIN_CLIMB = 0.01  #: s, the shortest takeoff-circle climb (its acceleration grows as 1/climb^2)
+
+
+def _number(value, name: str, at_least: float = -MAX_PARAMETER) -> float:
+    """A trajectory parameter ``name`` as a float; ValueError unless ``value`` is a real number (not a
+    bool) from ``at_least`` to MAX_PARAMETER (so never NaN or infinite)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not at_least <= value <= MAX_PARAMETER:
+        raise ValueError(f"{name} must be a number from {at_least:g} to {MAX_PARAMETER:g}, got {value!r:.40}")
+    return float(value)
+
+
+def _point(value, name: str) -> tuple[float, float, float, float]:
+    """A trajectory parameter ``name`` that is a point and a heading (x, y, z in m, psi in rad)."""
+    if not isinstance(value, (list, tuple)) or len(value) != 4:
+        raise ValueError(f"{name} must be 4 numbers (x, y, z, psi), got {value!r:.60}")
+    x, y, z, psi = (_number(v, f"{name}[{i}]") for i, v in enumerate(value))
+    return x, y, z, psi
 
 
 class Trajectory:
@@ -45,7 +65,7 @@ class Hover(Trajectory):
     name = "hover"
 
     def __init__(self, x: float = 0.0, y: float = 0.0, z: float = 1.0, psi: float = 0.0):
-        self.point = (x, y, z, psi)
+        self.point = (_number(x, "x"), _number(y, "y"), _number(z, "z"), _number(psi, "psi"))
 
     def sample(self, t: float, out: list) -> None:
         x, y, z, psi = self.point
@@ -61,8 +81,8 @@ class StepTrajectory(Hover):
     name = "step"
 
     def __init__(self, start=(0.0, 0.0, 1.0, 0.0), target=(1.0, 1.0, 2.0, 0.5), at: float = 1.0):
-        super().__init__(*start)
-        self.start_point, self.target, self.at = tuple(start), tuple(target), at
+        self.start_point, self.target, self.at = _point(start, "start"), _point(target, "target"), _number(at, "at")
+        super().__init__(*self.start_point)
 
     def sample(self, t: float, out: list) -> None:
         self.point = self.target if t >= self.at else self.start_point
@@ -75,7 +95,8 @@ class Circle(Trajectory):
     name = "circle"
 
     def __init__(self, radius: float = 1.0, omega: float = 0.5, z: float = 1.0, psi: float = 0.0):
-        self.radius, self.omega, self.z, self.psi = radius, omega, z, psi
+        self.radius, self.omega = _number(radius, "radius", at_least=0.0), _number(omega, "omega")
+        self.z, self.psi = _number(z, "z"), _number(psi, "psi")
 
     def sample(self, t: float, out: list) -> None:
         r, w = self.radius, self.omega
@@ -92,7 +113,8 @@ class FigureEight(Trajectory):
     name = "figure8"
 
     def __init__(self, size: float = 1.0, omega: float = 0.5, z: float = 1.0, psi: float = 0.0):
-        self.size, self.omega, self.z, self.psi = size, omega, z, psi
+        self.size, self.omega = _number(size, "size", at_least=0.0), _number(omega, "omega")
+        self.z, self.psi = _number(z, "z"), _number(psi, "psi")
 
     def sample(self, t: float, out: list) -> None:
         a, w = self.size, self.omega
@@ -114,9 +136,11 @@ class TakeoffCircle(Trajectory):
 
     def __init__(self, z: float = 1.0, climb: float = 3.0, hover_until: float = 5.0, radius: float = 0.5,
                  omega: float = 0.3, psi: float = 0.0):
-        if not (climb > 0 and hover_until >= climb):
-            raise ValueError("takeoff-circle needs climb > 0 and hover_until >= climb")
-        self.z, self.climb, self.hover_until, self.radius, self.omega, self.psi = z, climb, hover_until, radius, omega, psi
+        self.climb, self.hover_until = _number(climb, "climb", at_least=MIN_CLIMB), _number(hover_until, "hover_until")
+        if not self.hover_until >= self.climb:
+            raise ValueError(f"hover_until ({self.hover_until:g} s) must be at least climb ({self.climb:g} s)")
+        self.z, self.psi = _number(z, "z"), _number(psi, "psi")
+        self.radius, self.omega = _number(radius, "radius", at_least=0.0), _number(omega, "omega")
 
     def sample(self, t: float, out: list) -> None:
         s = min(max(t / self.climb, 0.0), 1.0)
@@ -147,10 +171,11 @@ TRAJECTORIES = {cls.name: cls for cls in (PaperTrajectory, Hover, StepTrajectory
 
 def make_trajectory(name: str, **params) -> Trajectory:
     """Build a trajectory by name (paper, hover, step, circle, figure8, takeoff-circle) with keyword
-    parameters."""
+    parameters, each checked (a finite number within MAX_PARAMETER, a point of 4, each trajectory's
+    own bounds): ValueError naming the trajectory and the parameter, before anything flies."""
     if name not in TRAJECTORIES:
         raise ValueError(f"unknown trajectory '{name}'; known: {', '.join(TRAJECTORIES)}")
     try:
         return TRAJECTORIES[name](**params)
-    except TypeError as exc:
+    except (TypeError, ValueError) as exc:
         raise ValueError(f"trajectory '{name}': {exc}") from None

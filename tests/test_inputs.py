@@ -301,3 +301,101 @@ def test_a_system_error_after_the_checks_is_one_line_naming_the_path(monkeypatch
         os.rename(tmp_path / "absent", tmp_path / "gone" / "there")
     assert error_text(renamed.value) == f"{tmp_path / 'absent'} -> {tmp_path / 'gone' / 'there'}: No such file or directory"
     assert error_text(ValueError("bad --duration")) == "bad --duration"
+
+
+# --- quadftc fly's JSON options: checked before the vehicle is armed ---------------------------------
+
+@pytest.mark.parametrize("name,params,problem", [
+    ("hover", {"z": "1"}, "z must be a number"),  # a TypeError in the controller, after arming
+    ("hover", {"z": float("nan")}, "z must be a number"),  # a "divergence" after one sample
+    ("hover", {"x": float("inf")}, "x must be a number"),
+    ("hover", {"psi": 10 ** 400}, "psi must be a number"),  # float() overflows
+    ("hover", {"y": True}, "y must be a number"),
+    ("hover", {"height": 1.0}, "unexpected keyword argument 'height'"),
+    ("step", {"start": [0.0, 0.0, 1.0]}, "start must be 4 numbers"),
+    ("step", {"target": [1.0, 1.0, None, 0.0]}, "target[2] must be a number"),
+    ("step", {"at": [1.0]}, "at must be a number"),
+    ("circle", {"radius": -1.0}, "radius must be a number from 0"),
+    ("circle", {"omega": 1e300}, "omega must be a number"),  # r w^2 overflows to inf
+    ("figure8", {"size": "big"}, "size must be a number"),
+    ("takeoff-circle", {"climb": 1e-200}, "climb must be a number from 0.01"),  # climb^2 = 0: ZeroDivisionError
+    ("takeoff-circle", {"climb": 4.0, "hover_until": 3.0}, "hover_until (3 s) must be at least climb (4 s)"),
+    ("paper", {"z": 1.0}, "takes no arguments"),
+])
+def test_a_bad_trajectory_parameter_is_refused_by_name(name, params, problem):
+    from quadftc.reference import make_trajectory
+
+    with pytest.raises(ValueError) as refused:
+        make_trajectory(name, **params)
+    assert str(refused.value).startswith(f"trajectory '{name}': ") and problem in str(refused.value), refused.value
+
+
+def test_good_trajectory_parameters_are_kept_as_floats():
+    from quadftc.reference import make_trajectory
+
+    step = make_trajectory("step", start=[0, 0, 1, 0], target=(1, 2, 3, 0.5), at=2)
+    assert step.start_point == (0.0, 0.0, 1.0, 0.0) and step.target == (1.0, 2.0, 3.0, 0.5) and step.at == 2.0
+    assert all(type(v) is float for v in (*step.target, step.at))
+
+
+@pytest.mark.parametrize("params", ['{"z": "1"}', '{"z": NaN}'])
+def test_bad_trajectory_parameters_stop_fly_before_the_vehicle_is_armed(vehicle, params):
+    v = vehicle()
+    result = run_fly(v, "--trajectory", "hover", "--trajectory-params", params, "--duration", "1")
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
+    assert result.stderr.strip() == f"quadftc fly: trajectory 'hover': z must be a number from -1e+06 to 1e+06, got " \
+                                    f"{'nan' if 'NaN' in params else repr('1')}"
+    stats = v.stats()
+    assert stats["command_acks"] == 0 and stats["commands_applied"] == 0  # never armed, never flown
+
+
+FLY = ["fly", "--connect", NO_VEHICLE, "--timeout", "0.2"]
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--trajectory-params", "[1, 2]"], "--trajectory-params: expected a JSON object"),  # ** of a list: TypeError
+    (["--trajectory-params", "[" * 100_000], "--trajectory-params: not valid JSON: maximum recursion depth"),
+    (["--schedule", "[" * 100_000], "--schedule: not valid JSON: maximum recursion depth"),
+    (["--gains", "{\"a\": " * 100_000], "--gains: not valid JSON: maximum recursion depth"),
+    (["--schedule", '{"events": [{"t": 1, "inject": {"unit": 1' + "0" * 40 + ', "type": 1, "instance": 1}}]}'],
+     "schedule.events[0].inject.unit: sim-vehicle does not support this unit"),  # struct.error mid-flight
+    (["--schedule", '{"events": [{"t": 1, "inject": {"unit": 999, "type": 1, "instance": 1}}]}'],
+     "schedule.events[0].inject.unit: sim-vehicle does not support this unit"),  # refused mid-flight
+    (["--schedule", '{"events": [{"t": 1, "inject": {"unit": 101, "type": 1, "instance": 9}}]}'],
+     "schedule.events[0].inject.instance: must lie in 0..4, got 9"),
+    (["--schedule", '{"events": [{"t": 1, "inject": {"unit": 101, "type": 99, "instance": 1}}]}'],
+     "schedule.events[0].inject.type: not supported for this unit"),
+    (["--schedule", '{"events": [{"t": 1' + "0" * 400 + ', "set": {"SIM_CF1_EN": 1}}]}'],
+     "schedule.events[0].t: expected a time from 0 to 86400 s"),  # OverflowError in float()
+    (["--schedule", '{"events": [{"t": 1, "set": {"SIM_CF1_EN": 1' + "0" * 400 + '}}]}'],
+     "schedule.events[0].set.SIM_CF1_EN: SIM_CF1_EN must lie in [0, 1]"),  # OverflowError in float()
+])
+def test_bad_json_options_of_fly_are_one_clear_line(argv, message, capsys):
+    """Refused before the vehicle is looked for: a run that got past them would fail with "no heartbeat"."""
+    from quadftc.cli import main
+
+    assert main([*FLY, *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"quadftc fly: {message}") and len(err.strip().splitlines()) == 1, err
+
+
+def test_every_injection_a_campaign_may_schedule_passes_the_flys_check():
+    """parse_schedule checks injections as sim-vehicle does: what the vehicle takes, it takes."""
+    from quadftc.common.failures import MOTOR_FAILURES, MOTOR_INSTANCES, SENSOR_FAILURES, SENSOR_INSTANCES, SENSOR_UNITS
+    from quadftc.node import parse_schedule
+
+    good = [(MOTOR, kind, i) for kind in (*MOTOR_FAILURES, mavlink.FAILURE_TYPE_OK) for i in MOTOR_INSTANCES]
+    good += [(unit, kind, i) for unit in SENSOR_UNITS for kind in (*SENSOR_FAILURES, mavlink.FAILURE_TYPE_OK)
+             for i in SENSOR_INSTANCES]
+    events = [{"t": 1.0, "inject": {"unit": u, "type": k, "instance": i}} for u, k, i in good]
+    assert [e["inject"] for e in parse_schedule({"events": events})] == [e["inject"] for e in events]
+
+
+def test_the_demo_tui_help_names_the_controller_it_flies(capsys):
+    from quadftc.cli import main
+    from quadftc.demo import CONTROLLERS
+
+    with pytest.raises(SystemExit):
+        main(["demo", "--help"])
+    help_text = " ".join(capsys.readouterr().out.split())
+    assert f"--tui fly the first --controller (default {CONTROLLERS[0]})" in help_text
