@@ -1,5 +1,9 @@
 """Airframe files: shipped ones load, bad ones are refused with the field named."""
 
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 
 from quadftc.common.airframe import AirframeError, airframe_from_dict, builtin_airframes, load_airframe
@@ -50,3 +54,51 @@ def test_unknown_and_unreadable_airframes(tmp_path):
     broken.write_text("name = ")
     with pytest.raises(AirframeError, match="not valid TOML"):
         load_airframe(broken)
+
+
+@pytest.mark.parametrize("mutate,message", [
+    # TOML reads integers of any size: math.isfinite(10**400) raises OverflowError, not False
+    (lambda d: d["body"].update(mass=10**400), "[body]: field 'mass' must be a finite number of magnitude at most 1e+06"),
+    (lambda d: d["drag"].update(translational=[0, -10**400, 0]), "field 'translational[1]' must be a finite number"),
+    # beyond float32 (3.4e38): the vehicle could not publish QF_THR_MAX
+    (lambda d: d["limits"].update(thrust=[0.0, 1e39]), "[limits]: field 'thrust[1]' must be a finite number of "
+     "magnitude at most 1e+06, got 1e+39"),
+    (lambda d: d["limits"].update(torque=[1.0, 1.0, 1e7]), "field 'torque[2]' must be a finite number of magnitude"),
+    # rounds to 0 as a float32: the ground side would divide by a zero QF_TRQ_ROLL
+    (lambda d: d["limits"].update(torque=[1e-40, 1.0, 1.0]), "field 'torque[0]' must be at least 1e-12, got 1e-40"),
+    (lambda d: d["body"].update(inertia=[1e-2, 1e-13, 2e-2]), "field 'inertia[1]' must be at least 1e-12"),
+    (lambda d: d.update(limits={"motor_thrust_max": 5.0}, rotors=[
+        {"position": [0.2, 0.0], "spin": -1}, {"position": [0.0, -0.2], "spin": 1},
+        {"position": [-0.2, 0.0], "spin": -1}, {"position": [0.0, 1e-300], "spin": 1}]),
+     "'motor_thrust_max' gives torque limits 5e-300, 1, 0.2 N m through the rotor layout; each must be at least 1e-12"),
+])
+def test_numbers_beyond_the_airframe_bounds_are_refused(mutate, message):
+    doc = _doc()
+    mutate(doc)
+    with pytest.raises(AirframeError) as info:
+        airframe_from_dict(doc, "big.toml")
+    assert str(info.value).startswith("big.toml: ") and message in str(info.value)
+
+
+def test_numbers_at_the_bounds_load():
+    doc = _doc(thrust=[0, 1e6], torque=[1e-12, 1e6, 1e6])
+    doc["body"]["mass"] = 10**6  # an integer, as TOML reads 1000000
+    af = airframe_from_dict(doc)
+    assert (af.mass, af.thrust_max, af.torque_max) == (1e6, 1e6, (1e-12, 1e6, 1e6))
+
+
+@pytest.mark.parametrize("line,field", [("mass = 1" + "0" * 400, "'mass'"), ("thrust = [0.0, 1e39]", "'thrust[1]'")])
+def test_sim_vehicle_refuses_an_airframe_beyond_the_bounds_in_one_line(tmp_path, line, field):
+    """Before the bounds: a traceback at load (OverflowError), or one at the first PARAM_REQUEST_LIST
+    (QF_THR_MAX packed as float32)."""
+    text = (Path(__file__).parent.parent / "quadftc/data/airframes/paper.toml").read_text()
+    key = line.split(" = ")[0]
+    lines = [line if row.startswith(f"{key} = ") else row for row in text.splitlines()]
+    assert lines != text.splitlines()
+    path = tmp_path / "big.toml"
+    path.write_text("\n".join(lines))
+    result = subprocess.run([sys.executable, "-m", "sim_vehicle", "--airframe", str(path), "--listen",
+                             "udpin:127.0.0.1:0", "--idle-timeout", "1"], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    assert result.stderr.startswith(f"sim-vehicle: {path}: [") and field in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1

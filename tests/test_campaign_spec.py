@@ -168,6 +168,10 @@ RUN = """
     ('name = "x"\n[[runs]]\nname = "r"\nduration = 1e-300', "runs[0].duration: must be from 0.01 to 86400 s"),
     ('name = "x"\n[[runs]]\nname = "r"\nduration = 1e308', "runs[0].duration: must be from 0.01 to 86400 s"),
     ('name = "x"\n[[runs]]\nname = "r"\nduration = nan', "runs[0].duration: expected a finite number, got nan"),
+    # TOML reads integers of any size; math.isfinite(10**400) raises OverflowError (checks.number, registry._number)
+    ('name = "x"\n[[runs]]\nname = "r"\nduration = 1' + "0" * 400, "runs[0].duration: expected a finite number, got 1000"),
+    (RUN + 'events = [{t = 1' + "0" * 400 + ', clear = "all"}]', "runs[0].events[0].t: expected a finite number, got 1000"),
+    (RUN + "gains = {z = {k1 = -1" + "0" * 400 + "}}", "runs[0].gains.z.k1: expected a finite number, got -1000"),
     ('name = "x"\n[[runs]]\nname = "r"\ntarget = "px4"\nduration = 1e308', "runs[0].duration: must be from 0.01"),
     # a plug-in whose class cannot be built as a controller (here not even a class): one line, not a TypeError
     (RUN + 'controller = "os:system"', "runs[0].controller: os:system could not be built (TypeError: "),

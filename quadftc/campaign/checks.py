@@ -3,8 +3,8 @@
 
 from __future__ import annotations
 
-import math
 import re
+import sys
 
 from quadftc.campaign.model import CampaignError
 
@@ -49,7 +49,9 @@ def choice(value, where: str, names: tuple) -> str:
 
 
 def number(value, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not abs(value) <= sys.float_info.max:
+        # not math.isfinite: it raises OverflowError for an integer beyond a float's range (TOML and JSON
+        # read integers of any size), which this exact int-float comparison refuses; NaN compares False
         raise CampaignError(f"{where}: expected a finite number, got {value!r}")
     return float(value)
 

@@ -15,6 +15,15 @@ U4 = (C_d/C_t) sum spin_i T_i, which for the cross layout is exactly eq. (2).
 
 ``[simulator]`` (optional) describes how a PX4-API simulator flying this airframe reads its
 commands and reports its state: see :class:`SimulatorTarget`.
+
+Bounds, in each field's unit: every number lies within +-1e6 (:data:`NUMBER_MAX`; NaN, infinities
+and integers beyond a float's range are refused). The fields that must be > 0 (mass, gravity,
+inertia, arm_length, thrust_coefficient, drag_coefficient, the upper thrust limit, the torque
+limits, motor_thrust_max, rotor_speed_max) must also be at least 1e-12 (:data:`POSITIVE_MIN`), and
+so must the torque limits that motor_thrust_max gives through the rotor layout; drag, the rotor
+inertia and the lower thrust limit are >= 0; rotor positions may have either sign. The vehicle
+publishes the channel limits as float32 parameters (QF_*, docs/mavlink.md) and the ground side
+divides by them: within these bounds they neither overflow float32 nor round to 0.
 """
 
 from __future__ import annotations
@@ -26,6 +35,14 @@ from pathlib import Path
 from quadftc.common.datafiles import read_toml, shipped
 
 AIRFRAME_DIR = "data/airframes"
+#: Bounds of every number of an airframe file, in the field's own unit (kg, m, N, N m, kg m^2 ...):
+#: at most this magnitude ...
+NUMBER_MAX = 1e6
+#: ... and, for the fields that must be > 0, at least this: wide enough for any multirotor (a 30 g
+#: Crazyflie's C_d is 7.8e-10 N m/(rad/s)^2), narrow enough that the limits the vehicle publishes
+#: as float32 parameters (QF_THR_MAX, QF_TRQ_*; float32 ends at 3.4e38) neither overflow nor round
+#: to 0, and that the derived limits (motor_thrust_max through the mixer) stay within float32 too
+POSITIVE_MIN = 1e-12
 
 
 class AirframeError(ValueError):
@@ -171,10 +188,15 @@ def _number(src: str, table: dict, key: str, *, positive: bool = False, minimum:
     if key not in table:
         raise AirframeError(f"{src}: missing field '{key}'")
     value = table[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise AirframeError(f"{src}: field '{key}' must be a finite number, got {value!r}")
+    # abs() <= NUMBER_MAX, not math.isfinite: that raises OverflowError for an integer beyond a float's
+    # range (TOML reads integers of any size); the exact int-float comparison refuses it, and NaN
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not abs(value) <= NUMBER_MAX:
+        raise AirframeError(f"{src}: field '{key}' must be a finite number of magnitude at most {NUMBER_MAX:g}, "
+                            f"got {value!r}")
     if positive and value <= 0:
         raise AirframeError(f"{src}: field '{key}' must be > 0, got {value!r}")
+    if positive and value < POSITIVE_MIN:
+        raise AirframeError(f"{src}: field '{key}' must be at least {POSITIVE_MIN:g}, got {value!r}")
     if minimum is not None and value < minimum:
         raise AirframeError(f"{src}: field '{key}' must be >= {minimum}, got {value!r}")
     return float(value)
@@ -219,6 +241,9 @@ def airframe_from_dict(data: dict, source: str = "<airframe>") -> Airframe:
         torque_max = (motor_max * sum(max(r.y, 0.0) for r in rotors),
                       motor_max * sum(max(-r.x, 0.0) for r in rotors),
                       motor_max * cd / ct * sum(max(r.spin, 0) for r in rotors))
+        if min(torque_max) < POSITIVE_MIN:  # the GCS divides by them (QF_TRQ_*)
+            raise AirframeError(f"{lim}: 'motor_thrust_max' gives torque limits {', '.join(f'{v:g}' for v in torque_max)}"
+                                f" N m through the rotor layout; each must be at least {POSITIVE_MIN:g}")
     else:
         thrust = limits.get("thrust")
         if not isinstance(thrust, list) or len(thrust) != 2:

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-import math
+import sys
 from collections.abc import Callable, Mapping
 from importlib.metadata import entry_points
 from typing import Any
@@ -181,6 +181,8 @@ def override(config, changes: Mapping[str, Any], path: str):
 
 
 def _number(value, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not abs(value) <= sys.float_info.max:
+        # not math.isfinite: it raises OverflowError for an integer beyond a float's range (TOML and JSON
+        # read integers of any size), which this exact int-float comparison refuses; NaN compares False
         raise ValueError(f"{where}: expected a finite number, got {value!r}")
     return float(value)
