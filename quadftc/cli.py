@@ -163,6 +163,7 @@ def _fly(args) -> int:
         age = node.sample_age
         predictor = node.loop.predictor
         stats.update(bad_frames=link.bad_frames, unknown_ids=link.parser.unknown, foreign_datagrams=link.foreign,
+                     foreign_messages=node.foreign_messages + link.foreign_messages,  # in flight + in exchanges
                      **{f"horizon_ms{suffix}": round(getattr(predictor, name) * 1000.0, 3) if predictor else 0.0
                         for suffix, name in (("", "horizon"), ("_min", "horizon_min"), ("_max", "horizon_max"))},
                      horizon_changes=predictor.changes if predictor else 0,

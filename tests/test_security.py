@@ -503,3 +503,37 @@ def test_signing_store_merges_and_reports_what_it_cannot_write(tmp_path):
     assert restored.stream_timestamps == {(0, 255, 190): 7, (0, 1, 191): 9} and restored.timestamp == a.timestamp
     nowhere = SigningStore(tmp_path / "missing" / "key")
     assert not nowhere.save(a) and "cannot store signing timestamps" in nowhere.failed
+
+
+# --- the controller's exchanges take their answers from the vehicle only -------------------------------
+
+INJECT, REAL32 = mavlink.MAV_CMD_INJECT_FAILURE, mavlink.MAV_PARAM_TYPE_REAL32
+EXCHANGES = {  # exchange -> (its answer for a result, the call, what it returns given the vehicle's own answer)
+    "command": (lambda result: mavlink.MAVLink_command_ack_message(INJECT, result),
+                lambda link: link.command(INJECT, 101, 1, 1), mavlink.MAV_RESULT_ACCEPTED),
+    "set_param": (lambda result: mavlink.MAVLink_param_value_message(b"SIM_CF1_EN", result, REAL32, 1, 0),
+                  lambda link: link.set_param("SIM_CF1_EN", 1.0), 1.0),
+    "fetch_params": (lambda result: mavlink.MAVLink_param_value_message(b"SIM_CF1_EN", result, REAL32, 1, 0),
+                     lambda link: link.fetch_params(), {"SIM_CF1_EN": 1.0}),
+}
+
+
+@pytest.mark.parametrize("forger", [(200, 1), (1, 190)], ids=["other-system", "other-component"])
+@pytest.mark.parametrize("exchange", list(EXCHANGES))
+def test_a_routed_answer_queued_first_does_not_answer_the_controllers_request(exchange, forger):
+    """A forged COMMAND_ACK or PARAM_VALUE that the vehicle routed (from another system, or
+    another component) and that waits ahead of the vehicle's own is counted and skipped: no false
+    refusal that ends the flight, no false "accepted"."""
+    answer, run, expected = EXCHANGES[exchange]
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    vehicle.bind(("127.0.0.1", 0))
+    link = VehicleLink(f"udpout:127.0.0.1:{vehicle.getsockname()[1]}")
+    try:
+        forged = answer(mavlink.MAV_RESULT_DENIED if exchange == "command" else 0.0)
+        vehicle.sendto(Encoder(*forger).pack(forged), link.local_address)
+        vehicle.sendto(Encoder(1, 1).pack(answer(expected if exchange == "command" else 1.0)), link.local_address)
+        assert run(link) == expected
+    finally:
+        link.close()
+        vehicle.close()
+    assert link.foreign_messages == 1

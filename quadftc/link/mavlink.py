@@ -3,7 +3,8 @@
 ``VehicleLink`` binds a UDP socket on 127.0.0.1 (an ephemeral port unless told otherwise), sends
 to the vehicle's address (``udpout:HOST:PORT``), and offers the few request/response exchanges a
 ground-side tool needs (heartbeat wait, parameter list/set, COMMAND_LONG with ACK) on top of
-non-blocking datagram reception.
+non-blocking datagram reception; an exchange takes its answer only from the vehicle itself, never
+from what it routes from other systems (:meth:`VehicleLink.replies`).
 """
 
 from __future__ import annotations
@@ -48,6 +49,8 @@ class VehicleLink:
         self.strangers = DatagramParser(wanted=())
         self.foreign = 0  #: datagrams from addresses other than the vehicle's (counted, then dropped)
         self.datagrams = 0
+        #: messages the vehicle routed from other systems that an exchange skipped (never an answer to us)
+        self.foreign_messages = 0
         self.vehicle_signs = False  #: the vehicle's heartbeat was signed (known after wait_heartbeat)
         #: s to watch for a datagram without sleeping before a receive blocks (--spin-us; 0: block at once)
         self.spin = 0.0
@@ -103,6 +106,19 @@ class VehicleLink:
                 continue
             return data
 
+    def replies(self, timeout: float) -> list:
+        """The messages of the next datagram within ``timeout`` s that the vehicle itself sent
+        (system ``target_system``, component 1). What it routes from other systems is counted
+        (``foreign_messages``) and dropped: a forged PARAM_VALUE or COMMAND_ACK queued before the
+        vehicle's own must not answer a request of ours."""
+        replies = []
+        for msg in self.receive(timeout):
+            if msg.get_srcSystem() == self.target_system and msg.get_srcComponent() == 1:
+                replies.append(msg)
+            else:
+                self.foreign_messages += 1
+        return replies
+
     @property
     def bad_frames(self) -> int:
         """Corrupted or truncated frames received, from the vehicle or from anyone else."""
@@ -136,8 +152,8 @@ class VehicleLink:
                 if self.enc.signed and self.datagrams == 0 and time.monotonic() - started >= 1.0:
                     self._unsigned_heartbeat()
                 next_beat = time.monotonic() + 0.5
-            for msg in self.receive(0.1):
-                if msg.get_type() == "HEARTBEAT" and (msg.get_srcSystem(), msg.get_srcComponent()) == (self.target_system, 1):
+            for msg in self.replies(0.1):
+                if msg.get_type() == "HEARTBEAT":
                     if self.enc.signed and not msg.get_signed():
                         unsigned_beats += 1
                         continue
@@ -178,7 +194,7 @@ class VehicleLink:
         values: dict[str, float] = {}
         count, deadline, last_rx = None, time.monotonic() + timeout, time.monotonic()
         while time.monotonic() < deadline:
-            for msg in self.receive(0.05):
+            for msg in self.replies(0.05):
                 if msg.get_type() == "PARAM_VALUE":
                     values[msg.param_id] = msg.param_value
                     count = msg.param_count
@@ -203,7 +219,7 @@ class VehicleLink:
                                                         mavlink.MAV_PARAM_TYPE_REAL32))
             deadline = time.monotonic() + timeout
             while time.monotonic() < deadline:
-                for msg in self.receive(0.05):
+                for msg in self.replies(0.05):
                     if msg.get_type() == "PARAM_VALUE" and msg.param_id == name:
                         return msg.param_value
         raise self._unanswered(f"no PARAM_VALUE for {name} after {retries} tries")
@@ -227,7 +243,7 @@ class VehicleLink:
             self.send(mavlink.MAVLink_command_long_message(self.target_system, 1, command, attempt, *p))
             deadline = time.monotonic() + timeout
             while time.monotonic() < deadline:
-                for msg in self.receive(0.05):
+                for msg in self.replies(0.05):
                     if msg.get_type() == "COMMAND_ACK" and msg.command == command:
                         return msg.result
         raise self._unanswered(f"no COMMAND_ACK for command {command} after {retries} tries")
