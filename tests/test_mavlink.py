@@ -530,3 +530,34 @@ def test_bad_schedule_and_gains_are_refused_clearly(vehicle):
                          (["--gains", "{not json"], "not valid JSON")):
         result = run_fly(v, *args, timeout=30)
         assert result.returncode == 2 and needle in result.stderr and "Traceback" not in result.stderr, result.stderr
+
+
+def test_a_tlog_on_a_full_disk_warns_once_drops_and_closes(capfd):
+    """/dev/full fails every write with ENOSPC: the writer's thread must not die with the records
+    piling up in memory, nor close() raise (sim-vehicle closes its tlog before its stats line)."""
+    from quadftc.common.mavlink.tlog import TlogWriter
+
+    frame = Encoder(1, 1).pack(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
+    log = TlogWriter("/dev/full", flush_interval=0.01)
+    log.write(frame)
+    deadline = time.monotonic() + 30.0
+    while not log.failed and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert log.failed == "/dev/full: No space left on device"
+    for _ in range(1000):
+        log.write(frame)
+    log.close()  # no OSError
+    assert log.records == 1001 and log.dropped == 1001 and len(log._buf) == 0
+    assert capfd.readouterr().err.count("tlog: cannot write /dev/full: No space left on device") == 1
+
+
+def test_a_tlog_keeps_every_record_it_is_given(tmp_path):
+    from quadftc.common.mavlink.tlog import TlogWriter
+
+    enc = Encoder(1, 1)
+    log = TlogWriter(tmp_path / "v.tlog", flush_interval=0.01)
+    for seq in range(300):
+        log.write(enc.pack(mavlink.MAVLink_system_time_message(seq, seq)), stamp_s=seq)
+    log.close()
+    assert log.dropped == 0 and not log.failed
+    assert _tlog_message_ids(tmp_path / "v.tlog") == [mavlink.MAVLINK_MSG_ID_SYSTEM_TIME] * 300
