@@ -537,3 +537,41 @@ def test_a_routed_answer_queued_first_does_not_answer_the_controllers_request(ex
         link.close()
         vehicle.close()
     assert link.foreign_messages == 1
+
+
+# --- a damaged signing timestamp file: one clear error, and the writer replaces it ----------------------
+
+DAMAGED_TIMESTAMPS = [
+    '{"timestamp": Infinity, "streams": []}',  # int(inf): OverflowError
+    '{"timestamp": 1e999, "streams": []}',
+    '{"timestamp": 5, "streams": [[0, 1, 1, -Infinity]]}',
+    '[' * 100_000,  # RecursionError in the JSON parser
+    '{"timestamp": 281474976710656, "streams": []}',  # 2**48: beyond the 6 bytes of a signature's timestamp
+    '{"timestamp": 5, "streams": [[0, 256, 1, 5]]}',  # a system id of 9 bits
+    '{"timestamp": 5.5, "streams": []}',
+    '{"timestamp": "5", "streams": []}',
+]
+
+
+@pytest.mark.parametrize("text", DAMAGED_TIMESTAMPS)
+def test_a_damaged_timestamp_file_is_refused_clearly_and_replaced_by_a_save(tmp_path, text):
+    from quadftc.common.mavlink.codec import SigningKeyError
+
+    (tmp_path / "key.timestamp").write_text(text)
+    store, state = SigningStore(tmp_path / "key"), signing_state(bytes(32))
+    with pytest.raises(SigningKeyError, match="key.timestamp: unreadable signing timestamps"):
+        store.load(state)
+    store.save_in_background(state)  # the writer's thread must survive it, and say nothing failed
+    assert store.save(state) and not store.failed
+    restored = signing_state(bytes(32))
+    restored.timestamp = 0
+    SigningStore(tmp_path / "key").load(restored)
+    assert restored.timestamp == state.timestamp
+
+
+def test_an_infinite_stored_timestamp_stops_sim_vehicle_with_one_line(keys):
+    (keys[0].parent / "key.timestamp").write_text('{"timestamp": Infinity, "streams": []}')
+    result = subprocess.run([sys.executable, "-m", "sim_vehicle", "--signing-key", str(keys[0]), "--duration", "0.1"],
+                            capture_output=True, text=True, timeout=30)
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
+    assert "key.timestamp: unreadable signing timestamps (OverflowError" in result.stderr

@@ -112,6 +112,15 @@ def signing_state(key: bytes, link_id: int = 0, accept_unsigned=None):
     return state
 
 
+def _field(value, bits: int) -> int:
+    """``value`` as an unsigned integer of ``bits`` bits (a MAVLink signing field), else ValueError
+    (OverflowError for an infinite number)."""
+    number = int(value)
+    if number != value or not 0 <= number < 1 << bits:
+        raise ValueError(f"{value!r:.30} is not an integer of {bits} bits")
+    return number
+
+
 class SigningStore:
     """The signing clock and the last timestamp of every stream seen, kept in ``KEYFILE.timestamp``
     so that a restarted process neither signs with an older clock nor accepts frames captured
@@ -130,16 +139,19 @@ class SigningStore:
         self._writer: threading.Thread | None = None
 
     def _read(self) -> tuple[int, dict]:
+        """The stored clock and streams; SigningKeyError for a file that is not what :meth:`save`
+        writes (any value out of its field's range: ids of 8 bits, timestamps of 48)."""
         try:
             with open(self.path) as f:
                 document = json.load(f)
-            streams = {(int(link), int(system), int(comp)): int(ts) for link, system, comp, ts in document["streams"]}
-            return int(document["timestamp"]), streams
+            streams = {(_field(link, 8), _field(system, 8), _field(comp, 8)): _field(ts, 48)
+                       for link, system, comp, ts in document["streams"]}
+            return _field(document["timestamp"], 48), streams
         except FileNotFoundError:
             return 0, {}
-        except (OSError, ValueError, TypeError, KeyError) as exc:
-            raise SigningKeyError(f"{self.path}: unreadable signing timestamps ({exc}); restore it, or delete it "
-                                  "to accept again anything signed in the last minute") from None
+        except (OSError, ValueError, TypeError, KeyError, OverflowError, RecursionError) as exc:
+            raise SigningKeyError(f"{self.path}: unreadable signing timestamps ({type(exc).__name__}: {exc}); restore "
+                                  "it, or delete it to accept again anything signed in the last minute") from None
 
     def load(self, state) -> None:
         """Advance ``state`` to what was stored (raises SigningKeyError for a corrupt file)."""
