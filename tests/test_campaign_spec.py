@@ -142,6 +142,23 @@ def test_events_compile_to_parameter_sets_and_commands_at_their_times(tmp_path):
     assert engine["set"] == {"SIM_ENGINE_FAIL": 1.0, "SIM_ENGINE_MUL": 0.5}
 
 
+def test_sensor_faults_in_an_order_the_vehicle_flies_are_accepted(tmp_path):
+    """Bias before scale is the vehicle's order; freeze before a constant bias holds what the bias gives either
+    way; an event may set a fault again (it keeps its place) or, after a clear, a new set in the vehicle's order."""
+    def sensor(signal, kind, value=None, **window):
+        return {"kind": "sensor", "signal": signal, "type": kind, **({} if value is None else {"value": value}), **window}
+    campaign = campaign_from_dict({"name": "o", "runs": [{
+        "name": "r", "duration": 10.0,
+        "faults": [sensor("z", "bias", 1.0), sensor("z", "scale", 2.0), sensor("x", "freeze"), sensor("x", "bias", 0.5),
+                   sensor("x", "dropout", 0.1)],
+        "events": [{"t": 1.0, "set": [sensor("z", "bias", 3.0, start=0.0)]},
+                   {"t": 2.0, "clear": ["sensor:x"]},
+                   {"t": 2.0, "set": [sensor("x", "drift", 0.01), sensor("x", "freeze")]}]}]}, "o.toml")
+    first, bias, _, drift = campaign.runs[0].schedule
+    assert (first["set"]["SIM_S_Z_BIAS"], first["set"]["SIM_S_Z_SCALE"], first["set"]["SIM_S_X_FRZ"]) == (-1.0, 2.0, 1.0)
+    assert bias["set"]["SIM_S_Z_BIAS"] == -3.0 and drift["set"]["SIM_S_X_DRIFT"] == 0.01
+
+
 # --- invalid files -------------------------------------------------------------------------------------------------
 
 RUN = """
@@ -183,7 +200,26 @@ RUN = """
     (RUN + 'faults = [{kind = "channel", channel = "thrust", tau = {step = {at = 1, value = 0.5}}}]',
      "runs[0].faults[0].tau: {'step': {'at': 1.0, 'value': 0.5}} has no parameter form"),
     (RUN + 'faults = [{kind = "disturbance", axis = "z", value = 1.0}, {kind = "disturbance", axis = "z", value = 2.0}]',
-     "runs[0].faults[1]: sets SIM_D_Z to -2 after an earlier fault of this event set it to -1"),
+     "runs[0].faults[1]: sets SIM_D_Z, which faults[0] set: the parameters hold one fault per channel"),
+    # in process the two add up (2 m/s^2); the parameters would hold one
+    (RUN + 'faults = [{kind = "disturbance", axis = "z", value = 1.0}, {kind = "disturbance", axis = "z", value = 1.0}]',
+     "runs[0].faults[1]: sets SIM_D_Z, which faults[0] set"),
+    # in process 2 y + 1 (list order); the vehicle applies bias before scale: 2 (y + 1)
+    (RUN + 'faults = [{kind = "sensor", signal = "z", type = "scale", value = 2.0},'
+           ' {kind = "sensor", signal = "z", type = "bias", value = 1.0}]',
+     "runs[0].faults[1]: on signal z, scale (faults[0]) then bias is not what the vehicle flies: it applies the sensor "
+     "faults of a signal in the order bias, drift, scale, noise, freeze, dropout, and bias then scale gives a different "
+     "reading (docs/faults.md, Stages and their order); list bias before scale"),
+    (RUN + 'events = [{t = 1.0, set = [{kind = "sensor", signal = "phi", type = "scale", value = 2.0}]},'
+           ' {t = 2.0, set = [{kind = "sensor", signal = "phi", type = "bias", value = 0.1, start = 1.0}]}]',
+     "runs[0].events[1].set[0]: on signal phi, scale (set earlier) then bias is not what the vehicle flies"),
+    (RUN + 'faults = [{kind = "sensor", signal = "r", type = "freeze", start = 1.0}]\n'
+           'events = [{t = 2.0, set = [{kind = "sensor", signal = "r", type = "noise", value = 0.1, start = 1.0},'
+           ' {kind = "sensor", signal = "r", type = "freeze", start = 1.0}]}]',  # set again, the freeze keeps its place
+     "runs[0].events[0].set[0]: on signal r, freeze (set earlier) then noise is not what the vehicle flies: it applies "
+     "the sensor faults of a signal in the order bias, drift, scale, noise, freeze, dropout, and noise then freeze gives "
+     "a different reading (docs/faults.md, Stages and their order); clear the signal (clear = [\"sensor:r\"]), then "
+     "set its faults in one event, noise before freeze"),
     (RUN + 'events = [{t = 12.0, clear = "all"}]', "runs[0].events[0].t: 12 s is not within the flight (0 to 10 s)"),
     (RUN + 'events = [{t = 5.0, clear = "all"}, {t = 4.0, clear = "all"}]',
      "runs[0].events[1].t: 4 s is before the previous event (5 s)"),

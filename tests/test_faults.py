@@ -12,6 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from quadftc.common.mavlink import conventions as conv
 from quadftc.common.waveform import Constant, Sine, Window
 from sim_vehicle.faults import (
     AXES,
@@ -577,3 +578,62 @@ def test_index_conventions():
     assert [MotorFault(m, "off").index for m in (1, 2, 3, 4)] == [0, 1, 2, 3]
     assert [SensorFault(s, "bias", 0).index for s in SIGNALS] == list(range(12))
     assert [Disturbance(a, 0).index for a in AXES] == list(range(6))
+
+
+# --- as the vehicle's parameters -----------------------------------------------------------------
+
+# one fault of each sensor type on z, and the neutral values the vehicle leaves out; noise and dropout
+# seeded as the vehicle seeds z's streams (conventions.group_fault_specs), so both draw the same numbers
+SENSOR_Z = [{"kind": "sensor", "signal": "z", "start": 1.0, "type": kind, **extra} for kind, extra in (
+    ("bias", {"value": 0.5}), ("bias", {"value": 0.0}), ("drift", {"value": 0.3}), ("scale", {"value": 2.0}),
+    ("scale", {"value": 1.0}), ("noise", {"value": 0.1, "seed": 7919 * 3}), ("noise", {"value": 0.0, "seed": 7919 * 3}),
+    ("freeze", {}), ("dropout", {"value": 0.5, "seed": 104729 * 3}))]
+
+
+def _same_readings(a: FaultSet, b: FaultSet) -> bool:
+    """Whether ``a`` and ``b`` report the same z (to rounding) and drop the same samples for 3 s at 1 kHz."""
+    out_a, out_b = [0.0] * 12, [0.0] * 12
+    for k in range(3000):  # the faults act from 1 s
+        t = k * 1e-3
+        truth = [0.0, 0.0, 1.0 + math.sin(t)] + [0.0] * 9
+        if a.measure(t, truth, out_a) != b.measure(t, truth, out_b) or not math.isclose(out_a[2], out_b[2], abs_tol=1e-12):
+            return False
+    return True
+
+
+@pytest.mark.parametrize("first,second", [(a, b) for a in SENSOR_Z for b in SENSOR_Z if a["type"] != b["type"]],
+                         ids=lambda spec: f"{spec['type']}{spec.get('value', '')}")
+def test_sensor_faults_are_sent_as_parameters_only_in_an_order_the_vehicle_flies_the_same(first, second):
+    """The oracle is the flight itself: the readings of the list in process against those of the faults the
+    vehicle builds from the parameters (in its fixed order). Equal: sent; different: refused."""
+    listed = [first, second]
+    try:
+        params = conv.params_for_faults(listed)
+    except conv.NotRepresentable as refused:
+        params, message = None, str(refused)
+    in_vehicle_order = sorted(listed, key=lambda spec: list(conv.SENSOR_FIELDS).index(spec["type"]))
+    values = {**conv.default_values(), **conv.params_for_faults(in_vehicle_order)}
+    vehicle = parse_faults(conv.group_fault_specs("S_Z", values))
+    if _same_readings(parse_faults(listed), vehicle):
+        assert params is not None
+    else:
+        assert params is None and message.startswith(f"faults[1]: on signal z, {first['type']} (faults[0]) then "
+                                                     f"{second['type']} is not what the vehicle flies")
+        assert f"list {second['type']} before {first['type']}" in message
+
+
+def test_the_vehicle_applies_the_sensor_faults_in_the_documented_order():
+    values = {**conv.default_values(), "SIM_S_Z_BIAS": 1.0, "SIM_S_Z_DRIFT": 1.0, "SIM_S_Z_SCALE": 2.0,
+              "SIM_S_Z_NOISE": 1.0, "SIM_S_Z_FRZ": 1.0, "SIM_S_Z_DROP": 1.0}
+    assert [s["type"] for s in conv.group_fault_specs("S_Z", values)] == list(conv.SENSOR_FIELDS)
+    assert "bias, drift, scale, noise, freeze, dropout" in DOCS.read_text()
+
+
+def test_two_faults_the_parameters_would_hold_as_one_are_refused():
+    """In process two equal faults both act (two disturbances of 1 add up to 2); the parameters hold one."""
+    for spec in ({"kind": "disturbance", "axis": "z", "value": 1.0}, {"kind": "channel", "channel": "roll", "tau": 0.2},
+                 {"kind": "motor", "motor": 2, "type": "loe", "value": 0.3},
+                 {"kind": "sensor", "signal": "x", "type": "bias", "value": 0.1}):
+        conv.params_for_faults([spec])
+        with pytest.raises(conv.NotRepresentable, match=r"^faults\[1\]: sets SIM_\w+, which faults\[0\] set"):
+            conv.params_for_faults([spec, dict(spec)])

@@ -71,16 +71,9 @@ class _FaultSchedule:
             parse_faults(specs, where)
         except FaultError as exc:
             raise CampaignError(str(exc)) from None
-        params: dict[str, float] = {}
-        for i, spec in enumerate(specs):
-            at = f"{where}[{i}]"
-            for name, value in _fault_params(spec, at).items():
-                if name in params and params[name] != value:
-                    raise CampaignError(f"{at}: sets {name} to {value:g} after an earlier fault of this event set it "
-                                        f"to {params[name]:g}; the parameters hold one fault per channel, motor, "
-                                        "disturbance axis and sensor type, and one window per sensor signal")
-                params[name] = value
+        params = _fault_params(specs, where)
         self._check_sensor_windows(t, params, where)
+        self._check_sensor_order(specs, where)
         self._set(t, params, where)
 
     def _check_sensor_windows(self, t: float, params: dict, where: str) -> None:
@@ -93,6 +86,23 @@ class _FaultSchedule:
                 raise CampaignError(f"{where}: would move the window ({start}, {stop}) of {', '.join(earlier)}, set "
                                     "earlier: the faults of one sensor signal share one window; set them in one "
                                     "event, or clear the signal first")
+
+    def _check_sensor_order(self, specs: list[dict], where: str) -> None:
+        """A sensor fault an event adds to a signal applies after those set earlier (as a fault added to a
+        FaultSet does; one it sets again keeps its place): refuse one that the vehicle, in its fixed order,
+        would apply before one of them."""
+        for signal, name in zip(conv.SIGNALS, conv.SENSOR_NAMES):
+            event = {spec["type"]: (i, spec.get("value", 1.0)) for i, spec in enumerate(specs)
+                     if spec["kind"] == "sensor" and spec["signal"] == signal}
+            earlier = {spec["type"]: spec.get("value", 1.0) for spec in conv.group_fault_specs(f"S_{name}", self.state)}
+            order = [*earlier, *(kind for kind in event if kind not in earlier)]
+            conflict = conv.sensor_order_conflict([(k, event[k][1] if k in event else earlier[k]) for k in order])
+            if conflict:  # with one set earlier: the event's own order is the vehicle's (params_for_faults)
+                first, second = order[conflict[0]], order[conflict[1]]
+                raise CampaignError(f"{where}[{event[second][0]}]: "
+                                    f"{conv.sensor_order_message(signal, first, 'set earlier', second)}; "
+                                    f"clear the signal (clear = [\"sensor:{signal}\"]), then set its faults in one event, "
+                                    f"{second} before {first}")
 
     def clear(self, t: float, targets, where: str) -> None:
         """Reset whole parameter groups to their defaults: ``"all"`` or a list of CLEAR_TARGETS."""
@@ -150,12 +160,9 @@ class _FaultSchedule:
         self.events.append({"t": t, "set": params})
 
 
-def _fault_params(spec: dict, where: str) -> dict[str, float]:
-    """The SIM_* parameters of one fault spec (quadftc.common.mavlink.conventions.params_for_faults)."""
+def _fault_params(specs: list[dict], where: str) -> dict[str, float]:
+    """The SIM_* parameters of the fault specs at ``where`` (quadftc.common.mavlink.conventions.params_for_faults)."""
     try:
-        return conv.params_for_faults([spec])
+        return conv.params_for_faults(specs, where)
     except conv.NotRepresentable as exc:
-        message = str(exc)
-        detail = message[len("faults[0]"):] if message.startswith("faults[0]") else f": {message}"
-        raise CampaignError(f"{where}{detail}; the vehicle's SIM_* parameters cannot express it "
-                            "(docs/mavlink.md, Parameters)") from None
+        raise CampaignError(f"{exc}; the vehicle's SIM_* parameters cannot express it (docs/mavlink.md, Parameters)") from None

@@ -265,7 +265,7 @@ def group_fault_specs(group: str, values) -> list[dict]:
         p = f"SIM_S_{name}"
         win = _window_fields(values, p)
         base = {"kind": "sensor", "signal": SIGNALS[i], **win}
-        out = []
+        out = []  # in the order of SENSOR_FIELDS, the order the vehicle applies them in
         if values[p + "_BIAS"]:
             out.append({**base, "type": "bias", "value": SIGNAL_SIGN[i] * values[p + "_BIAS"]})
         if values[p + "_DRIFT"]:
@@ -319,6 +319,47 @@ class NotRepresentable(ValueError):
     """A fault spec that the parameter vocabulary cannot express."""
 
 
+#: sensor fault type -> its SIM_S_SIG_* parameter, in the one order in which the vehicle applies the
+#: faults of a signal (group_fault_specs), whatever order they were listed in
+SENSOR_FIELDS = {"bias": "_BIAS", "drift": "_DRIFT", "scale": "_SCALE", "noise": "_NOISE", "freeze": "_FRZ",
+                 "dropout": "_DROP"}
+#: The pairs of sensor fault types whose order on one signal matters (constant values, one window):
+#: scale multiplies what bias, drift and noise add, or not; freeze holds the value at onset, which
+#: a drift (0 at onset) or noise applied after it moves on. Bias, drift and noise add (commute),
+#: freeze after a constant bias or scale holds what they give, dropout changes no value.
+_ORDER_MATTERS = {frozenset(pair) for pair in (("scale", "bias"), ("scale", "drift"), ("scale", "noise"),
+                                               ("freeze", "drift"), ("freeze", "noise"))}
+
+
+def _acts(kind: str, value: float) -> bool:
+    """Whether a sensor fault changes the reading at all (bias or drift 0, scale 1, noise <= 0 do not)."""
+    return not ((kind in ("bias", "drift") and value == 0) or (kind == "scale" and value == 1)
+                or (kind == "noise" and value <= 0))
+
+
+def sensor_order_conflict(faults: list[tuple[str, float]]) -> tuple[int, int] | None:
+    """The first pair ``(i, j)``, i < j, of the sensor faults (type, constant value) of one signal, in
+    the order they are listed (in process, the order they apply in), whose effect differs when the
+    vehicle applies them in SENSOR_FIELDS order; None if the vehicle's order gives the same reading.
+
+    A fault that does not change the reading (bias or drift 0, scale 1, noise <= 0) is in no conflict.
+    """
+    rank = list(SENSOR_FIELDS)
+    acting = [(i, kind) for i, (kind, value) in enumerate(faults) if _acts(kind, value)]
+    for a, (i, first) in enumerate(acting):
+        for j, second in acting[a + 1:]:
+            if rank.index(first) > rank.index(second) and frozenset((first, second)) in _ORDER_MATTERS:
+                return i, j
+    return None
+
+
+def sensor_order_message(signal: str, first: str, first_at: str, second: str) -> str:
+    """Why sensor fault type ``first`` (at ``first_at``) then ``second`` on ``signal`` cannot be sent."""
+    return (f"on signal {signal}, {first} ({first_at}) then {second} is not what the vehicle flies: it applies the sensor "
+            f"faults of a signal in the order {', '.join(SENSOR_FIELDS)}, and {second} then {first} gives a "
+            f"different reading (docs/faults.md, Stages and their order)")
+
+
 def _wave_params(spec, prefix: str, start: float, sign: float, where: str) -> dict[str, float]:
     w = parse_waveform(spec, where)
     terms = w.terms if isinstance(w, Sum) else (w,)
@@ -340,34 +381,41 @@ def _wave_params(spec, prefix: str, start: float, sign: float, where: str) -> di
     return out
 
 
-def _window_params(spec, prefix: str) -> dict[str, float]:
+def _window_params(spec, prefix: str, where: str) -> dict[str, float]:
     start, stop = float(spec.get("start", 0.0)), float(spec.get("stop", 0.0))
     if start < 0 or math.isinf(start):
-        raise NotRepresentable(f"{prefix}: start must be a time >= 0 s")
+        raise NotRepresentable(f"{where}.start: must be a time >= 0 s for {prefix}_START")
     return {prefix + "_START": start, prefix + "_STOP": 0.0 if math.isinf(stop) else stop}
 
 
-def params_for_faults(specs: list[dict]) -> dict[str, float]:
+def params_for_faults(specs: list[dict], path: str = "faults") -> dict[str, float]:
     """Parameters (NED/FRD) that make the vehicle apply the paper-frame fault ``specs``.
 
     Supports one fault per channel, motor, sensor signal and kind, and disturbance axis, with the
-    waveform vocabulary of the parameters; raises NotRepresentable otherwise.
+    waveform vocabulary of the parameters, and the sensor faults of a signal in an order whose
+    effect is the vehicle's (:func:`sensor_order_conflict`); raises NotRepresentable otherwise,
+    with a message that starts with the fault's place, ``PATH[i]`` (``path`` names the list).
     """
     out: dict[str, float] = {}
+    set_by: dict[str, int] = {}  #: parameter -> index of the fault that set it
+    sensor_faults: dict[str, list[tuple[int, str, float]]] = {}  #: signal -> (index, type, value), as listed
 
     def put(items: dict):
         for k, v in items.items():
-            if k in out and out[k] != v:
-                raise NotRepresentable(f"{k} is set twice with different values (one window per signal or group)")
-            out[k] = v
+            shared_window = k.endswith(("_START", "_STOP")) and out.get(k) == v  # the faults of a sensor signal
+            if k in out and not shared_window:
+                raise NotRepresentable(
+                    f"{where}: sets {k}, which {path}[{set_by[k]}] set: the parameters hold one fault per channel, motor "
+                    "and disturbance axis, one per type on each sensor signal, and one window per sensor signal")
+            out[k], set_by[k] = v, set_by.get(k, i)
 
     for i, spec in enumerate(specs):
-        where = f"faults[{i}]"
+        where = f"{path}[{i}]"
         kind = spec.get("kind")
         if kind == "channel":
             n = CHANNELS.index(spec["channel"]) + 1
             p = f"SIM_CF{n}"
-            win = _window_params(spec, p)
+            win = _window_params(spec, p, where)
             put({p + "_EN": 1.0, **win})
             put(_wave_params(spec.get("tau", 0.0), p + "_TAU", win[p + "_START"], 1.0, where + ".tau"))
             put(_wave_params(spec.get("bias", 0.0), p + "_BIAS", win[p + "_START"], CHANNEL_SIGN[n - 1], where + ".bias"))
@@ -377,25 +425,31 @@ def params_for_faults(specs: list[dict]) -> dict[str, float]:
             value = spec.get("value", -1.0 if spec["type"] == "stuck" else 0.0)
             if not isinstance(value, (int, float)):
                 raise NotRepresentable(f"{where}.value: only a constant has a parameter form")
-            put({p + "_TYPE": float(kind_index), p + "_VAL": float(value), **_window_params(spec, p)})
+            put({p + "_TYPE": float(kind_index), p + "_VAL": float(value), **_window_params(spec, p, where)})
         elif kind == "sensor":
             i_sig = SIGNALS.index(spec["signal"])
             p = f"SIM_S_{SENSOR_NAMES[i_sig]}"
-            field = {"bias": "_BIAS", "drift": "_DRIFT", "scale": "_SCALE", "noise": "_NOISE",
-                     "freeze": "_FRZ", "dropout": "_DROP"}[spec["type"]]
+            field = SENSOR_FIELDS[spec["type"]]
             value = spec.get("value", 1.0)
             if not isinstance(value, (int, float)):
                 raise NotRepresentable(f"{where}.value: only a constant has a parameter form")
             sign = SIGNAL_SIGN[i_sig] if field in ("_BIAS", "_DRIFT") else 1.0
-            put({p + field: sign * float(value), **_window_params(spec, p)})
+            put({p + field: sign * float(value), **_window_params(spec, p, where)})
+            sensor_faults.setdefault(spec["signal"], []).append((i, spec["type"], float(value)))
         elif kind == "disturbance":
             i_ax = AXES.index(spec["axis"])
             p = f"SIM_D_{AXIS_NAMES[i_ax]}"
-            win = _window_params(spec, p)
+            win = _window_params(spec, p, where)
             put(win)
             put(_wave_params(spec["value"], p, win[p + "_START"], AXIS_SIGN[i_ax], where + ".value"))
         else:
             raise NotRepresentable(f"{where}.kind: {kind!r} has no parameter form")
+    for signal, listed in sensor_faults.items():
+        conflict = sensor_order_conflict([(kind, value) for _, kind, value in listed])
+        if conflict:
+            (i, first, _), (j, second, _) = (listed[k] for k in conflict)
+            raise NotRepresentable(f"{path}[{j}]: {sensor_order_message(signal, first, f'{path}[{i}]', second)}; "
+                                   f"list {second} before {first}")
     return out
 
 
