@@ -56,6 +56,19 @@ def test_unknown_and_unreadable_airframes(tmp_path):
         load_airframe(broken)
 
 
+@pytest.mark.parametrize("content,message", [
+    (b"mass = 1" + b"0" * 5000 + b"\n", "x.toml: not valid TOML: Exceeds the limit"),  # tomllib's plain ValueError
+    (b"a = " + b"[" * 100_000 + b"\n", "x.toml: not valid TOML: maximum recursion depth"),
+    (bytes(range(128, 256)), "x.toml: cannot read airframe file: not UTF-8 text"),
+])
+def test_a_file_no_toml_reader_can_read_is_one_clear_error(tmp_path, content, message):
+    broken = tmp_path / "x.toml"
+    broken.write_bytes(content)
+    with pytest.raises(AirframeError) as info:
+        load_airframe(broken)
+    assert message in str(info.value)
+
+
 @pytest.mark.parametrize("mutate,message", [
     # TOML reads integers of any size: math.isfinite(10**400) raises OverflowError, not False
     (lambda d: d["body"].update(mass=10**400), "[body]: field 'mass' must be a finite number of magnitude at most 1e+06"),

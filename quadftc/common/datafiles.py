@@ -23,9 +23,11 @@ def read_toml(name_or_path: str | Path, folder: str, kind: str, error: type[Exce
     if path.suffix == ".toml" or path.exists():
         source = str(path)
         try:
-            text = path.read_text()
+            text = path.read_text(encoding="utf-8")  # TOML is UTF-8 whatever the locale
         except OSError as exc:
             raise error(f"{path}: cannot read {kind} file: {exc.strerror}") from None
+        except UnicodeDecodeError as exc:
+            raise error(f"{path}: cannot read {kind} file: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     else:
         res = resources.files("quadftc").joinpath(folder, f"{name_or_path}.toml")
         if not res.is_file():
@@ -33,5 +35,7 @@ def read_toml(name_or_path: str | Path, folder: str, kind: str, error: type[Exce
         source, text = f"{name_or_path}.toml", res.read_text()
     try:
         return tomllib.loads(text), source
-    except tomllib.TOMLDecodeError as exc:
+    # TOMLDecodeError is a ValueError; so is an integer of more than sys.get_int_max_str_digits()
+    # digits; arrays nested thousands deep exhaust the parser's recursion
+    except (ValueError, RecursionError) as exc:
         raise error(f"{source}: not valid TOML: {exc}") from None
