@@ -519,7 +519,9 @@ class Px4SimNode(ControllerNode):
     """The same controller as the autopilot of a PX4-API simulator (quadftc.link.px4sim).
 
     Every step (a HIL_SENSOR and the HIL_STATE_QUATERNION of the same time_usec, paired by the
-    link) is answered with one HIL_ACTUATOR_CONTROLS built from that step's state. Time, for the
+    link) is answered with one HIL_ACTUATOR_CONTROLS built from that step's state; a step whose
+    state is bad (non-finite, no attitude: counted in ``bad_samples``) with the outputs of the
+    step before, since the simulator waits for an answer to each. Time, for the
     trajectory and the metrics, runs from the first step answered: a simulator's clock may start
     anywhere (jMAVSim's lockstep clock starts at the Unix time). There are no fault parameters to
     read: informed mode is told no fault.
@@ -554,7 +556,10 @@ class Px4SimNode(ControllerNode):
                         self.first_usec = usec
                     self.answered_usec = usec
                     link.state_ned(link.state, self._ned)
+                    bad = self.bad_samples
                     self.on_state(usec - self.first_usec, self._ned)
+                    if self.bad_samples != bad:  # not flown, but the simulator waits: the last outputs again
+                        link.send_controls(usec)
         except SimulatorLost as exc:
             raise LinkError(str(exc)) from None
         self.wall_end = time.monotonic()

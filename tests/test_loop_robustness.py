@@ -4,6 +4,7 @@ time), a paced lockstep. Real processes over UDP on 127.0.0.1; loss comes from a
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import socket
@@ -267,3 +268,48 @@ def test_bad_speed_is_refused_clearly(args):
                             capture_output=True, text=True, timeout=30)
     assert result.returncode == 2
     assert "speed" in result.stderr and "Traceback" not in result.stderr
+
+
+# --- the PX4 simulator API: a state that is no state is not flown, and its step still answered ---------
+
+@pytest.mark.parametrize("quaternion", [(0.0, 0.0, 0.0, 0.0), (math.inf, 0.0, 0.0, 0.0), (1e-4, 0.0, 0.0, 0.0)],
+                         ids=["zero", "infinite", "tiny"])
+def test_a_px4_step_without_an_attitude_is_counted_and_answered_with_the_outputs_before(quaternion):
+    """A zero quaternion used to be flown as pitch -90 degrees (an infinite one as a level vehicle).
+    It is a bad sample; the lockstep simulator still gets an answer for its step, or it would wait."""
+    from quadftc.link.px4sim import Px4SimLink
+    from quadftc.node import Px4SimNode
+
+    airframe, step, bad = load_airframe("jmavsim"), 4000, 2
+    with socket.socket() as listener:
+        listener.bind(("127.0.0.1", 0))
+        listener.listen(1)
+        link = Px4SimLink(f"tcp:127.0.0.1:{listener.getsockname()[1]}", airframe, state_interval_us=step)
+        node = Px4SimNode(link, build_controller("nlesoppftc", airframe), make_trajectory("hover"), 5 * step / 1e6,
+                          airframe, log_rate=0.0)
+        flight = threading.Thread(target=node.run)
+        conn, _ = listener.accept()
+        conn.settimeout(30.0)
+        flight.start()
+        enc, parser, answers = Encoder(1, 200), mavlink.MAVLink(None), {}
+        try:
+            for k in range(6):  # steps 0..4 flown, step 5 ends the flight
+                usec = k * step
+                q = quaternion if k == bad else (1.0, 0.0, 0.0, 0.0)
+                conn.sendall(enc.pack(mavlink.MAVLink_hil_state_quaternion_message(
+                    usec, q, 0.0, 0.0, 0.0, 473977420, 85455940, 488000, 0, 0, 0, 0, 0, 0, 0, -1000))
+                    + enc.pack(mavlink.MAVLink_hil_sensor_message(usec, 0.0, 0.0, -9.81, 0.0, 0.0, 0.0, 0.2, 0.0,
+                                                                    0.4, 1013.0, 0.0, 488.0, 20.0, 0)))
+                while k < 5 and usec not in answers:
+                    answers.update({m.time_usec: list(m.controls[:4]) for m in parser.parse_buffer(conn.recv(65536)) or []
+                                    if m.get_type() == "HIL_ACTUATOR_CONTROLS"})
+            flight.join(30.0)
+            assert not flight.is_alive()
+        finally:
+            node._done = True
+            flight.join(5.0)
+            conn.close()
+            link.close()
+    assert sorted(answers) == [k * step for k in range(5)]
+    assert answers[bad * step] == answers[(bad - 1) * step] and any(answers[0])  # the outputs of the step before
+    assert node.bad_samples == 1 and node.samples == 4

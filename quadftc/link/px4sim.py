@@ -27,6 +27,9 @@ EARTH_RADIUS = 6378137.0  #: m, WGS-84 semi-major axis (the local frame is equir
 ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 LOCKSTEP_FLAG = 1  #: HIL_ACTUATOR_CONTROLS.flags bit 0: the simulation runs in lockstep
 FIRST_STATE_INTERVAL_US = 4000  #: HIL_STATE_QUATERNION interval asked for before the step is known (PX4's 250 Hz)
+#: a HIL_STATE_QUATERNION's attitude whose norm is below this (or not finite) is no attitude: a
+#: zero quaternion would read as pitch -90 degrees
+MIN_QUATERNION_NORM = 1e-3
 
 
 class SimulatorLost(RuntimeError):
@@ -188,7 +191,8 @@ class Px4SimLink:
 
     def state_ned(self, msg, out: list) -> None:
         """HIL_STATE_QUATERNION -> the 12 NED/FRD values of quadftc.common.frames (position, velocity,
-        Euler angles, body rates), position relative to the first sample."""
+        Euler angles, body rates), position relative to the first sample. A quaternion that is no
+        attitude (norm below MIN_QUATERNION_NORM, or not finite) gives NaN angles: a bad sample."""
         sim = self.airframe.simulator
         if self.origin is None:
             self.origin = (msg.lat, msg.lon, msg.alt)
@@ -199,7 +203,10 @@ class Px4SimLink:
         out[2] = (msg.alt - alt0) * 1e-3 * (1.0 if sim.altitude == "ned_z" else -1.0)
         out[3], out[4], out[5] = msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01
         w, x, y, z = msg.attitude_quaternion
-        out[6], out[7], out[8] = quaternion_to_euler(w, x, y, z)
+        if MIN_QUATERNION_NORM * MIN_QUATERNION_NORM <= w * w + x * x + y * y + z * z < math.inf:
+            out[6], out[7], out[8] = quaternion_to_euler(w, x, y, z)
+        else:
+            out[6] = out[7] = out[8] = math.nan
         flip = -1.0 if sim.body_rates == "flu" else 1.0
         out[9], out[10], out[11] = msg.rollspeed, flip * msg.pitchspeed, flip * msg.yawspeed
 
@@ -217,7 +224,12 @@ class Px4SimLink:
                 c[rotor.output] = math.sqrt(thrust / af.thrust_coefficient) / sim.rotor_speed_max
             else:
                 c[rotor.output] = thrust / top
-        self.send(mavlink.MAVLink_hil_actuator_controls_message(time_usec, c, ARMED, LOCKSTEP_FLAG))
+        self.send_controls(time_usec)
+
+    def send_controls(self, time_usec: int) -> None:
+        """HIL_ACTUATOR_CONTROLS of the outputs last computed (motors off before any), for the step of
+        ``time_usec``: a lockstep simulator waits for one each step."""
+        self.send(mavlink.MAVLink_hil_actuator_controls_message(time_usec, self.controls, ARMED, LOCKSTEP_FLAG))
 
     def close(self) -> None:
         self.sock.close()
