@@ -9,7 +9,9 @@ import signal
 import sys
 
 from quadftc.common.airframe import AirframeError, builtin_airframes, load_airframe
-from quadftc.common.cliargs import DURATION, FINITE, NON_NEGATIVE, POSITIVE, SPIN_HELP, SPIN_US, error_text, output_file
+from quadftc.common.cliargs import (DURATION, FINITE, NON_NEGATIVE, POSITIVE, SPIN_HELP, SPIN_US, error_text, number,
+                                   output_file)
+from quadftc.common.mavlink.conventions import MAX_SAMPLE_RATE
 from quadftc.common.mavlink.codec import SigningStore, load_key, parse_address
 from quadftc.common.processes import die_with_parent
 from sim_vehicle.ground import CRASH_SPEED, Ground
@@ -18,6 +20,11 @@ from sim_vehicle.vehicle import Vehicle
 
 
 IDLE_TIMEOUT = 60.0  #: s, default of --idle-timeout
+FAILSAFE_TIMEOUT = 0.5  #: s, default of --failsafe-timeout
+#: Hz, --rate: below, a step (0.1 s) is longer than the vehicle's fastest motion; above, one
+#: sample costs up to 10,000 steps at the lowest telemetry rate
+RATE_RANGE = (10.0, 10_000.0)
+MIN_TELEMETRY_RATE = 1.0  #: Hz, --telemetry-rate's lower bound (the upper: MAX_SAMPLE_RATE and --rate)
 IDLED = 3  #: exit status of a lockstep vehicle that stopped for want of a controller
 
 
@@ -38,16 +45,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=POSITIVE, default=None, metavar="X",
                    help="lockstep: never run faster than X times real time (1: the wall clock's pace, like "
                         "PX4_SIM_SPEED_FACTOR); the physics stays that of unpaced lockstep (default: unpaced)")
-    p.add_argument("--rate", type=POSITIVE, default=1000.0, help="physics rate, Hz (default %(default)s)")
-    p.add_argument("--telemetry-rate", type=POSITIVE, default=None,
-                   help="samples per second of simulated time, at most 1000 (default: the physics rate, capped at 1000; "
-                        "with --px4-sim 250, PX4 SITL's simulator rate)")
+    p.add_argument("--rate", type=number(float, at_least=RATE_RANGE[0], at_most=RATE_RANGE[1]), default=1000.0,
+                   help=f"physics rate, Hz, {RATE_RANGE[0]:g} to {RATE_RANGE[1]:g} (default %(default)s)")
+    p.add_argument("--telemetry-rate", type=number(float, at_least=MIN_TELEMETRY_RATE, at_most=MAX_SAMPLE_RATE),
+                   default=None,
+                   help=f"samples per second of simulated time, {MIN_TELEMETRY_RATE:g} to {MAX_SAMPLE_RATE:g} and at most "
+                        "--rate, rounded to a whole number of physics steps per sample (300 at 1000 Hz: 333.3, "
+                        "which QF_TLM_HZ then says) (default: the physics rate, capped at 1000; with --px4-sim 250, "
+                        "PX4 SITL's simulator rate)")
     p.add_argument("--log", metavar="FILE.tlog", type=output_file, help="write every frame sent and received to a .tlog")
     p.add_argument("--armed", action="store_true", help="start armed (otherwise arm with MAV_CMD_COMPONENT_ARM_DISARM)")
     p.add_argument("--failsafe", choices=FAILSAFE_ACTIONS, default="land",
                    help="real time: what to do when commands stop: land (descend at 0.5 m/s, attitude levelled, "
                         "disarm on touchdown), cut (motors off), hold (keep the last command) (default %(default)s)")
-    p.add_argument("--failsafe-timeout", type=POSITIVE, default=0.5, help="seconds without a command before the failsafe")
+    p.add_argument("--failsafe-timeout", type=POSITIVE, default=FAILSAFE_TIMEOUT,
+                   help="real time: seconds without a command before the failsafe, counted from the first command "
+                        "(default %(default)s)")
     p.add_argument("--initial", nargs=3, type=FINITE, default=(0.0, 0.0, 0.0), metavar=("N", "E", "D"),
                    help="initial position in NED, m, at or above the ground (default 0 0 0: on the ground)")
     p.add_argument("--ground-altitude", type=FINITE, default=0.0, metavar="M",
@@ -104,10 +117,11 @@ def params_table() -> str:
     """Every parameter of the vehicle as a Markdown table (docs/mavlink.md includes it)."""
     from quadftc.common.mavlink.conventions import PARAMS
 
+    set_by = {"QF_RATE_HZ": "`--rate`", "QF_TLM_HZ": "`--telemetry-rate`"}  # the other QF_*: the airframe
     rows = ["| name | default | range | meaning |", "|---|---|---|---|"]
     for spec in PARAMS:
         rng = "read-only" if spec.readonly else f"{spec.lo:g} .. {spec.hi:g}" + (" (integer)" if spec.integer else "")
-        default = "airframe" if spec.readonly else f"{spec.default:g}"  # QF_*: the vehicle's airframe sets them
+        default = set_by.get(spec.name, "airframe") if spec.readonly else f"{spec.default:g}"
         rows.append(f"| `{spec.name}` | {default} | {rng} | {spec.doc} |")
     return "\n".join(rows)
 

@@ -71,7 +71,7 @@ class Px4ApiServer(SimulatorSide):
         self.answered_once = False  #: the autopilot has answered a step: lockstep from now on
         self.counters = {"steps_answered": 0, "startup_steps": 0, "stale_controls": 0, "bad_controls": 0,
                          "unanswered_steps": 0, "gps_fixes": 0, "lost_steps": 0, "lost_controls": 0,
-                         "dropped_connections": 0}
+                         "dropped_connections": 0, "bad_frames": 0}
         self.ned = [0.0] * 12
 
     # -- sending ----------------------------------------------------------------------------------
@@ -152,7 +152,10 @@ class Px4ApiServer(SimulatorSide):
         data = self.conn.recv(65536)
         if not data:
             raise ConnectionError("the autopilot closed the connection")
-        return [m for m in self.parser.parse_buffer(data) or [] if not isinstance(m, mavlink.MAVLink_bad_data)]
+        messages = self.parser.parse_buffer(data) or []
+        good = [m for m in messages if not isinstance(m, mavlink.MAVLink_bad_data)]
+        self.counters["bad_frames"] += len(messages) - len(good)  # corrupted or unknown: dropped
+        return good
 
     def await_answer(self) -> bool:
         """Wait for the HIL_ACTUATOR_CONTROLS of the step just sent and apply it; before the

@@ -70,6 +70,7 @@ ANSWERED = frozenset({mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, mavlink.MAVLINK
 COMMAND_FRAME = {COMMAND.id: COMMAND}
 
 MAX_MESSAGE_ID = (1 << 24) - 1  #: MAVLink 2 message ids have 24 bits
+MAX_BOOT_MS = (1 << 32) - 1  #: time_boot_ms is 32 bits: the simulated clock ends at 49.7 days, and so does the vehicle
 
 
 @dataclass
@@ -103,6 +104,8 @@ class Counters:
     bad_signatures: int = 0  #: signed frames with a wrong signature (dropped)
     bad_values: int = 0  #: commands with NaN or out-of-range parameters (DENIED)
     command_failures: int = 0  #: commands whose handler failed unexpectedly (a bug: FAILED, traceback on stderr)
+    handler_failures: int = 0  #: other messages whose handler failed (the first traceback on stderr)
+    other_components: int = 0  #: messages for another component of this system: routed, not handled
     link_lost_down: int = 0  #: samples a link fault lost
     link_lost_up: int = 0  #: commands a link fault lost
     lost_sample_waits: int = 0  #: lockstep: lost samples waited for, the link silent for a re-send interval
@@ -227,6 +230,9 @@ class VehicleServer(Routing, Telemetry, Parameters):
         """Step the physics to the next sample instant and publish it (``publish`` False: step only,
         for a simulator side that sends the UDP telemetry at a lower rate than it steps)."""
         v = self.vehicle
+        if round((v.t + v.dt * self.steps_per_sample) * 1000.0) > MAX_BOOT_MS:
+            self.end_of_clock()
+            return
         if self.flight_start is None:
             self.flight_start = (time.monotonic(), v.t)
         if not self.armed:
@@ -242,6 +248,15 @@ class VehicleServer(Routing, Telemetry, Parameters):
         if publish:
             self.publish_sample()
         self.last_step_wall = self.last_publish_wall if publish else time.monotonic()
+
+    def end_of_clock(self) -> None:
+        """The next sample's time_boot_ms would not fit its 32 bits: stop (:meth:`stop`; the
+        stats follow as on any exit), saying why once, by STATUSTEXT and on stderr."""
+        if self.running:
+            text = f"clock at its end ({MAX_BOOT_MS / 1000.0:.0f} s): stopped"
+            self.send_statustext(text, mavlink.MAV_SEVERITY_CRITICAL)
+            print(f"sim-vehicle: simulated {text} (time_boot_ms has 32 bits)", file=sys.stderr, flush=True)
+        self.stop()
 
     def pace_wait(self, now: float) -> float:
         """Lockstep: wall seconds until the next sample may be published (<= 0: now).
@@ -387,7 +402,8 @@ class VehicleServer(Routing, Telemetry, Parameters):
         if frames is None or len(frames) != 1:
             return False
         values = frames[0][1]
-        if values[10] != self.system or (self.allow_sysids is not None and data[5] not in self.allow_sysids):
+        if (values[10] != self.system or values[11] not in (0, self.component)
+                or (self.allow_sysids is not None and data[5] not in self.allow_sysids)):
             return False  # not for us, or from a system id the general path must refuse
         peer.last_rx = time.monotonic()
         self.counters.messages += 1
@@ -397,10 +413,19 @@ class VehicleServer(Routing, Telemetry, Parameters):
         return True
 
     def dispatch(self, msg, address) -> None:
+        """Route ``msg`` from ``address`` and handle it if it is for this vehicle: target system 0
+        or ours, and target component 0 or ours (MAVLink's routing rules; a message for another
+        component of our system, the controller's 191 say, is routed only). A handler that fails
+        (a bug, a value no frame can carry) is counted and reported; the vehicle serves on."""
         target = getattr(msg, "target_system", 0)
-        if target != self.system and len(self.peers) > 1:
+        component = getattr(msg, "target_component", 0)
+        ours = target in (0, self.system)
+        if (target != self.system or component not in (0, self.component)) and len(self.peers) > 1:
             self.route(msg, address)
-        if target not in (0, self.system):
+        if not ours:
+            return
+        if component not in (0, self.component):
+            self.counters.other_components += 1
             return
         handler = self.HANDLERS.get(msg.get_msgId())
         if handler is None:
@@ -420,8 +445,14 @@ class VehicleServer(Routing, Telemetry, Parameters):
                 if msg.param_id in self.params:
                     self.send_msg(self.param_value(msg.param_id), address)  # the unchanged value: refused
             return
-        handler(self, msg, address)
-
+        try:
+            handler(self, msg, address)
+        except Exception:  # e.g. an airframe limit beyond float32 in a PARAM_VALUE: OverflowError
+            self.counters.handler_failures += 1
+            if self.counters.handler_failures == 1:  # the first: a flood must not fill stderr
+                print(f"sim-vehicle: handling {msg.get_type()} failed (counted as handler_failures, "
+                      "serving on):", file=sys.stderr)
+                traceback.print_exc(file=sys.stderr)
 
     def on_actuator_target(self, msg, address) -> None:
         """A command must name this vehicle: MAVLink 2 truncates trailing zero bytes, so an all-zero
@@ -495,9 +526,7 @@ class VehicleServer(Routing, Telemetry, Parameters):
         self.ack(msg, result, address)
 
     def cmd_arm(self, msg, address) -> int:
-        arm = msg.param1 == 1.0
-        if not arm and msg.param1 != 0.0:
-            return mavlink.MAV_RESULT_DENIED
+        arm = integer_param(msg.param1, 0, 1) == 1  # another value, NaN or inf: DENIED, bad_values
         if not arm and self.armed and not self.vehicle.landed and msg.param2 != FORCE_DISARM:
             self.send_statustext("disarm refused: not landed (param2 21196 forces)", mavlink.MAV_SEVERITY_WARNING,
                                  address)
@@ -543,10 +572,9 @@ class VehicleServer(Routing, Telemetry, Parameters):
             self.heartbeat()
             return mavlink.MAV_RESULT_ACCEPTED
         elif mid in TELEMETRY_IDS:
-            if self.sample_ms < 0:  # none published yet (--px4-sim, --ardupilot-json before their first step)
+            if not self.counters.samples:  # none has gone out yet (e.g. --px4-sim before its autopilot's first step)
                 return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
-            self.resend_sample()
-            return mavlink.MAV_RESULT_ACCEPTED
+            reply = self.sample_message(mid)  # the last sample, to the requester alone, whatever its rates
         else:
             return mavlink.MAV_RESULT_UNSUPPORTED
         self.send_msg(reply, address)
@@ -702,7 +730,11 @@ class VehicleServer(Routing, Telemetry, Parameters):
         self.publish_sample()
 
     def watchdog(self, now: float) -> None:
-        if not self.armed or self.last_command_wall is None or self.failsafe == "hold":
+        """Real time: armed, and no command for ``failsafe_timeout`` s since the last one: the
+        failsafe (``hold`` keeps the last command, and says so like the others). It watches from
+        the first command on: armed and never commanded, the vehicle holds its initial command
+        (hover thrust), the stand MAVSDK or QGC users watch without a controller."""
+        if not self.armed or self.last_command_wall is None:
             return
         if now - self.last_command_wall > self.failsafe_timeout:
             if not self.in_failsafe:

@@ -3,8 +3,8 @@ ATTITUDE_QUATERNION) it sends every peer, each at its own rate, measured through
 
 :class:`Telemetry` is that part of the vehicle server (sim_vehicle.server.VehicleServer); it uses
 the server's ``vehicle``, ``peers``, ``link``, ``counters``, ``signing``, ``tlog``, ``mode`` and
-sample state (``measurement``, ``ned``, ``sample_ms``, ``awaiting``, ``sample_lost``, ``publish_wall``,
-``_sample_frames``).
+sample state (``measurement``, ``ned``, ``sample_ms``, ``sent_ms``, ``awaiting``, ``sample_lost``,
+``publish_wall``, ``_sample_frames``).
 """
 
 from __future__ import annotations
@@ -55,11 +55,31 @@ class Telemetry:
             return  # lost on the way
         self.sample_lost = False
         self.sent_ms = ms
-        n = self.ned
-        paper_to_ned(self.measurement, n)
+        paper_to_ned(self.measurement, self.ned)
         k = self.counters.samples
         copies = 2 if link.dup and link.rng.random() < link.dup else 1
-        logged = self._sample_frames  # the first copy of each message, for the tlog
+        self._send_sample(k, ms, now, copies)
+        self.counters.samples = k + 1
+        self.counters.link_duplicated += copies - 1
+        logged, tlog = self._sample_frames, self.tlog
+        if tlog:
+            for frame in logged:
+                if frame is not None:
+                    tlog.write(frame)
+        logged[0] = logged[1] = logged[2] = None
+        self.awaiting = self.mode == "lockstep"
+        if self.mode == "realtime":
+            self.publish_wall[ms] = now
+            if len(self.publish_wall) > 64:
+                self.publish_wall.pop(next(iter(self.publish_wall)))
+
+    def _send_sample(self, k: int, ms: int, now: float, copies: int = 1) -> None:
+        """Frame sample number ``k`` (time ``ms``, the measurement in ``ned``) for every peer whose
+        rates (MAV_CMD_SET_MESSAGE_INTERVAL) include it this time and send it, ``copies`` times;
+        an unsigned peer of a signed vehicle pays from its budget. The first frame of each
+        message is kept in ``_sample_frames`` for the tlog."""
+        n = self.ned
+        logged = self._sample_frames
         quaternion = None
         budgeted = self.signing is not None  # signed frames are dear: unsigned peers get their budget's worth
         for address, peer in self.peers.items():
@@ -92,19 +112,16 @@ class Telemetry:
                 self._send(data, address)
             if limited:
                 peer.sending.tokens -= len(data) * copies
-        self.counters.samples = k + 1
-        self.counters.link_duplicated += copies - 1
-        tlog = self.tlog
-        if tlog:
-            for frame in logged:
-                if frame is not None:
-                    tlog.write(frame)
-        logged[0] = logged[1] = logged[2] = None
-        self.awaiting = self.mode == "lockstep"
-        if self.mode == "realtime":
-            self.publish_wall[ms] = now
-            if len(self.publish_wall) > 64:
-                self.publish_wall.pop(next(iter(self.publish_wall)))
+
+    def sample_message(self, mid: int):
+        """The last sample that went out (``sent_ms``, ``ned``) as the telemetry message ``mid``
+        (LOCAL_POSITION_NED, ATTITUDE or ATTITUDE_QUATERNION): MAV_CMD_REQUEST_MESSAGE's answer."""
+        n, ms = self.ned, self.sent_ms
+        if mid == LPN_ID:
+            return LPN(ms, n[0], n[1], n[2], n[3], n[4], n[5])
+        if mid == ATT_ID:
+            return ATT(ms, n[6], n[7], n[8], n[9], n[10], n[11])
+        return ATQ(ms, *euler_to_quaternion(n[6], n[7], n[8]), n[9], n[10], n[11], [0.0] * 4)
 
     @staticmethod
     def _packer(peer: Peer):
@@ -114,14 +131,12 @@ class Telemetry:
         return lambda cls, *values: peer.enc.pack(cls(*_constructor_order(cls, values)))
 
     def resend_sample(self) -> None:
-        """Lockstep: send the waiting sample again (a late peer or a lost datagram)."""
-        n, ms = self.ned, self.sample_ms
-        self.last_publish_wall = time.monotonic()
-        for address, peer in self.peers.items():
-            pack = self._packer(peer)
-            self._send(pack(LPN, ms, n[0], n[1], n[2], n[3], n[4], n[5])
-                       + pack(ATT, ms, n[6], n[7], n[8], n[9], n[10], n[11]), address)
-
+        """Lockstep: send the waiting sample again (a late peer or a lost datagram), to each peer
+        with the messages the sample carried for it (its rates hold; not logged again)."""
+        now = self.last_publish_wall = time.monotonic()
+        self._send_sample(self.counters.samples - 1, self.sample_ms, now)
+        logged = self._sample_frames
+        logged[0] = logged[1] = logged[2] = None
 
 def _constructor_order(cls, wire_values) -> list:
     """Wire-order values (arrays flattened) -> the message constructor's argument order."""
