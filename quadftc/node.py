@@ -38,7 +38,9 @@ event (below) is exact. Fault-informed mode is then told the channel fault statu
 at t + H, when the command acts (the SIM_CF* windows are functions of time). Every sample's age on arrival is measured on the
 controller's clock (quadftc.latency.SampleAge; meaningful in real time).
 A STATUSTEXT of severity EMERGENCY from the vehicle (it crashed or diverged) ends the flight as
-diverged.
+diverged. A vehicle that restarted mid-flight (a reboot: its clock began again) ends it with a
+LinkError, seen in its TIMESYNC answers (one request a second, in lockstep too:
+:meth:`ControllerNode._check_restart`).
 
 A fault *schedule* (:func:`parse_schedule`) is executed by this node: each event is sent to the
 vehicle (PARAM_SET confirmed by PARAM_VALUE, or COMMAND_LONG confirmed by COMMAND_ACK) when the
@@ -139,6 +141,8 @@ class ControllerNode:
     the shipped default). ``compensation``: None, a horizon in s, or "auto" (module docstring);
     the predictor uses ``model_airframe``, the controller's model of the vehicle (default
     ``airframe``)."""
+
+    timesync = True  #: a TIMESYNC request with each heartbeat in flight (lockstep too: a restart shows in its answers)
 
     def __init__(self, link: VehicleLink, controller: Controller, trajectory: Trajectory, duration: float,
                  airframe: Airframe, funnels: Yardstick | None = None, diag_rate: float = 20.0, log_rate: float = 100.0,
@@ -255,13 +259,14 @@ class ControllerNode:
         self._next_beat = self.wall_start = self._last_sample_wall = time.monotonic()
 
     def _keep_alive(self, silence: str) -> None:
-        """Our heartbeat at 1 Hz (and, in real time, a TIMESYNC request: the clocks' offset for the
-        samples' delays); LinkError when no new sample came for ``sample_timeout`` s."""
+        """Our heartbeat at 1 Hz, and a TIMESYNC request (its answers show a restarted vehicle, and
+        in real time the clocks' offset for the samples' delays); LinkError when no new sample came
+        for ``sample_timeout`` s."""
         now = time.monotonic()
         if now >= self._next_beat:
             self.link.heartbeat()
             self._next_beat = now + 1.0
-            if self.realtime:
+            if self.timesync:
                 sent = time.monotonic_ns()
                 self._timesync_sent = [*self._timesync_sent[-(TIMESYNC_PENDING - 1):], sent]
                 self.link.send(mavlink.MAVLink_timesync_message(0, sent))
@@ -327,10 +332,11 @@ class ControllerNode:
             if msg.tc1 != 0 and msg.ts1 in self._timesync_sent:  # an answer to one of our requests
                 self._timesync_sent.remove(msg.ts1)
                 now = time.monotonic_ns()
-                self.clock_sync.record(msg.ts1, msg.tc1, now)
-                self.sample_age.offset = self.clock_sync.offset
+                if self.realtime:  # (a lockstep clock is simulated time: no offset, no round trip to add)
+                    self.clock_sync.record(msg.ts1, msg.tc1, now)
+                    self.sample_age.offset = self.clock_sync.offset
                 self._check_restart(msg.ts1, msg.tc1, now)
-                if self.compensation == "auto":  # the round trip it adds (round_trip stays None otherwise)
+                if self.compensation == "auto" and self.realtime:  # the round trip it adds (else round_trip stays None)
                     self._take_round_trip()
                     self.follow_link()
             return None
@@ -527,6 +533,7 @@ class Px4SimNode(ControllerNode):
     read: informed mode is told no fault.
     """
 
+    timesync = False  #: the PX4 simulator API has none
     SENSOR_SILENCE = "HIL_SENSOR from the simulator"
     STATE_SILENCE = ("HIL_STATE_QUATERNION for the step the simulator waits on (it must send one each step "
                      "at the interval asked for)")

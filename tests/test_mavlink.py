@@ -561,3 +561,31 @@ def test_a_tlog_keeps_every_record_it_is_given(tmp_path):
     log.close()
     assert log.dropped == 0 and not log.failed
     assert _tlog_message_ids(tmp_path / "v.tlog") == [mavlink.MAVLINK_MSG_ID_SYSTEM_TIME] * 300
+
+
+@pytest.mark.slow
+def test_a_lockstep_vehicle_rebooted_mid_flight_ends_the_flight_as_restarted(vehicle, tmp_path):
+    """A forced reboot starts the vehicle's clock again at 0: its samples, older than those flown,
+    were skipped until the flight ended after 5 s as "no telemetry from the vehicle". The TIMESYNC
+    answers (lockstep too) say what happened, once one stamped over 1 s of simulated time has come
+    (paced at the wall clock's speed, 4 s of flight guarantee it: one request goes out a second)."""
+    v = vehicle("--speed", "1")
+    watcher = connected_ground_link(v)
+    fly = subprocess.Popen([sys.executable, "-m", "quadftc", "fly", "--connect", v.address, "--trajectory", "hover",
+                            "--duration", "3600", "--quiet", "--json", str(tmp_path / "f.json")],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_diagnostics(watcher, 30)
+        wait_for(watcher, lambda m: m.get_type() == "ATTITUDE" and m.time_boot_ms > 4000, "4 s of flight", 60)
+        force = mavlink.REBOOT_SHUTDOWN_CONDITIONS_FORCE
+        assert watcher.command(mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1, 0, 0, 0, 0, force) == mavlink.MAV_RESULT_ACCEPTED
+        out, err = fly.communicate(timeout=60)
+    finally:
+        if fly.poll() is None:
+            fly.kill()
+            fly.wait(timeout=10)
+        watcher.close()
+    assert fly.returncode == 2, err
+    assert "(TIMESYNC): it restarted (rebooted?) mid-flight" in err and "no telemetry" not in err, err
+    flight = json.loads((tmp_path / "f.json").read_text())
+    assert not flight["complete"] and "restarted" in flight["incomplete_reason"]
