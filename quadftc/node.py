@@ -366,8 +366,11 @@ class ControllerNode:
         our clock on its arrival): an answer to a request sent after the previous answer came was
         stamped later, so its tc1 can be more than MAX_SAMPLE_GAP_MS behind that one's only if the
         vehicle restarted (a reboot). Its new samples, older than those flown, would be skipped until
-        they caught up, then flown on as the same flight. Only the vehicle can mirror our ts1, so no
-        forger (nor a forged sample) can end a flight so."""
+        they caught up, then flown on as the same flight (in real time; in lockstep the vehicle waits
+        for the answer to its first one, and the flight would end 5 s later as silence). Only the
+        vehicle can mirror our ts1, so no forger (nor a forged sample) can end a flight so. The
+        price: a restart before an answer stamped more than MAX_SAMPLE_GAP_MS came (the first
+        second of a flight, of wall or simulated time) is not told apart from that silence."""
         previous_tc1, previous_arrival = self._last_answer
         if ts1 <= previous_arrival:  # requested before that answer came: no order to judge by
             return
