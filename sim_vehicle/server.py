@@ -9,9 +9,11 @@
   in the same process, see :meth:`VehicleServer.cmd_reboot`); anything else UNSUPPORTED.
 - Parameters: the PARAM protocol over every fault and the airframe limits; a change is
   broadcast to all peers as PARAM_VALUE.
-- Routing: a message not addressed to this vehicle (no target, target 0 or another system) is
-  forwarded to every other peer, as an autopilot does; never one that claims the vehicle's own
-  (system, component), or ids another live peer uses (a spoof: counted, not routed).
+- Routing: a message not addressed to this vehicle (no target, target 0, another system, or
+  another component of this system) is forwarded to every other peer, as an autopilot does, and
+  handled only if its target is 0 or this vehicle (system and component); never forwarded: one
+  that claims the vehicle's own (system, component), or ids another live peer uses (a spoof:
+  counted).
 - Lockstep: publish a sample, wait for the command whose time_usec echoes it, step, repeat. An
   unanswered sample is re-sent after ``resend_interval`` s of wall time, then at doubling
   intervals up to RESEND_MAX, so a lost datagram costs milliseconds and an idle vehicle stays
@@ -23,7 +25,8 @@
   answer). With ``speed`` X the steps are paced: the sample of simulated time t never leaves before
   (wall time at the start) + t / X, and the physics stays exactly that of unpaced lockstep.
 - Real time: step on the wall clock, hold the last command; a watchdog applies the failsafe when
-  commands stop. At most RECEIVE_BATCH datagrams are handled between two physics ticks.
+  commands stop (watching from the first command). At most RECEIVE_BATCH datagrams are handled
+  per wake-up, and the clock is looked at after each batch.
 - The vehicle's own events (sim_vehicle.ground, sim_vehicle.vehicle): a touchdown is reported by
   STATUSTEXT; a crash or a divergence by a STATUSTEXT of severity EMERGENCY, the heartbeat's
   system_status and the stats, and it disarms the vehicle. Arming again clears them.
