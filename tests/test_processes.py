@@ -154,11 +154,17 @@ def test_fly_writes_the_partial_flight_when_the_vehicle_dies(vehicle, tmp_path):
 
 
 def test_an_injection_the_vehicle_refuses_fails_the_flight(vehicle, tmp_path):
+    """quadftc fly refuses what sim-vehicle would refuse before it starts (tests/test_inputs.py); a
+    vehicle with other failures than sim-vehicle's may still refuse an event mid-flight. Here fly's
+    check is told to let every injection through, so that sim-vehicle refuses one in flight."""
     v = vehicle()
     out = tmp_path / "f.json"
     schedule = json.dumps({"events": [{"t": 0.2, "inject": {"unit": 101, "type": 1, "instance": 9}}]})  # no motor 9
-    result = subprocess.run([*FLY, "--connect", v.address, "--duration", "1", "--schedule", schedule, "--json", str(out)],
-                            capture_output=True, text=True, timeout=120)
+    fly_passing_every_injection = [
+        sys.executable, "-c", "import sys, quadftc.node as node; from quadftc.cli import main; "
+        "node.failure_params = lambda *failure: {}; sys.exit(main(sys.argv[1:]))", *FLY[3:]]
+    result = subprocess.run([*fly_passing_every_injection, "--connect", v.address, "--duration", "1", "--schedule",
+                             schedule, "--json", str(out)], capture_output=True, text=True, timeout=120)
     assert result.returncode == 2
     assert "the vehicle refused the schedule event at t = 0.2 s" in result.stderr and "DENIED" in result.stderr
     document = json.loads(out.read_text())
