@@ -136,7 +136,8 @@ class VehicleServer(Routing, Telemetry, Parameters):
             raise ValueError(f"failsafe must be one of {', '.join(FAILSAFE_ACTIONS)}, got {failsafe!r}")
         rate = 1.0 / vehicle.dt
         if not (0 < telemetry_rate <= min(rate, conv.MAX_SAMPLE_RATE)):
-            raise ValueError(f"telemetry rate must lie in (0, {min(rate, conv.MAX_SAMPLE_RATE):g}] Hz (time_boot_ms resolution)")
+            raise ValueError(f"telemetry rate must lie in (0, {min(rate, conv.MAX_SAMPLE_RATE):g}] Hz: at most the physics "
+                             f"rate and {conv.MAX_SAMPLE_RATE:g} Hz (time_boot_ms resolution)")
         self.mode, self.rate = mode, rate
         self.steps_per_sample = max(1, int(round(rate / telemetry_rate)))
         self.failsafe, self.failsafe_timeout = failsafe, failsafe_timeout
