@@ -178,7 +178,8 @@ def _build_specs() -> tuple[ParamSpec, ...]:
         specs += _wave(p, g, f"{name} disturbance (m/s^2 or rad/s^2)")
         specs += _window(p, g)
     specs += [
-        ParamSpec("SIM_LINK_LOSS", 0.0, "LINK", "probability of losing a datagram, each direction", 0.0, 1.0),
+        ParamSpec("SIM_LINK_LOSS", 0.0, "LINK",
+                  "probability of losing a telemetry sample (down) and an actuator command (up), each drawn", 0.0, 1.0),
         ParamSpec("SIM_LINK_BURST", 1.0, "LINK",
                   "mean length of a loss burst, datagrams (1, or below 1/(1-LOSS): independent)", 1.0, 1e4),
         ParamSpec("SIM_LINK_DELAY", 0.0, "LINK", "added command latency, ms of simulated time", 0.0, 1e4),
