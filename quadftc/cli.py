@@ -237,6 +237,8 @@ def _json_arg(text: str, option: str):
             text = Path(source).read_text()
         except OSError as exc:
             raise ValueError(f"{option}: cannot read {source}: {exc.strerror}") from None
+        except UnicodeDecodeError:
+            raise ValueError(f"{option}: cannot read {source}: not UTF-8 text") from None
     try:
         return json.loads(text)
     except (ValueError, RecursionError) as exc:  # (JSONDecodeError; an integer of over 4300 digits; nested too deep)

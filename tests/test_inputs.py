@@ -379,6 +379,14 @@ def test_bad_json_options_of_fly_are_one_clear_line(argv, message, capsys):
     assert err.startswith(f"quadftc fly: {message}") and len(err.strip().splitlines()) == 1, err
 
 
+def test_a_json_option_file_that_is_not_text_is_one_clear_line(tmp_path, capsys):
+    from quadftc.cli import main
+
+    (tmp_path / "schedule.json").write_bytes(b"\xff\xfe{}")
+    assert main([*FLY, "--schedule", f"@{tmp_path / 'schedule.json'}"]) == 2
+    assert capsys.readouterr().err == f"quadftc fly: --schedule: cannot read {tmp_path / 'schedule.json'}: not UTF-8 text\n"
+
+
 def test_every_injection_a_campaign_may_schedule_passes_the_flys_check():
     """parse_schedule checks injections as sim-vehicle does: what the vehicle takes, it takes."""
     from quadftc.common.failures import MOTOR_FAILURES, MOTOR_INSTANCES, SENSOR_FAILURES, SENSOR_INSTANCES, SENSOR_UNITS
