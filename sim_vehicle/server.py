@@ -785,6 +785,8 @@ class VehicleServer(Routing, Telemetry, Parameters):
             if self.last_step_wall > wall:  # simulated seconds per wall second while stepping
                 out["real_time_factor"] = round((v.t - t) / (self.last_step_wall - wall), 4)
         out["peers"] = len(self.peers)
+        if self.tlog is not None:  # what a disk that failed cost the log: records lost, and why ('' while it writes)
+            out["tlog_dropped"], out["tlog_failed"] = self.tlog.dropped, self.tlog.failed
         out["landed"] = v.landed
         out["touchdown_speed"] = v.last_touchdown.speed if v.last_touchdown else None
         out["crashed"] = self.first_crash is not None

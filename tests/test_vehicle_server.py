@@ -239,6 +239,24 @@ def test_the_vehicle_stops_cleanly_where_time_boot_ms_would_overflow(hub, capsys
     assert round(server.stats()["sim_time"] * 1000.0) == server.sent_ms
 
 
+def test_a_tlog_on_a_full_disk_is_reported_in_the_stats_and_the_vehicle_serves_on(hub):
+    server, (gcs,) = hub(tlog_path="/dev/full")  # /dev/full fails every write with ENOSPC
+    for _ in range(3):
+        server.advance()
+    server.close()  # flushes the tlog: the failure is known by now
+    stats = server.stats()
+    assert stats["tlog_failed"] == "/dev/full: No space left on device"
+    assert stats["tlog_dropped"] >= 3 and stats["samples"] == 4  # the sample of t = 0 and three steps'
+
+
+def test_a_working_tlog_reports_nothing_lost(hub, tmp_path):
+    server, _ = hub(tlog_path=tmp_path / "v.tlog")
+    server.advance()
+    server.close()
+    assert (server.stats()["tlog_dropped"], server.stats()["tlog_failed"]) == (0, "")
+    assert (tmp_path / "v.tlog").stat().st_size > 0
+
+
 def test_the_telemetry_rate_is_rounded_to_whole_steps_and_qf_tlm_hz_says_so(hub):
     server, _ = hub(telemetry_rate=300.0)
     assert server.steps_per_sample == 3 and server.params["QF_TLM_HZ"] == pytest.approx(1000.0 / 3)
