@@ -184,12 +184,11 @@ def main(argv=None) -> int:
     except (ValueError, AirframeError) as exc:
         print(f"sim-vehicle: {exc}", file=sys.stderr)
         return 2
-    side = None  # the autopilot's simulator side (sim_vehicle.simulator_side), if any
+    side = truth_log = None  # the autopilot's simulator side (sim_vehicle.simulator_side), its truth log
     if autopilot:
         from sim_vehicle.truth_log import TruthLog
 
         where, autopilot_host, autopilot_port = autopilot
-        truth_log = None
         try:
             truth_log = TruthLog(args.truth_log) if args.truth_log else None
             if args.px4_sim:
@@ -226,6 +225,8 @@ def main(argv=None) -> int:
     stats = server.stats()
     if side is not None:
         stats["px4_sim" if args.px4_sim else "ardupilot_json"] = side.counters
+    if truth_log is not None:  # what a disk that failed cost it, as for the tlog
+        stats["truth_log_dropped"], stats["truth_log_failed"] = truth_log.dropped, truth_log.failed
     print(f"stats: {json.dumps(stats, sort_keys=True)}", flush=True)
     if server.idled:
         print(f"sim-vehicle: no command for {args.idle_timeout:g} s in lockstep: stopped (--idle-timeout)",

@@ -386,6 +386,23 @@ def test_bad_packets_are_counted_not_stepped_and_the_flight_goes_on(tmp_path):
     assert rows[0].startswith("t,") and [float(r.split(",")[0]) for r in rows[1:]] == [0.0025, 0.005]
 
 
+def test_a_truth_log_on_a_full_disk_is_counted_and_the_flight_goes_on():
+    """/dev/full fails every write with ENOSPC: the first flush (before any packet) fails, and
+    from then on every step's row is dropped and counted, the vehicle answering each packet and
+    ending with its stats line (the error used to escape the step and kill the process)."""
+    with json_vehicle_process("jmavsim", "--truth-log", "/dev/full") as (vehicle, port, _):
+        ap = ArduPilotPeer(port)
+        try:
+            for k in range(600):  # more rows than the file's 64 KiB buffer holds
+                state = ap.frame(k, [1000] * 4)
+            assert state["timestamp"] == pytest.approx(600 / 400, abs=1e-9)
+        finally:
+            ap.close()
+        stats = vehicle.stats()
+    assert stats["ardupilot_json"]["frames"] == 600
+    assert stats["truth_log_failed"] == "/dev/full: No space left on device" and stats["truth_log_dropped"] == 600
+
+
 def no_answer_waiting(peer: ArduPilotPeer) -> bool:
     """True if nothing was sent to ``peer``. Loopback UDP delivers at the send, and the server
     handles its datagrams in order: once a later sender got its answer, any answer to ``peer``

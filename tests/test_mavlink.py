@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import fcntl
 import json
 import math
 import os
 import random
 import socket
+import struct
 import subprocess
 import sys
+import termios
+import threading
 import time
 
 import pytest
@@ -549,6 +553,57 @@ def test_a_tlog_on_a_full_disk_warns_once_drops_and_closes(capfd):
     log.close()  # no OSError
     assert log.records == 1001 and log.dropped == 1001 and len(log._buf) == 0
     assert capfd.readouterr().err.count("tlog: cannot write /dev/full: No space left on device") == 1
+
+
+def _pipe_bytes(fd: int) -> int:
+    """Bytes waiting in the pipe ``fd`` reads (FIONREAD)."""
+    return struct.unpack("i", fcntl.ioctl(fd, termios.FIONREAD, b"\0\0\0\0"))[0]
+
+
+def test_a_tlog_on_a_hung_disk_caps_its_buffer_and_close_gives_up_on_the_write(tmp_path, capfd):
+    """A FIFO nobody reads is a disk whose write does not return (once the pipe's buffer is full):
+    the records beyond the buffer's cap are dropped and counted, and close() returns after its
+    timeout instead of joining the hung write; what was still waiting is counted lost. Once the
+    write returns (the FIFO read), the writer's thread writes nothing more and closes the file."""
+    from quadftc.common.mavlink.tlog import TlogWriter
+
+    fifo = tmp_path / "hung.tlog"
+    os.mkfifo(fifo)
+    reader = os.open(fifo, os.O_RDONLY | os.O_NONBLOCK)  # so that the writer's open returns
+    frame = Encoder(1, 1).pack(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
+    capacity = fcntl.fcntl(reader, fcntl.F_SETPIPE_SZ, 4096)
+    log = TlogWriter(fifo, flush_interval=0.01, buffer_limit=4096, close_timeout=0.2)
+    deadline = time.monotonic() + 60.0
+    while not _pipe_bytes(reader) and time.monotonic() < deadline:  # the flusher's first write
+        log.write(frame)
+        time.sleep(0.001)
+    # then the buffer reaches its cap: whatever the flusher takes from now on (at least the cap's
+    # 4096 bytes) cannot fit beside what waits in the pipe, and the write hangs
+    while not log.dropped and time.monotonic() < deadline:
+        log.write(frame)
+    assert log.dropped and len(log._buf) <= 4096 + len(frame) + 8 and _pipe_bytes(reader) <= capacity
+    closer = threading.Thread(target=log.close)
+    closer.start()
+    closer.join(60.0)
+    assert not closer.is_alive(), "close() waited for the hung write"
+    assert log.failed == f"{fifo}: a write did not return in 0.2 s"
+    assert len(log._buf) == 0
+    log.write(frame)  # after close: counted, not kept
+    received = bytearray()
+    deadline = time.monotonic() + 60.0
+    while log._thread.is_alive() and time.monotonic() < deadline:  # the disk comes back
+        try:
+            received += os.read(reader, 1 << 16)
+        except BlockingIOError:
+            time.sleep(0.01)
+    os.close(reader)
+    assert not log._thread.is_alive() and log._fh.closed
+    # every record is either in the file or counted: nothing is lost unsaid
+    record = 8 + len(frame)
+    assert len(received) % record == 0 and len(received) // record + log.dropped == log.records
+    err = capfd.readouterr().err
+    assert err.count("records are dropped (and counted) until it does") == 1
+    assert err.count("a write did not return in 0.2 s") == 1
 
 
 def test_a_tlog_keeps_every_record_it_is_given(tmp_path):

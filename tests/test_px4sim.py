@@ -164,6 +164,28 @@ def _fly_px4(port: int, airframe: str, tmp_path, name: str) -> dict:
     return json.loads(out.read_text())["controllers"]["nlesoppftc"]
 
 
+def test_a_truth_log_on_a_full_disk_is_counted_and_the_px4_sim_flight_goes_on(tmp_path):
+    """/dev/full fails every write with ENOSPC: the flight flies to its end and the vehicle's stats
+    line says what the truth log lost (the error used to end the flight as a lost connection,
+    then kill the process from its close)."""
+    port = _free_port()
+    from mavlink_helpers import VehicleProcess
+
+    vehicle = VehicleProcess("--px4-sim", f"tcpin:127.0.0.1:{port}", "--telemetry-rate", "250",
+                             "--truth-log", "/dev/full", airframe="jmavsim")
+    try:
+        result = subprocess.run([sys.executable, "-m", "quadftc", "fly", "--link", "px4-sim", "--connect",
+                                 f"tcp:127.0.0.1:{port}", "--airframe", "jmavsim", "--trajectory", "hover",
+                                 "--duration", "1", "--json", str(tmp_path / "f.json"), "--quiet"],
+                                capture_output=True, text=True, timeout=120)
+    finally:
+        stats = vehicle.stats()
+    assert result.returncode == 0, result.stderr
+    assert stats["truth_log_failed"] == "/dev/full: No space left on device"
+    assert stats["truth_log_dropped"] >= 250  # a row a sample, one second of them at least
+    assert stats["sim_time"] >= 1.0
+
+
 @pytest.mark.slow
 def test_the_same_link_flies_sim_vehicles_px4_api_server_with_a_fault_mid_flight(tmp_path):
     """jMAVSim's conventions (thrust commands, NED z in the altitude field) served by our vehicle."""
