@@ -319,14 +319,17 @@ def test_disarming_in_flight_is_refused_unless_forced(vehicle):
 
 
 def test_land_failsafe_descends_at_the_bounded_rate_and_disarms_on_touchdown(vehicle):
+    # The timeout is wall time: 2 s, so that a starved round trip among the hover commands below
+    # does not fire it early (the descent itself is judged in simulated time).
     v = vehicle("--mode", "realtime", "--armed", "--initial", "0", "0", "-2", "--telemetry-rate", "250",
-                "--failsafe-timeout", "0.3")
+                "--failsafe-timeout", "2")
     link = connected_ground_link(v)
     for _ in range(20):  # a controller that sends a few hover commands, then falls silent
         pos, att = wait_sample(link)
         link.send(mavlink.MAVLink_set_actuator_control_target_message(att.time_boot_ms * 1000, 0, 1, 1,
                                                                       [0.0, 0.0, 0.0, HOVER, 0, 0, 0, 0]))
     samples, texts = [], []
+    failsafe_at = None  # how many samples preceded the (last) failsafe STATUSTEXT
     while not any("on the ground, disarmed" in t for t in texts):
         assert len(samples) < 20000, texts
         if len(samples) % 250 == 0:
@@ -336,12 +339,14 @@ def test_land_failsafe_descends_at_the_bounded_rate_and_disarms_on_touchdown(veh
                 samples.append((msg.time_boot_ms / 1000.0, msg.z, msg.vz))
             elif msg.get_type() == "STATUSTEXT":
                 texts.append(msg.text)
+                if msg.text.startswith("failsafe: no command"):
+                    failsafe_at = len(samples)
     pos, _ = wait_sample(link)  # the sample of the touchdown follows its STATUSTEXT
     samples.append((pos.time_boot_ms / 1000.0, pos.z, pos.vz))
-    assert any(t.startswith("failsafe: no command") for t in texts)
+    assert failsafe_at is not None, texts
     assert any(t.startswith("touchdown at 0.5") for t in texts), texts
     assert max(vz for _, _, vz in samples) <= LAND_SPEED * 1.01  # NED: vz > 0 is down
-    started = next(t for t, _, vz in samples if vz > 0.01)
+    started = next(t for t, _, vz in samples[failsafe_at:] if vz > 0.01)
     landed = next(t for t, z, _ in samples if z == 0.0 and t > started)
     assert landed - started == pytest.approx(2.0 / LAND_SPEED + 1.0 / K_VERTICAL, abs=0.3)  # simulated time
     assert _heartbeat(link).system_status == mavlink.MAV_STATE_STANDBY
