@@ -24,7 +24,7 @@ import socket
 import struct
 import subprocess
 import sys
-import time
+import types
 
 import pytest
 
@@ -457,9 +457,12 @@ def json_side_in_process(peer_timeout: float):
         side.close()
 
 
-def test_after_the_peer_falls_silent_a_new_sender_takes_over_with_a_new_flight(capsys):
+def test_after_the_peer_falls_silent_a_new_sender_takes_over_with_a_new_flight(capsys, monkeypatch):
     """A restarted ArduPilot comes back on a new port: within the peer timeout it is ignored (its
-    re-sends wait), after it the new sender is the peer and flies a new flight from the start."""
+    re-sends wait), after it the new sender is the peer and flies a new flight from the start.
+    The server's wall clock is one the test advances, so a busy machine cannot stretch a window."""
+    wall = [100.0]  #: s, what the server reads as time.monotonic()
+    monkeypatch.setattr("sim_vehicle.ardupilot_server.time", types.SimpleNamespace(monotonic=lambda: wall[0]))
     with json_side_in_process(peer_timeout=0.2) as (side, serve):
         old, new = ArduPilotPeer(side.address[1]), ArduPilotPeer(side.address[1])
         old_port = old.sock.getsockname()[1]
@@ -469,10 +472,11 @@ def test_after_the_peer_falls_silent_a_new_sender_takes_over_with_a_new_flight(c
                 serve()
                 old.receive()
             flown = side.vehicle.t
+            wall[0] += 0.15  # the old peer silent for less than its 0.2 s: still the peer
             new.send(0, [1000] * 4)
             serve()
             assert no_answer_waiting(new) and side.counters["foreign_packets"] == 1
-            time.sleep(0.5)  # the old peer silent for more than its 0.2 s: gone
+            wall[0] += 0.35  # silent for 0.5 s: gone
             new.send(0, [1000] * 4)
             serve()
             first = new.receive()
