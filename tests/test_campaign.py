@@ -374,17 +374,20 @@ def test_retry_failed_sets_an_unreadable_record_aside_and_flies_the_run_again(tm
     assert (out / "runs" / "r.json.unreadable").read_text() == '{"name": "r", "status": "o'
 
 
-def test_a_damaged_time_series_is_listed_not_drawn_and_the_report_is_written(tmp_path):
+@pytest.mark.parametrize("series", [b"t,x\n0.0,1.0\n0.01,",  # its last row cut short
+                                    b"t,x\n0.0,1.0\n0.01,1.2",  # cut in a number (1.25): read, it would be wrong
+                                    b"t,x\n0.0,1.0\n0.0"])  # cut in a row's first number
+def test_a_damaged_time_series_is_listed_not_drawn_and_the_report_is_written(tmp_path, series):
     pytest.importorskip("matplotlib")
     campaign = campaign_from_dict({"name": "c", "runs": [{"name": "r", "duration": 1.0}]})
     store = ResultStore(tmp_path).open()
     store.save_campaign(campaign)
     store.commit(RunOutcome({"name": "r", "status": "ok", "error": "", "metrics": None, "spec": campaign.runs[0].to_dict()},
-                            {"series.csv": b"t,x\n0.0,1.0\n0.01,"}))  # its last row cut short
+                            {"series.csv": series}))
     store.close()
     report = (write_report(tmp_path) / "report.md").read_text()
-    assert "- `r`: runs/r/series.csv: unreadable (ValueError" in report and "not drawn" in report
-    assert "1 runs: 1 ok" in report
+    assert "- `r`: runs/r/series.csv: unreadable (ValueError: incomplete: its last line is cut short" in report
+    assert "not drawn" in report and "1 runs: 1 ok" in report
 
 
 @pytest.mark.parametrize("text", [b'{"name": "a", "description": "", "source": "", "runs": [], "sweeps": [1]}',

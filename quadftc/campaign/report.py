@@ -79,12 +79,16 @@ class RunResult:
         return math.nan if value is None else float(value)
 
     def series(self) -> dict[str, list[float]] | None:
-        """The time series (quadftc.loop.FlightLog columns, 100 Hz) or None; of a flight that stopped early, what it flew."""
+        """The time series (quadftc.loop.FlightLog columns, 100 Hz) or None; of a flight that stopped early, what it flew.
+        ValueError if the file is cut short (its last line has no newline: a number in it may be cut too)."""
         path = self.folder / "series.csv"
         if not path.exists():
             return None
         with open(path, newline="") as fh:
-            rows = list(csv.reader(line for line in fh if not line.startswith("#")))  # "# incomplete: ..."
+            lines = [line for line in fh if not line.startswith("#")]  # "# incomplete: ..."
+        if lines and not lines[-1].endswith("\n"):
+            raise ValueError(f"incomplete: its last line is cut short (no newline at its end): {lines[-1][-40:]!r}")
+        rows = list(csv.reader(lines))
         return {name: [float(r[k]) for r in rows[1:]] for k, name in enumerate(rows[0])}
 
 
