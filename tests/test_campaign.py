@@ -374,6 +374,53 @@ def test_retry_failed_sets_an_unreadable_record_aside_and_flies_the_run_again(tm
     assert (out / "runs" / "r.json.unreadable").read_text() == '{"name": "r", "status": "o'
 
 
+def _committed_run(campaign, status: str, files: dict) -> RunOutcome:
+    return RunOutcome({"name": "r", "status": status, "error": "" if status == "ok" else "boom", "metrics": None,
+                       "spec": campaign.runs[0].to_dict()}, files)
+
+
+def test_a_commit_puts_each_step_on_disk_before_the_next(tmp_path, monkeypatch):
+    """Power loss keeps only what was fsynced: the staged files and their folder before the rename
+    into place, runs/ (the rename) before the record, and runs/ again after it."""
+    campaign = campaign_from_dict({"name": "c", "runs": [{"name": "r", "duration": 1.0}]})
+    store = ResultStore(tmp_path).open()
+    store.commit(_committed_run(campaign, "failed", {"series.csv": b"t\n"}))  # to fly again (--retry-failed)
+    steps = []
+    real_fsync, real_rename, real_replace = os.fsync, os.rename, os.replace
+    monkeypatch.setattr(os, "fsync", lambda fd: (steps.append(("fsync", os.readlink(f"/proc/self/fd/{fd}"))),
+                                                  real_fsync(fd)))
+    monkeypatch.setattr(os, "rename", lambda a, b: (steps.append(("rename", str(a), str(b))), real_rename(a, b)))
+    monkeypatch.setattr(os, "replace", lambda a, b: (steps.append(("replace", str(a), str(b))), real_replace(a, b)))
+    store.commit(_committed_run(campaign, "ok", {"series.csv": b"t\n0.0\n", "flight.json": b"{}"}))
+    store.close()
+    runs, staging = str(tmp_path / "runs"), str(tmp_path / "runs" / ".r.tmp")
+    moved = steps.index(("rename", staging, str(tmp_path / "runs" / "r")))
+    recorded = next(k for k, step in enumerate(steps) if step[0] == "replace" and step[2].endswith("/r.json"))
+    assert {("fsync", f"{staging}/series.csv"), ("fsync", f"{staging}/flight.json"), ("fsync", staging)} <= \
+        set(steps[:moved])
+    assert ("fsync", runs) in steps[moved:recorded] and steps[-1] == ("fsync", runs)
+    assert (tmp_path / "runs" / "r" / "series.csv").read_bytes() == b"t\n0.0\n"
+
+
+def test_a_crash_before_the_record_of_a_run_flown_again_leaves_no_old_record_beside_its_files(tmp_path, monkeypatch):
+    """--retry-failed: the old "failed" record must not survive beside the new run's files; with
+    neither record, the next run flies it again."""
+    import quadftc.campaign.runner as runner
+
+    campaign = campaign_from_dict({"name": "c", "runs": [{"name": "r", "duration": 1.0}]})
+    store = ResultStore(tmp_path).open()
+    store.commit(_committed_run(campaign, "failed", {"series.csv": b"t\n"}))
+
+    def crash(*_):
+        raise KeyboardInterrupt  # the campaign process stops here (a kill, a power cut)
+
+    monkeypatch.setattr(runner, "write_json_atomic", crash)
+    with pytest.raises(KeyboardInterrupt):
+        store.commit(_committed_run(campaign, "ok", {"series.csv": b"t\n0.0\n"}))
+    store.close()
+    assert ResultStore(tmp_path).records() == {}  # not finished: flown again
+
+
 @pytest.mark.parametrize("series", [b"t,x\n0.0,1.0\n0.01,",  # its last row cut short
                                     b"t,x\n0.0,1.0\n0.01,1.2",  # cut in a number (1.25): read, it would be wrong
                                     b"t,x\n0.0,1.0\n0.0"])  # cut in a row's first number

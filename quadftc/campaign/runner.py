@@ -210,16 +210,29 @@ class ResultStore:
         return aside
 
     def commit(self, outcome: RunOutcome) -> None:
-        """Store a finished run: its files first (a folder renamed into place), then its record."""
+        """Store a finished run: its files first (a folder renamed into place), then its record,
+        each step on disk (fsync) before the next, so that a crash or a power cut at any point
+        leaves either the run finished (its record beside its files) or no record (the run flies
+        again; the next commit replaces what it left). A record already there (--retry-failed:
+        the run failed before) goes first, so that it never stands beside the new files."""
         name = outcome.record["name"]
-        staging, final = self.runs / f".{name}.tmp", self.runs / name
+        staging, final, record = self.runs / f".{name}.tmp", self.runs / name, self.runs / f"{name}.json"
         shutil.rmtree(staging, ignore_errors=True)
         staging.mkdir()
         for filename, data in outcome.files.items():
-            (staging / filename).write_bytes(data)
+            with open(staging / filename, "wb") as fh:
+                fh.write(data)
+                fh.flush()
+                os.fsync(fh.fileno())
+        _fsync_folder(staging)
+        if record.exists():
+            record.unlink()
+            _fsync_folder(self.runs)
         shutil.rmtree(final, ignore_errors=True)  # files of a run that never got its record
         staging.rename(final)
-        write_json_atomic(self.runs / f"{name}.json", outcome.record)
+        _fsync_folder(self.runs)
+        write_json_atomic(record, outcome.record)
+        _fsync_folder(self.runs)  # the record's name on disk too: the run is finished for good
 
     def save_campaign(self, campaign: Campaign) -> None:
         """Write the campaign; CampaignError if the folder holds the results of another one (by name)."""
@@ -241,6 +254,15 @@ class ResultStore:
         except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError) as exc:
             raise CampaignError(f"{path}: unreadable ({type(exc).__name__}: {exc}); `quadftc campaign run` with "
                                 "the campaign's file into this folder writes it again") from None
+
+
+def _fsync_folder(folder: Path) -> None:
+    """Put a folder's entries (files created, renamed, removed in it) on disk."""
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def record_problem(record) -> str:
