@@ -323,7 +323,9 @@ def test_real_time_sample_delays_are_measured_on_synchronised_clocks():
     TIMESYNC round trips are at least 60 ms, and each sample's delay on the clocks they synchronise
     is about 30 ms (none can come sooner; the offset is off by half the asymmetry of the least
     queued exchange at most). The unsynchronised age counts from the least-delayed sample, so the
-    delay they all share is not in it."""
+    delay they all share is not in it. Load only adds to each delay; the bounds below hold for any
+    of it while the least queued recent exchange is within 30 ms of symmetric (offset off by 15 ms
+    at most): each sample's age is its delay less the least delay of its window, at least 30 ms."""
     import subprocess
 
     from quadftc.demo import start_vehicle, stop_process
@@ -341,8 +343,8 @@ def test_real_time_sample_delays_are_measured_on_synchronised_clocks():
         stop_process(vehicle)
     stats = json.loads(result.stdout.split("stats: ", 1)[1].splitlines()[0])
     assert stats["round_trip_ms"] >= 60.0
-    assert 15.0 <= stats["sample_delay_ms_p50"] < 500.0
-    assert stats["sample_age_ms_p50"] < stats["sample_delay_ms_p50"] / 2
+    assert 15.0 <= stats["sample_delay_ms_p50"] < 900.0  # an offset seconds off lands at the 1 s cap
+    assert stats["sample_age_ms_p50"] <= stats["sample_delay_ms_p50"] - 15.0
 
 
 @pytest.mark.slow
