@@ -657,12 +657,13 @@ def _hover_auto_250hz(address: str, seconds: float):
 
 @pytest.mark.slow
 def test_auto_follows_the_transport_s_round_trip_in_real_time():
-    """A real-time vehicle behind a proxy that holds every datagram 5 ms each way, then 15 ms from
+    """A real-time vehicle behind a proxy that holds every datagram 5 ms each way, then 100 ms from
     the flight's 250th command on (1 s into the flight: counted in commands, not samples, so that
     however long the set-up takes, its TIMESYNC exchanges see 5 ms): the flight's TIMESYNC answers
     (one a second) carry the new round trip, and `auto`'s horizon follows it from the set-up's
-    (about 10 ms) to the median of the last 8 answers, at least 30 ms (none can come sooner); no
-    link fault, so the horizon is the round trip."""
+    (about 10 ms) to the median of the last 8 answers, at least 100 ms once 4 of them carry the new
+    one (none can come sooner than 200 ms); no link fault, so the horizon is the round trip. The set-up's
+    round trip is wall time: the 100 ms between the two leaves room for a busy machine's delays."""
     import time
 
     from quadftc.demo import start_vehicle, stop_process
@@ -676,7 +677,7 @@ def test_auto_follows_the_transport_s_round_trip_in_real_time():
         deadline = time.monotonic() + 120.0  # a generous bound on waiting for the event, not a timed assertion
         while proxy.commands < 250 and fly.poll() is None and time.monotonic() < deadline:
             time.sleep(0.01)
-        proxy.delay = 0.015
+        proxy.delay = 0.1
         out, err = fly.communicate(timeout=180)
     finally:
         if fly is not None and fly.poll() is None:  # a failed wait: not left running
@@ -685,8 +686,8 @@ def test_auto_follows_the_transport_s_round_trip_in_real_time():
         stop_process(vehicle)
     assert fly.returncode in (0, 1), err
     stats = json.loads(out.split("stats: ", 1)[1].splitlines()[0])
-    assert stats["horizon_ms_min"] < 25.0
-    assert stats["round_trip_ms"] >= 30.0 and stats["horizon_ms_max"] >= 30.0
+    assert stats["horizon_ms_min"] < 100.0 <= stats["horizon_ms_max"]
+    assert stats["round_trip_ms"] >= 100.0
     assert stats["horizon_ms"] == pytest.approx(stats["round_trip_ms"], abs=1e-3)
     assert stats["horizon_changes"] >= 1 and stats["horizon_clamped"] == 0
 
