@@ -363,6 +363,7 @@ def test_a_real_time_vehicle_that_reboots_mid_flight_ends_the_flight():
 
     vehicle, port = start_vehicle("paper", None, ("--mode", "realtime", "--telemetry-rate", "250"))
     gcs = ground_link(f"udpout:127.0.0.1:{port}")
+    fly = None
     try:
         fly = subprocess.Popen([sys.executable, "-m", "quadftc", "fly", "--connect", f"udpout:127.0.0.1:{port}",
                                 "--trajectory", "hover", "--duration", "60", "--quiet"],
@@ -374,6 +375,8 @@ def test_a_real_time_vehicle_that_reboots_mid_flight_ends_the_flight():
                            mavlink.REBOOT_SHUTDOWN_CONDITIONS_FORCE) == mavlink.MAV_RESULT_ACCEPTED
         out, err = fly.communicate(timeout=120)
     finally:
+        if fly is not None and fly.poll() is None:  # a failed wait: not left running
+            stop_process(fly)
         gcs.close()
         stop_process(vehicle)
     assert fly.returncode == 2, err

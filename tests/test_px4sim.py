@@ -78,6 +78,7 @@ def test_takes_off_hovers_and_tracks_a_slow_circle_in_rotorpy(tmp_path):
 def test_losing_the_simulator_ends_the_flight_with_a_clear_message(tmp_path):
     port = _free_port()
     sim = _start_rotorpy(port, 60.0, tmp_path / "rotorpy.jsonl")
+    flight = None
     try:
         flight = subprocess.Popen([sys.executable, "-m", "quadftc", "fly", "--link", "px4-sim", "--connect",
                                    f"tcp:127.0.0.1:{port}", "--airframe", "rotorpy-px4", "--trajectory", "hover",
@@ -90,10 +91,11 @@ def test_losing_the_simulator_ends_the_flight_with_a_clear_message(tmp_path):
         sim.kill()
         sim.wait()
         _, err = flight.communicate(timeout=60)  # a hang fails here: the link times out after 5 s of silence
-    finally:
-        for p in (sim,):
-            if p.poll() is None:
+    finally:  # a failed wait leaves neither running
+        for p in (sim, flight):
+            if p is not None and p.poll() is None:
                 p.kill()
+                p.wait()
     assert flight.returncode == 2
     assert "simulator" in err and "Traceback" not in err
 
