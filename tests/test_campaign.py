@@ -10,6 +10,7 @@ import csv
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import textwrap
@@ -236,6 +237,50 @@ def test_dask_runs_on_an_existing_cluster(small, tmp_path):
                               "--scheduler", cluster.scheduler_address)
     assert "(7 finished before, 1 flown now)" in result.stdout, result.stderr
     assert records(copy)["flips"]["metrics"] == records(out)["flips"]["metrics"]  # diverged the same way
+
+
+def _process_group(pid: int) -> int | None:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return int(fh.read().rsplit(")", 1)[1].split()[2])
+    except OSError:
+        return None
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("executor", ["local", "dask"])
+def test_ctrl_c_reaches_the_campaign_alone_and_no_interrupted_run_is_stored(tmp_path, executor):
+    """The terminal sends Ctrl-C's SIGINT to its whole foreground process group: the runs' vehicles
+    and controllers must not be in it (each would die on its own and its run be stored as failed,
+    then skipped without --retry-failed), nor the pool's workers (a KeyboardInterrupt traceback
+    each). The campaign process stops them, keeps no interrupted run and leaves no process."""
+    path = tmp_path / "two.toml"
+    path.write_text('name = "two"\n[[sweeps]]\nname = "two"\ntemplate = {duration = 600.0, trajectory = "hover"}\n'
+                    'axes = {controller = ["nlesoppftc", "smcftc"]}\n')
+    out = tmp_path / "out"
+    campaign = subprocess.Popen([sys.executable, "-m", "quadftc.campaign", "run", str(path), "--out", str(out),
+                                 "--workers", "2", "--executor", executor],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                start_new_session=True)  # its own group, as a terminal's foreground job
+    try:
+        pairs = wait_for(lambda: (found := [(p, c) for p, c in descendants(campaign.pid)
+                                            if "sim_vehicle" in c or " fly " in c]) and
+                         sum("sim_vehicle" in c for _, c in found) == 2 and
+                         sum(" fly " in c for _, c in found) == 2 and found,
+                         "two runs in flight", deadline=120.0)
+        processes = descendants(campaign.pid)
+        assert {_process_group(p) for p, _ in pairs}.isdisjoint({campaign.pid})
+        os.killpg(campaign.pid, signal.SIGINT)  # Ctrl-C
+        _, err = campaign.communicate(timeout=120)
+    except BaseException:
+        campaign.kill()  # (its workers die with it, and their runs' processes with them)
+        campaign.communicate()
+        raise
+    assert campaign.returncode == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    assert "interrupted; the finished runs are kept" in err
+    assert records(out) == {}  # neither run finished: none stored, both fly again next time
+    assert not still_running(processes)
 
 
 def _dask(*args: str) -> subprocess.Popen:

@@ -121,7 +121,8 @@ class DaskExecutor:
             self.client = Client(self.scheduler, timeout="10s")
         else:
             self.cluster = LocalCluster(n_workers=min(self.workers, len(items)), threads_per_worker=1, processes=True,
-                                        host="127.0.0.1", dashboard_address=None, silence_logs=logging.ERROR)
+                                        host="127.0.0.1", dashboard_address=None, silence_logs=logging.ERROR,
+                                        preload=[__name__])  # dask_setup, in each worker process
             self.client = Client(self.cluster)
         self.futures = self.client.map(fn, items, pure=False)
         for future in as_completed(self.futures):
@@ -137,6 +138,14 @@ class DaskExecutor:
             self.client.close()
         if self.cluster is not None:
             self.cluster.close()
+
+
+def dask_setup(worker) -> None:
+    """Run by each worker process of the DaskExecutor's LocalCluster as it starts (a Dask preload):
+    leave the terminal's process group, as the local pool's workers do (_worker_init), so that
+    Ctrl-C reaches the campaign process alone, which stops the runs; the worker and its runs'
+    processes (which would die of it on their own, and the run be stored as failed) never see it."""
+    os.setpgrp()
 
 
 def make_executor(name: str, workers: int | None = None, scheduler: str | None = None):
