@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
 import signal
 import sys
+import threading
 import time
 
 from quadftc.common.airframe import AirframeError
@@ -110,6 +112,8 @@ def _fly(args) -> int:
     except SimulatorLost as exc:
         print(f"quadftc fly: {exc}", file=sys.stderr)
         return 2
+    if args.csv:
+        node.log.stream(args.csv)  # rows reach PATH.partial as they are flown (quadftc.loop.FlightLog)
     stopped, status = "", 0  # why the flight ended before its duration, and the exit status that says so
     started = False  # set-up done: the flight flies; an interruption before it still writes the (empty) flight
     try:
@@ -119,6 +123,8 @@ def _fly(args) -> int:
             node.setup(heartbeat_timeout=args.timeout)
         except LinkError as exc:
             print(f"quadftc fly: {exc}", file=sys.stderr)
+            if args.csv:
+                node.log.abandon()
             link.close()
             return 2
         started = True
@@ -126,23 +132,36 @@ def _fly(args) -> int:
     except LinkError as exc:  # the vehicle went silent, or refused a schedule event
         stopped, status = str(exc), 2
     except KeyboardInterrupt as exc:  # Ctrl-C, SIGTERM, SIGHUP, the parent's death (quadftc.common.processes)
-        stopped = f"interrupted by {str(exc) or 'SIGINT'}{'' if started else ' before the flight started'}"
+        stopped = f"interrupted by {_signal_name(exc)}{'' if started else ' before the flight started'}"
         status = exit_status(exc)
-    if stopped:
-        node.wall_end = time.monotonic()
-    if stopped and args.link != "offboard":
-        link.close()  # no disarm: the vehicle may be gone; its failsafe or idle timeout takes over
-    else:
-        node.finish()  # offboard, also when stopped: PX4 is handed back its own position control
-    metrics = node.metrics.result()
-    # the files first: a stdout that is gone (a closed pipe, a parent killed) must not cost the flight
-    document = {"case": args.trajectory, "config": config, "informed": not args.blind,
-                **({"model_error": args.model_error} if args.model_error else {}), "complete": not stopped,
-                "incomplete_reason": stopped, "controllers": {args.controller: metrics}, "events": node.executed}
-    if args.json:
-        write_json_atomic(args.json, document)
-    if args.csv:
-        node.log.write_csv(args.csv, incomplete=stopped)
+    # the files first, whole: a signal now (a second Ctrl-C, the demo's SIGTERM) waits until they are
+    # written; then the vehicle is handed back (finish() may wait seconds for one that is gone), a
+    # signal cutting that short; and a stdout that is gone (a closed pipe, a parent killed) costs nothing
+    late = None  # a signal after the flight, while its files were written or the vehicle handed back
+    try:
+        try:
+            with _signals_held():
+                if stopped:
+                    node.wall_end = time.monotonic()
+                metrics = node.metrics.result()
+                document = {"case": args.trajectory, "config": config, "informed": not args.blind,
+                            **({"model_error": args.model_error} if args.model_error else {}), "complete": not stopped,
+                            "incomplete_reason": stopped, "controllers": {args.controller: metrics},
+                            "events": node.executed}
+                if args.json:
+                    write_json_atomic(args.json, document)
+                if args.csv:
+                    node.log.save(incomplete=stopped)
+        except KeyboardInterrupt as exc:
+            late = exc
+    finally:  # a file that could not be written (OSError) leaves the vehicle handed back all the same
+        try:
+            if (stopped or late) and args.link != "offboard":
+                link.close()  # no disarm: the vehicle may be gone; its failsafe or idle timeout takes over
+            else:
+                node.finish()  # offboard, also when stopped: PX4 is handed back its own position control
+        except KeyboardInterrupt as exc:
+            late = late or exc
     mode = "fault-informed" if not args.blind else "blind"
     if not args.quiet and not stopped:
         print(f"{args.controller} ({config}, {mode}) flew {metrics['duration']:.3f} s of simulated time")
@@ -178,7 +197,36 @@ def _fly(args) -> int:
         print(f"quadftc fly: {stopped}; the flight stopped after {metrics['duration']:.3f} of {args.duration:g} s"
               + (f", partial flight in {' and '.join(written)} (complete: false)" if written else ""), file=sys.stderr)
         return status
+    if late is not None:
+        print(f"quadftc fly: interrupted by {_signal_name(late)} after the flight (its files are complete)",
+              file=sys.stderr)
+        return exit_status(late)
     return 1 if metrics["diverged"] else 0
+
+
+def _signal_name(interrupt: KeyboardInterrupt) -> str:
+    """The signal an interrupt stands for (quadftc.common.processes.Terminated names it)."""
+    return str(interrupt) or "SIGINT"
+
+
+@contextlib.contextmanager
+def _signals_held():
+    """Within the block SIGINT, SIGTERM and SIGHUP wait: when it ends, not inside it, a SIGTERM or
+    SIGHUP received raises quadftc.common.processes.Terminated, else a SIGINT KeyboardInterrupt."""
+    from quadftc.common.processes import on_termination
+
+    if threading.current_thread() is not threading.main_thread():  # (a command run in a thread: no signals there)
+        yield
+        return
+    interrupted = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: interrupted.append(signum))
+    try:
+        with on_termination(lambda: None):  # SIGTERM, SIGHUP: Terminated as the block ends
+            yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if interrupted:
+        raise KeyboardInterrupt
 
 
 def _tui(args) -> int:

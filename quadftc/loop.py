@@ -24,8 +24,12 @@ a yaw error).
 from __future__ import annotations
 
 import csv
+import io
 import math
-from dataclasses import dataclass, field
+import os
+import sys
+import threading
+from pathlib import Path
 
 from quadftc.common.airframe import Airframe, motors_to_channels
 from quadftc.control.contract import AXES, ChannelFaults, Controller
@@ -43,28 +47,123 @@ LOOP_LOG_COLUMNS = (
 )
 
 
-@dataclass
 class FlightLog:
     """Decimated time series of a flight: :data:`LOOP_LOG_COLUMNS`, then the controller's
-    diagnostics (its ``layout.fields``)."""
+    diagnostics (its ``layout.fields``), one tuple per row in ``rows``.
 
-    columns: tuple[str, ...] = LOOP_LOG_COLUMNS
-    rows: list = field(default_factory=list)
+    In memory by default (quadftc.flight, reproduce, the figures read ``rows`` and :meth:`column`).
+    After :meth:`stream` (``quadftc fly --csv``) the rows go to disk as they come instead: a
+    background thread appends them to ``PATH.partial`` every ``flush_interval`` s and drops them
+    from ``rows`` (which then holds only those not yet written: memory stays bounded, however long
+    the flight), so a process killed outright (SIGKILL, the OOM killer) leaves a readable CSV of
+    all but its last interval; :meth:`save` completes it and renames it to PATH. Whoever appends
+    to ``rows`` does nothing more for it: the thread takes the rows (a list's append and slice
+    deletion are atomic under the GIL)."""
+
+    def __init__(self, columns: tuple[str, ...] = LOOP_LOG_COLUMNS):
+        self.columns = columns
+        self.rows: list = []
+        self._stream: _CsvStream | None = None
 
     def column(self, name: str) -> list[float]:
         k = self.columns.index(name)
         return [row[k] for row in self.rows]
 
+    def stream(self, path, flush_interval: float = 0.5) -> None:
+        """From now on write the rows to ``PATH.partial`` in the background (the class docstring);
+        :meth:`save` completes the file. Raises OSError if the file cannot be created."""
+        self._stream = _CsvStream(self, Path(path), flush_interval)
+
+    def save(self, incomplete: str = "") -> None:
+        """Complete the streamed file: the rows not yet written, then for a flight that stopped
+        early (``incomplete``: why) the comment line ``# incomplete: ...`` (numpy and
+        ``pandas.read_csv(comment="#")`` skip it), then rename it to PATH at once (a crash leaves
+        the old PATH or the whole new one). Raises OSError if the disk failed meanwhile (the
+        partial file keeps what was written)."""
+        stream, self._stream = self._stream, None
+        stream.save(incomplete)
+
+    def abandon(self) -> None:
+        """Stop streaming and remove the partial file (nothing was flown)."""
+        stream, self._stream = self._stream, None
+        stream.abandon()
+
     def write_csv(self, path, incomplete: str = "") -> None:
-        """The rows under a header of ``columns``; a flight that stopped early (``incomplete``: why)
-        ends with the comment line ``# incomplete: ...`` (numpy and ``pandas.read_csv(comment="#")``
-        skip it)."""
-        with open(path, "w", newline="") as fh:
-            writer = csv.writer(fh)
-            writer.writerow(self.columns)
-            writer.writerows(self.rows)
-            if incomplete:
-                fh.write(f"# incomplete: {incomplete}\n")
+        """The rows in memory as the CSV file ``path`` (as :meth:`save` leaves it), written atomically."""
+        _CsvStream(self, Path(path), None).save(incomplete)
+
+
+class _CsvStream:
+    """The file behind :meth:`FlightLog.stream`: ``PATH.partial``, a header, then the rows of
+    ``log`` in complete lines (each drain is one write() of whole lines, so a kill never cuts
+    one), by a daemon thread every ``flush_interval`` s (None: no thread, all at :meth:`save`).
+    A disk that fails stops the file (the error is raised by :meth:`save`); the rows are dropped
+    all the same, so memory stays bounded."""
+
+    def __init__(self, log: FlightLog, path: Path, flush_interval: float | None):
+        self.log, self.path, self.partial = log, path, path.with_name(path.name + ".partial")
+        self.error: OSError | None = None
+        self._fh = open(self.partial, "wb", buffering=0)  # one write() per drain: whole lines or nothing
+        self._write(self._lines([log.columns]))
+        self._stop = threading.Event()
+        self._thread = None
+        if flush_interval is not None:
+            self._thread = threading.Thread(target=self._flusher, args=(flush_interval,), daemon=True, name="csv")
+            self._thread.start()
+
+    @staticmethod
+    def _lines(rows) -> bytes:
+        text = io.StringIO()
+        csv.writer(text).writerows(rows)
+        return text.getvalue().encode()
+
+    def _write(self, data: bytes) -> None:
+        if self.error is None and data:
+            try:
+                self._fh.write(data)
+            except OSError as exc:
+                self.error = exc
+                print(f"cannot write {self.partial}: {exc.strerror or exc}; the CSV stops here (the flight goes on)",
+                      file=sys.stderr, flush=True)
+
+    def _drain(self) -> None:
+        rows = self.log.rows
+        n = len(rows)
+        if n:
+            chunk = rows[:n]
+            del rows[:n]  # only the rows taken: the loop may have appended more meanwhile
+            self._write(self._lines(chunk))
+
+    def _flusher(self, interval: float) -> None:
+        while not self._stop.wait(interval):
+            self._drain()
+
+    def _close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+        self._drain()
+
+    def save(self, incomplete: str) -> None:
+        self._close()
+        if incomplete:
+            self._write(f"# incomplete: {incomplete}\n".encode())
+        try:
+            if self.error is None:
+                os.fsync(self._fh.fileno())  # on disk before the rename: a power cut leaves the old file or the new
+        except OSError as exc:
+            self.error = exc
+        finally:
+            self._fh.close()
+        if self.error is not None:
+            raise OSError(self.error.errno, self.error.strerror, str(self.partial))
+        os.chmod(self.partial, 0o644)
+        os.replace(self.partial, self.path)
+
+    def abandon(self) -> None:
+        self._close()
+        self._fh.close()
+        self.partial.unlink(missing_ok=True)
 
 
 class ControlLoop:

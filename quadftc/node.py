@@ -516,12 +516,14 @@ class ControllerNode:
         link.send(mavlink.MAVLink_debug_float_array_message(ms * 1000, conv.DIAG_NAME.encode(), self.layout_id, data))
 
     def finish(self) -> None:
-        """Disarm (best effort) and close the link."""
+        """Disarm (best effort: up to 3 s for a vehicle that is gone) and close the link, also when
+        interrupted."""
         try:
             self.link.arm(False)
         except LinkError:
             pass
-        self.link.close()
+        finally:
+            self.link.close()
 
 
 class Px4SimNode(ControllerNode):
@@ -667,11 +669,13 @@ class OffboardNode(ControllerNode):
         self.lag_ms_max = max(self.lag_ms_max, lag)
 
     def finish(self) -> None:
-        """Hand PX4 back to AUTO.LOITER (it holds where it is; best effort) and close the link."""
+        """Hand PX4 back to AUTO.LOITER (it holds where it is; best effort) and close the link, also
+        when interrupted."""
         try:
             if self.offboard_at is not None:
                 self.driver.set_mode("auto", "loiter")
                 self.driver.attitude_target = None  # PX4 holds by itself now: no more setpoints
         except LinkError:
             pass
-        self.driver.close()
+        finally:
+            self.driver.close()

@@ -89,3 +89,56 @@ def test_bad_scenario_is_refused_with_the_field_named(tmp_path):
 def test_reproduce_refuses_noise_outside_case_2(capsys):
     assert main(["reproduce", "--case", "1", "--noise"]) == 2
     assert "case 2 only" in capsys.readouterr().err
+
+
+def _rows(n: int, start: int = 0) -> list[tuple]:
+    return [(k / 100.0, float(k), -0.5 * k) for k in range(start, start + n)]
+
+
+def test_a_streamed_log_reaches_its_partial_file_as_it_comes_and_leaves_memory(tmp_path):
+    """quadftc fly --csv: rows go to PATH.partial in the background (what a SIGKILL leaves) and out
+    of memory; save() completes the file and renames it, with the rows of the in-memory form."""
+    from process_helpers import wait_for
+    from quadftc.loop import FlightLog
+
+    log, path = FlightLog(("t", "a", "b")), tmp_path / "f.csv"
+    path.write_text("an earlier flight's\n")
+    log.stream(path, flush_interval=0.01)
+    partial = tmp_path / "f.csv.partial"
+    log.rows.extend(_rows(300))
+    wait_for(lambda: not log.rows and partial.read_text().count("\n") == 301, "the rows on disk")
+    assert path.read_text() == "an earlier flight's\n"  # until save(): the old file or the new, whole
+    log.rows.extend(_rows(5, start=300))
+    log.save(incomplete="interrupted by SIGINT")
+    assert not partial.exists() and not log.rows
+    memory = FlightLog(("t", "a", "b"))
+    memory.rows.extend(_rows(305))
+    memory.write_csv(tmp_path / "m.csv", incomplete="interrupted by SIGINT")
+    assert path.read_bytes() == (tmp_path / "m.csv").read_bytes()
+    lines = path.read_text().splitlines()
+    assert lines[0] == "t,a,b" and len(lines) == 307 and lines[-1] == "# incomplete: interrupted by SIGINT"
+    assert [float(x.split(",")[0]) for x in lines[1:-1]] == [k / 100.0 for k in range(305)]
+
+
+def test_a_streamed_log_whose_disk_fails_stops_writing_but_not_the_flight(tmp_path, capsys):
+    import errno
+
+    from process_helpers import wait_for
+    from quadftc.loop import FlightLog
+
+    log, path = FlightLog(("t", "a", "b")), tmp_path / "f.csv"
+    log.stream(path, flush_interval=0.01)
+    log.rows.extend(_rows(10))
+    wait_for(lambda: not log.rows, "the first rows on disk")
+
+    def full(data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    log._stream._fh.write = full
+    log.rows.extend(_rows(10, start=10))
+    wait_for(lambda: not log.rows, "the rows dropped (memory stays bounded)")
+    with pytest.raises(OSError, match="No space left") as failure:
+        log.save()
+    assert "No space left on device" in capsys.readouterr().err  # said on stderr, the flight going on
+    assert failure.value.filename == str(tmp_path / "f.csv.partial") and not path.exists()
+    assert len((tmp_path / "f.csv.partial").read_text().splitlines()) == 11  # what was written stays

@@ -6,9 +6,11 @@ from __future__ import annotations
 import json
 import os
 import signal
+import struct
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 
 import pytest
@@ -193,6 +195,113 @@ def test_a_lockstep_vehicle_without_a_controller_exits_by_itself(vehicle):
                           capture_output=True, text=True, timeout=60)  # nobody ever commands it
     assert idle.returncode == 3 and "no command for 1 s in lockstep: stopped (--idle-timeout)" in idle.stderr
     assert json.loads(idle.stdout.splitlines()[-1][len("stats: "):])["commands_applied"] == 0
+
+
+# --- no file lost to a second signal, a slow hand-back or a SIGKILL (issue 14) ------------------------
+
+def _is_disarm(data: bytes) -> bool:
+    """A datagram carrying COMMAND_LONG MAV_CMD_COMPONENT_ARM_DISARM with param1 0 (disarm)."""
+    i = 0
+    while i + 12 <= len(data) and data[i] == 0xFD:
+        length = data[i + 1]
+        if data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16 == 76:  # COMMAND_LONG, its payload zero-padded
+            payload = data[i + 10:i + 10 + length] + bytes(33)
+            param1, command = struct.unpack_from("<f", payload)[0], struct.unpack_from("<H", payload, 28)[0]
+            if command == 400 and param1 == 0.0:
+                return True
+        i += 12 + length + (13 if data[i + 2] & 1 else 0)
+    return False
+
+
+def test_a_signal_while_fly_hands_the_vehicle_back_keeps_its_files(vehicle, tmp_path):
+    """A complete flight, then the disarm goes unanswered (fly waits up to 3 s for a vehicle that
+    is gone: a proxy drops it) and Ctrl-C comes meanwhile: the flight's files are already whole."""
+    from udp_proxy import LossyProxy
+
+    class DisarmLost(LossyProxy):
+        def __init__(self, port):
+            self.disarm = threading.Event()
+            super().__init__(port)
+
+        def _drop(self, data, up):
+            if up and _is_disarm(data):
+                self.disarm.set()
+                return True
+            return super()._drop(data, up)
+
+    v = vehicle()
+    proxy = DisarmLost(v.port)
+    json_path, csv_path = tmp_path / "f.json", tmp_path / "f.csv"
+    fly = subprocess.Popen([*FLY[:-2], "1", "--quiet", "--connect", proxy.address, "--json", str(json_path),
+                            "--csv", str(csv_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proxy.disarm.wait(120), "no disarm"
+        fly.send_signal(signal.SIGINT)
+        _, err = fly.communicate(timeout=60)
+    finally:
+        proxy.close()
+        if fly.poll() is None:
+            fly.kill()
+    assert fly.returncode == 130 and "interrupted by SIGINT after the flight (its files are complete)" in err, err
+    document = json.loads(json_path.read_text())
+    assert document["complete"] is True and document["controllers"]["nlesoppftc"]["duration"] == pytest.approx(1.0)
+    lines = csv_path.read_text().splitlines()
+    assert lines[0].split(",") == [*LOOP_LOG_COLUMNS, *LAYOUT.fields] and len(lines) == 101
+    assert not lines[-1].startswith("#") and not (tmp_path / "f.csv.partial").exists()
+
+
+HOLDING = """
+import sys
+from quadftc.cli import _signals_held
+try:
+    with _signals_held():
+        print("holding", flush=True)
+        sys.stdin.readline()
+        print("done", flush=True)
+except KeyboardInterrupt as exc:
+    print(f"then {type(exc).__name__} {exc}".rstrip(), flush=True)
+"""
+
+
+@pytest.mark.parametrize("signums,raised", [((signal.SIGINT,), "KeyboardInterrupt"),
+                                            ((signal.SIGINT, signal.SIGTERM), "Terminated SIGTERM"),
+                                            ((signal.SIGHUP,), "Terminated SIGHUP")])
+def test_signals_wait_while_fly_writes_its_files(signums, raised):
+    """What fly writes its files in: SIGINT, SIGTERM, SIGHUP wait until the block is done (left
+    to themselves, SIGTERM and SIGHUP would kill the process there and then)."""
+    child = subprocess.Popen([sys.executable, "-c", HOLDING], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline() == "holding\n"
+        for signum in signums:
+            child.send_signal(signum)
+        out, err = child.communicate("go\n", timeout=60)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    assert out == f"done\nthen {raised}\n" and child.returncode == 0, err
+
+
+def test_fly_killed_outright_leaves_its_csv_up_to_the_last_flush(vehicle, tmp_path):
+    """SIGKILL (or the OOM killer): no handler runs, and yet PATH.partial holds the flight's rows
+    up to the last flush (0.5 s of wall time), in complete lines under the header."""
+    v = vehicle()
+    csv_path, partial = tmp_path / "f.csv", tmp_path / "f.csv.partial"
+    fly = subprocess.Popen([*FLY, "--connect", v.address, "--csv", str(csv_path)],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        wait_for(lambda: partial.exists() and partial.read_text().count("\n") > 200, "200 rows on disk", deadline=120)
+        fly.kill()
+        fly.wait(timeout=60)
+    finally:
+        if fly.poll() is None:
+            fly.kill()
+    lines = partial.read_text().split("\n")
+    columns = [*LOOP_LOG_COLUMNS, *LAYOUT.fields]
+    assert lines[0].rstrip("\r").split(",") == columns and lines[-1] == "" and not csv_path.exists()
+    rows = [[float(x) for x in line.rstrip("\r").split(",")] for line in lines[1:-1]]
+    assert len(rows) > 200 and all(len(row) == len(columns) for row in rows)
+    assert [row[0] for row in rows] == pytest.approx([k / 100.0 for k in range(len(rows))])  # 100 Hz, none lost
 
 
 # --- children die with their parent ------------------------------------------------------------------
