@@ -20,11 +20,12 @@ from pathlib import Path
 from quadftc.common.model import model_error_text
 from quadftc.common.mavlink.conventions import params_for_faults
 from quadftc.link.mavlink import ground_link
-from quadftc.common.processes import child_env, on_termination
+from quadftc.common.processes import Terminated, child_env, on_termination
 from quadftc.reproduce import PAPER_CONTROLLERS, format_table, write_json_atomic
 from quadftc.scenario import load_scenario
 
 CONTROLLERS = PAPER_CONTROLLERS  #: flown by default
+INTERRUPT_GRACE = 30.0  #: s a child interrupted by Ctrl-C has to write its files and stop before SIGTERM
 
 
 def file_stem(controller: str) -> str:
@@ -69,12 +70,21 @@ def stop_process(proc: subprocess.Popen, timeout: float = 5.0) -> str:
 def run_child(cmd: list[str], timeout: float, what: str) -> subprocess.CompletedProcess:
     """Run ``cmd`` as a child that dies with this process (quadftc.common.processes), its output captured.
     On a timeout (ProcessError) or an interrupt it is stopped with SIGTERM first, so that it
-    writes what it has (``quadftc fly``: the partial flight)."""
+    writes what it has (``quadftc fly``: the partial flight); after Ctrl-C, which the terminal
+    sent the child too, it is given :data:`INTERRUPT_GRACE` s to write and stop by itself first
+    (a second Ctrl-C cuts that short)."""
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=child_env())
     try:
         out, err = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
         raise ProcessError(f"{what} did not finish within {timeout:g} s") from None
+    except KeyboardInterrupt as exc:
+        if not isinstance(exc, Terminated):
+            try:
+                proc.communicate(timeout=INTERRUPT_GRACE)
+            except subprocess.TimeoutExpired:
+                pass  # (signalled alone, not from the terminal): SIGTERM it
+        raise
     finally:
         if proc.poll() is None:
             stop_process(proc)
@@ -104,17 +114,19 @@ def fly_one(controller: str, scenario_name: str, out: Path, config: str | None, 
     """One demo flight; returns its metrics (raises ProcessError if a process failed)."""
     scenario = load_scenario(scenario_name)
     stem = file_stem(controller)
+    json_path, csv_path = out / f"{stem}.json", out / f"{stem}.csv"
+    for stale in (json_path, csv_path, csv_path.with_name(csv_path.name + ".partial")):  # an earlier demo's
+        stale.unlink(missing_ok=True)
     vehicle, port = start_vehicle(scenario.airframe.name, out / f"{stem}.tlog")
     try:
         link = ground_link(f"udpout:127.0.0.1:{port}")
         link.wait_heartbeat(10.0)
         link.set_params(params_for_faults(scenario.fault_specs))
         link.close()
-        json_path = out / f"{stem}.json"
         cmd = [sys.executable, "-m", "quadftc", "fly", "--connect", f"udpout:127.0.0.1:{port}",
                *fly_arguments(controller, config, informed, scenario, model_error),
                "--duration", str(duration or scenario.duration), "--json", str(json_path),
-               "--csv", str(out / f"{stem}.csv"), "--quiet"]
+               "--csv", str(csv_path), "--quiet"]
         flight = run_child(cmd, timeout, f"quadftc fly ({controller})")
         if flight.returncode not in (0, 1) or not json_path.exists():
             raise ProcessError(f"quadftc fly ({controller}) failed: {flight.stderr.strip() or flight.stdout.strip()}")
@@ -131,9 +143,12 @@ def run_demo(out: Path, config: str | None = None, informed: bool = True, durati
     started = time.monotonic()
 
     def write_summary(complete: bool) -> None:
+        """demo.json as things stand: at the start (no results: an earlier demo's summary is gone,
+        and a killed demo leaves one that says so), after each flight, at the end."""
         write_json_atomic(out / "demo.json", {"case": scenario, "config": config, "informed": informed,
-                                             "complete": complete, "controllers": results})
+                                             "complete": complete, "controllers": results, "failures": failures})
 
+    write_summary(complete=False)
     try:
         for controller in controllers:
             t = time.monotonic()
@@ -145,16 +160,17 @@ def run_demo(out: Path, config: str | None = None, informed: bool = True, durati
             except (ProcessError, OSError, RuntimeError) as exc:
                 failures.append(f"{controller}: {exc}")
                 print(f"{controller}: FAILED: {exc}", flush=True)
+            write_summary(complete=False)
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the flight in progress wrote its partial files
         write_summary(complete=False)
         print(f"demo interrupted: {len(results)} of {len(controllers)} flights finished; outputs in {out}/ "
               "(demo.json and the interrupted flight's JSON say \"complete\": false)", file=sys.stderr)
         raise
+    write_summary(complete=len(results) == len(controllers))
     if results:
         mode = "fault-informed" if informed else "blind"
         print(f"\n{scenario} over MAVLink (lockstep), configuration '{config or 'default'}', {mode}")
         print(format_table("3" if scenario == "case3" else "", results))
-        write_summary(complete=len(results) == len(controllers))
     print(f"\noutputs in {out}/ (tlogs, CSV, JSON); {time.monotonic() - started:.1f} s in all")
     diverged = [n for n, m in results.items() if m["diverged"]]
     for name in diverged:
@@ -175,6 +191,8 @@ def run_demo_tui(out: Path, config: str | None = None, informed: bool = True, du
     The vehicle runs paced lockstep (``--speed 1``), not real time: the flight is the
     deterministic lockstep flight, and a loaded machine slows it down instead of making it diverge."""
     out.mkdir(parents=True, exist_ok=True)
+    result = out / "tui-demo.json"
+    result.unlink(missing_ok=True)  # an earlier demo's: not this flight's
     case = load_scenario(scenario)
     vehicle, port = start_vehicle(case.airframe.name, out / "tui-demo.tlog", ("--mode", "lockstep", "--speed", "1",
                                                                                     "--idle-timeout", "0"))
@@ -188,14 +206,13 @@ def run_demo_tui(out: Path, config: str | None = None, informed: bool = True, du
         flight = subprocess.Popen([sys.executable, "-m", "quadftc", "fly", "--connect", address,
                                    *fly_arguments(controller, config, informed, case, model_error),
                                    "--duration", str(duration or case.duration), "--json",
-                                   str(out / "tui-demo.json"), "--quiet"],
+                                   str(result), "--quiet"],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=child_env())
         (watch or _watch_in_this_terminal)(address)
     finally:
         if flight is not None and flight.poll() is None:
             stop_process(flight)
         stop_process(vehicle)
-    result = out / "tui-demo.json"
     flight = json.loads(result.read_text()) if result.exists() else {"complete": False}
     if flight["complete"]:
         metrics = flight["controllers"][controller]

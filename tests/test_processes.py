@@ -312,10 +312,29 @@ def _wait_children(pid: int, names: tuple[str, ...], deadline: float = 120.0) ->
                     and found, f"processes {names}", deadline)
 
 
+#: the demo.json of an earlier demo in the same --out
+STALE_SUMMARY = {"case": "case3", "config": None, "informed": True, "complete": True,
+                 "controllers": {"nlesoppftc": {"diverged": False}}}
+
+
+def test_a_demo_whose_flights_all_fail_replaces_an_earlier_summary(tmp_path):
+    from quadftc.demo import run_demo
+
+    (tmp_path / "demo.json").write_text(json.dumps(STALE_SUMMARY))
+    (tmp_path / "nosuch.json").write_text(json.dumps({"complete": True}))  # that flight's earlier file
+    assert run_demo(tmp_path, duration=1.0, controllers=("nosuch",)) == 1
+    summary = json.loads((tmp_path / "demo.json").read_text())
+    assert summary["complete"] is False and summary["controllers"] == {}
+    assert len(summary["failures"]) == 1 and "quadftc fly (nosuch) failed" in summary["failures"][0]
+    assert not (tmp_path / "nosuch.json").exists()
+
+
 @pytest.mark.slow
 def test_killing_the_demo_leaves_no_vehicle_or_controller(tmp_path):
     """SIGKILL: no chance for the demo to stop its children. They stop by themselves, and the
     controller still writes its flight so far (its stdout, the dead demo's pipe, is gone)."""
+    summary = tmp_path / "demo.json"
+    summary.write_text(json.dumps(STALE_SUMMARY))
     demo = subprocess.Popen([sys.executable, "-m", "quadftc", "demo", "--out", str(tmp_path), "--duration", "600"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
@@ -326,6 +345,9 @@ def test_killing_the_demo_leaves_no_vehicle_or_controller(tmp_path):
         demo.kill()
         demo.wait()
     assert not still_running(children)
+    # the summary it wrote as it started, not an earlier demo's: nothing finished
+    document = json.loads(summary.read_text())
+    assert document["complete"] is False and document["controllers"] == {} and document["failures"] == []
     partial = tmp_path / "nlesoppftc.json"
     flight = wait_for(lambda: partial.exists() and json.loads(partial.read_text()), "the controller's partial flight")
     assert flight["complete"] is False and "SIGTERM" in flight["incomplete_reason"]
@@ -349,6 +371,27 @@ def test_sigterm_stops_the_demo_with_what_it_has(tmp_path):
     assert json.loads((tmp_path / "demo.json").read_text())["complete"] is False
     flight = json.loads((tmp_path / "nlesoppftc.json").read_text())
     assert flight["complete"] is False and "SIGTERM" in flight["incomplete_reason"]
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_the_demo_with_the_flights_files_whole(tmp_path):
+    """Ctrl-C reaches the whole process group (demo, vehicle, flight): the flight writes its
+    partial files, given the time for it, and the demo says what it has."""
+    demo = subprocess.Popen([sys.executable, "-m", "quadftc", "demo", "--out", str(tmp_path), "--duration", "600"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    partial = tmp_path / "nlesoppftc.csv.partial"
+    try:
+        wait_for(lambda: partial.exists() and partial.read_text().count("\n") > 50, "the first flight under way",
+                 deadline=120)
+        os.killpg(demo.pid, signal.SIGINT)  # as the terminal does
+        _, err = demo.communicate(timeout=60)
+    finally:
+        if demo.poll() is None:
+            os.killpg(demo.pid, signal.SIGKILL)
+    assert demo.returncode == 130 and "demo interrupted" in err and "Traceback" not in err, err
+    assert json.loads((tmp_path / "demo.json").read_text())["complete"] is False
+    _partial(tmp_path / "nlesoppftc.json", tmp_path / "nlesoppftc.csv", "interrupted by SIGINT")
+    assert not partial.exists()
 
 
 LONG_CAMPAIGN = """
