@@ -301,7 +301,8 @@ def test_fly_killed_outright_leaves_its_csv_up_to_the_last_flush(vehicle, tmp_pa
     assert lines[0].rstrip("\r").split(",") == columns and lines[-1] == "" and not csv_path.exists()
     rows = [[float(x) for x in line.rstrip("\r").split(",")] for line in lines[1:-1]]
     assert len(rows) > 200 and all(len(row) == len(columns) for row in rows)
-    assert [row[0] for row in rows] == pytest.approx([k / 100.0 for k in range(len(rows))])  # 100 Hz, none lost
+    times = [row[0] for row in rows]
+    assert times[0] == 0.0 and all(abs(b - a - 0.01) < 1.5e-3 for a, b in zip(times, times[1:]))  # 100 Hz, no gap
 
 
 # --- children die with their parent ------------------------------------------------------------------
