@@ -206,7 +206,8 @@ def test_quadftc_fly_spins_in_lockstep_only(monkeypatch, paper_airframe):
     server = VehicleServer(Vehicle(paper_airframe, dt=1e-3), ("127.0.0.1", 0), mode="realtime", telemetry_rate=100.0)
     # (the set-up's first exchanges come before the vehicle's mode is known)
     node = _fly_in_process(server, paper_airframe, 0.3, spin=0.01, after_setup=spins.clear)
-    assert node.realtime and node.samples >= 10
+    # flown on samples that came (a starved process drains to the newest: skipped, not flown)
+    assert node.realtime and node.samples >= 1 and node.samples + node.skipped_samples >= 10
     assert spins == []
 
 
