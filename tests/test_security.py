@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -166,21 +167,23 @@ def _datagram_with_sample_after(sock: socket.socket, vehicle: VehicleProcess, ms
     raise AssertionError(f"no telemetry after {ms} ms")
 
 
-def _start_fly(vehicle: VehicleProcess, json_path, *extra: str):
+@contextlib.contextmanager
+def _flying(vehicle: VehicleProcess, json_path, *extra: str):
+    """quadftc fly hovering on ``vehicle``: yields (the process, its controller port) and kills it
+    on the way out if it still runs (a test that failed before :func:`_finish_fly`)."""
     cmd = [sys.executable, "-m", "quadftc", "fly", "--connect", vehicle.address, "--trajectory", "hover",
            "--json", str(json_path), *extra]
     flight = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    controller_port = int(flight.stdout.readline().split(" -> ")[0].rsplit(":", 1)[1])
-    return flight, controller_port
-
-
-def _finish_fly(flight) -> dict:
     try:
-        stdout, stderr = flight.communicate(timeout=120)
+        yield flight, int(flight.stdout.readline().split(" -> ")[0].rsplit(":", 1)[1])
     finally:
         if flight.poll() is None:
             flight.kill()
             flight.wait()
+
+
+def _finish_fly(flight) -> dict:
+    stdout, stderr = flight.communicate(timeout=120)  # (a hang: _flying kills it)
     assert flight.returncode == 0, stderr
     return json.loads(stdout.strip().splitlines()[-1][len("stats: "):])
 
@@ -206,7 +209,18 @@ def test_every_peer_of_a_signed_vehicle_sees_one_signing_clock(keys):
         time.sleep(0.5)  # the second peer joins later (each peer's clock used to start when it joined)
         second = _join(v)
         stamps = {first: [], second: []}
-        while min(len(s) for s in stamps.values()) < 12:
+        a, b = stamps.values()
+
+        def interleaved() -> bool:  # the first peer reads its backlog from before the second joined first
+            return min(len(a), len(b)) >= 12 and min(b) < max(a) and min(a) < max(b)
+
+        deadline, next_beat = time.monotonic() + 60.0, 0.0
+        while not interleaved():  # the two peers' frames interleave on one clock
+            assert time.monotonic() < deadline, (a, b)
+            if time.monotonic() > next_beat:  # both stay peers (the vehicle drops one silent for 5 s)
+                for sock in stamps:
+                    _heartbeat(sock, v)
+                next_beat = time.monotonic() + 1.0
             for sock, seen in stamps.items():
                 try:
                     data = sock.recv(MAX_DATAGRAM)
@@ -217,26 +231,28 @@ def test_every_peer_of_a_signed_vehicle_sees_one_signing_clock(keys):
         second.close()
     finally:
         v.stop()
-    a, b = stamps.values()
     assert a == sorted(a) and b == sorted(b) and len(set(a + b)) == len(a + b)
-    assert min(b) < max(a) and min(a) < max(b)  # the two peers' frames interleave on one clock
 
 
 @pytest.mark.parametrize("replay_to", ["controller", "vehicle"])
 def test_a_keyless_peer_cannot_cut_off_a_signed_controller(keys, tmp_path, replay_to):
     """A peer without the key captures one signed frame the vehicle sent it and replays it to the
-    controller, directly or through the vehicle's routing: the flight must not notice."""
-    v = VehicleProcess("--signing-key", str(keys[0]))
+    controller, directly or through the vehicle's routing: the flight must not notice. The vehicle
+    is paced at real time, so the 6 s flight is still on when the replay comes (unpaced it took
+    1 to 2 s of wall time, about when the replay was sent)."""
+    v = VehicleProcess("--signing-key", str(keys[0]), "--speed", "1")
     try:
-        flight, controller_port = _start_fly(v, tmp_path / "fly.json", "--signing-key", str(keys[0]), "--duration", "6")
-        time.sleep(1.0)  # join well after the controller
-        attacker = _join(v)
-        frame = _datagram_with_sample_after(attacker, v, 300)
-        attacker.sendto(frame, ("127.0.0.1", controller_port if replay_to == "controller" else v.port))
-        attacker.close()
-        fly_stats = _finish_fly(flight)
+        with _flying(v, tmp_path / "fly.json", "--signing-key", str(keys[0]), "--duration", "6") as (flight, port):
+            time.sleep(1.0)  # join well after the controller
+            attacker = _join(v)
+            frame = _datagram_with_sample_after(attacker, v, 300)
+            attacker.sendto(frame, ("127.0.0.1", port if replay_to == "controller" else v.port))
+            attacker.close()
+            replayed_in_flight = flight.poll() is None
+            fly_stats = _finish_fly(flight)
     finally:
         stats = v.stats()
+    assert replayed_in_flight
     assert stats["commands_applied"] == 6000 and fly_stats["samples"] == 6000
     if replay_to == "controller":
         assert fly_stats["foreign_datagrams"] >= 1
@@ -249,17 +265,18 @@ def test_a_forged_sample_through_the_vehicle_does_not_end_a_flight(tmp_path):
     controller (one far-future sample used to end the flight early with exit code 0)."""
     v = VehicleProcess()
     try:
-        flight, _ = _start_fly(v, tmp_path / "fly.json", "--duration", "10")
-        attacker = _join(v)
-        _datagram_with_sample_after(attacker, v, 300)
-        forged = Encoder(1, 1)  # the vehicle's system and component
-        hour = 3_600_000
-        attacker.sendto(forged.pack(mavlink.MAVLink_local_position_ned_message(hour, 0, 0, 0, 0, 0, 0))
-                        + forged.pack(mavlink.MAVLink_attitude_message(hour, 0, 0, 0, 0, 0, 0)), ("127.0.0.1", v.port))
-        later = [m.time_boot_ms for m in DatagramParser().parse(_datagram_with_sample_after(attacker, v, 300))
-                 if m.get_type() == "ATTITUDE"]
-        attacker.close()
-        _finish_fly(flight)
+        with _flying(v, tmp_path / "fly.json", "--duration", "10") as (flight, _):
+            attacker = _join(v)
+            _datagram_with_sample_after(attacker, v, 300)
+            forged = Encoder(1, 1)  # the vehicle's system and component
+            hour = 3_600_000
+            attacker.sendto(forged.pack(mavlink.MAVLink_local_position_ned_message(hour, 0, 0, 0, 0, 0, 0))
+                            + forged.pack(mavlink.MAVLink_attitude_message(hour, 0, 0, 0, 0, 0, 0)),
+                            ("127.0.0.1", v.port))
+            later = [m.time_boot_ms for m in DatagramParser().parse(_datagram_with_sample_after(attacker, v, 300))
+                     if m.get_type() == "ATTITUDE"]
+            attacker.close()
+            _finish_fly(flight)
     finally:
         stats = v.stats()
     assert later[0] < 10_000  # the forgery arrived during the flight
@@ -459,30 +476,33 @@ def test_a_signed_vehicle_keeps_slots_and_time_for_key_holders(keys):
 def test_a_param_request_flood_gets_a_bounded_answer_and_the_flight_goes_on(tmp_path):
     """PARAM_REQUEST_LIST at about 200/s (221 PARAM_VALUEs each) used to cost the vehicle more than it
     could send (a real-time vehicle fell behind and its controller diverged): now each peer's answers
-    are bounded by its byte budget, and the flight goes on."""
-    v = VehicleProcess()
+    are bounded by its byte budget, and the flight goes on. The vehicle is paced at real time, so the
+    flood (2 s at least) comes during the 4 s flight (unpaced it was over in under a second)."""
+    v = VehicleProcess("--speed", "1")
     flood = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     flood.bind(("127.0.0.1", 0))
     flood.setblocking(False)
     enc, parser = Encoder(200, 1), DatagramParser({mavlink.MAVLINK_MSG_ID_PARAM_VALUE})
     answer_bytes = 0
     try:
-        flight, _ = _start_fly(v, tmp_path / "fly.json", "--duration", "4")
-        started = time.monotonic()
-        for _ in range(400):
-            flood.sendto(enc.pack(mavlink.MAVLink_param_request_list_message(1, 1)), ("127.0.0.1", v.port))
-            time.sleep(0.005)
-            while True:
-                try:
-                    data = flood.recv(MAX_DATAGRAM)
-                except BlockingIOError:
-                    break
-                answer_bytes += sum(len(m.get_msgbuf()) for m in parser.parse(data))
-        wall = time.monotonic() - started
-        fly_stats = _finish_fly(flight)
+        with _flying(v, tmp_path / "fly.json", "--duration", "4") as (flight, _):
+            started = time.monotonic()
+            for _ in range(400):
+                flood.sendto(enc.pack(mavlink.MAVLink_param_request_list_message(1, 1)), ("127.0.0.1", v.port))
+                time.sleep(0.005)
+                while True:
+                    try:
+                        data = flood.recv(MAX_DATAGRAM)
+                    except BlockingIOError:
+                        break
+                    answer_bytes += sum(len(m.get_msgbuf()) for m in parser.parse(data))
+            wall = time.monotonic() - started
+            flooded_in_flight = flight.poll() is None
+            fly_stats = _finish_fly(flight)
     finally:
         flood.close()
         stats = v.stats()
+    assert flooded_in_flight
     assert fly_stats["samples"] == 4000 and stats["commands_applied"] == 4000
     assert stats["requests_dropped"] > 0  # lists that would not fit the budget are not started
     assert answer_bytes <= REPLY_BURST + REPLY_RATE * (wall + 1.0)  # + what was still queued after
