@@ -133,6 +133,14 @@ async def _until(pilot, predicate, timeout: float, what: str):
     raise AssertionError(f"timed out waiting for {what}")
 
 
+async def _prompt(pilot, app, key: str, text: str) -> None:
+    """Open the prompt with ``key`` (i: inject, e: edit), type ``text`` into it once it is there, enter."""
+    await pilot.press(key)
+    await _until(pilot, lambda: app.screen.query("#prompt-input"), 30, "the prompt")
+    app.screen.query_one("#prompt-input").value = text
+    await pilot.press("enter")
+
+
 def _independent_read(port: int, name: str) -> float:
     os.environ["MAVLINK20"] = "1"
     from pymavlink import mavutil
@@ -171,37 +179,31 @@ def test_tui_shows_live_telemetry_and_toggles_faults(flying_vehicle, tmp_path):
             await _until(pilot, lambda: app.snap and app.snap.connected and len(app.rows) >= 27, 60, "connection")
             await _until(pilot, lambda: len(app.snap.diag["td"]) > 20, 60, "controller diagnostics")
             first = app.snap.series["north"][-1]
-            await pilot.pause(1.5)
-            assert app.snap.series["north"][-1] != first  # the vehicle moves on its circle
-            assert "nlesoppftc" in app.snap.controller and app.snap.sim_time > 1.0
+            await _until(pilot, lambda: app.snap.series["north"][-1] != first and app.snap.sim_time > 1.0, 60,
+                         "the vehicle moving on its circle")
+            assert "nlesoppftc" in app.snap.controller
             assert app.rows[0] == "CF1"
 
             await pilot.press("t")  # the first row, the thrust channel fault
             await _until(pilot, lambda: app.snap.changes.get("SIM_CF1_EN") and
                          app.snap.changes["SIM_CF1_EN"].status == "confirmed", 30, "confirmation")
             table = app.query_one("#faults")
-            assert str(table.get_cell("CF1", "change")) == "confirmed"
+            await _until(pilot, lambda: str(table.get_cell("CF1", "change")) == "confirmed", 30, "confirmed in the table")
             assert _independent_read(vehicle.port, "SIM_CF1_EN") == 1.0
 
-            await pilot.press("e")  # a refused change: EN must be 0 or 1
-            await pilot.pause(0.2)
-            app.screen.query_one("#prompt-input").value = "SIM_CF1_EN=5"
-            await pilot.press("enter")
+            await _prompt(pilot, app, "e", "SIM_CF1_EN=5")  # a refused change: EN must be 0 or 1
             await _until(pilot, lambda: app.snap.changes["SIM_CF1_EN"].status.startswith("refused"), 30, "refusal")
-            await pilot.pause(0.2)
-            assert str(table.get_cell("CF1", "change")).startswith("refused")
+            await _until(pilot, lambda: str(table.get_cell("CF1", "change")).startswith("refused"), 30,
+                         "refused in the table")
             assert _independent_read(vehicle.port, "SIM_CF1_EN") == 1.0
 
-            await pilot.press("i")  # inject a failure, confirmed by COMMAND_ACK
-            await pilot.pause(0.2)
-            app.screen.query_one("#prompt-input").value = "gyro wrong"
-            await pilot.press("enter")
+            await _prompt(pilot, app, "i", "gyro wrong")  # inject a failure, confirmed by COMMAND_ACK
             key = f"cmd {420}"
             await _until(pilot, lambda: key in app.snap.changes and app.snap.changes[key].status == "confirmed", 30, "ACK")
             assert _independent_read(vehicle.port, "SIM_S_P_BIAS") == pytest.approx(0.1)
 
             await pilot.press("s")
-            await pilot.pause(0.3)
+            await _until(pilot, lambda: len(list(tmp_path.iterdir())) >= 2, 30, "the saved files")
             saved = sorted(p.suffix for p in tmp_path.iterdir())
             assert saved == [".csv", ".svg"]
 
@@ -229,13 +231,6 @@ def _log_text(app) -> str:
     return "\n".join(strip.text for strip in app.query_one("#events").lines)
 
 
-async def _inject(pilot, app, text: str) -> None:
-    await pilot.press("i")
-    await pilot.pause(0.2)
-    app.screen.query_one("#prompt-input").value = text
-    await pilot.press("enter")
-
-
 def test_brackets_show_as_typed_and_a_bad_inject_says_why_in_the_event_log(tmp_path):
     """'[INSTANCE]' in the help and the inject prompt is text, not markup; input that cannot be sent
     goes to the event log with its reason (not only to a toast)."""
@@ -251,7 +246,7 @@ def test_brackets_show_as_typed_and_a_bad_inject_says_why_in_the_event_log(tmp_p
             await pilot.pause(0.2)
             shown.append(str(app.screen.query_one(Label).render()))
             await pilot.press("escape")
-            await _inject(pilot, app, "motor melt")
+            await _prompt(pilot, app, "i", "motor melt")
             await pilot.pause(0.3)
             return shown, _log_text(app)
 
@@ -303,9 +298,9 @@ def test_a_lockstep_vehicle_s_fault_panel_fills_without_r_and_refusals_say_why()
             await _until(pilot, lambda: len(app.snap.params) == len(conv.PARAMS), 30, "the whole parameter list")
             await pilot.pause(0.3)
             assert set(app.rows) == groups
-            await _inject(pilot, app, "motor off 9")
+            await _prompt(pilot, app, "i", "motor off 9")
             await _until(pilot, lambda: "DENIED" in _log_text(app), 10, "DENIED")
-            await _inject(pilot, app, "battery off")
+            await _prompt(pilot, app, "i", "battery off")
             await _until(pilot, lambda: "UNSUPPORTED" in _log_text(app), 10, "UNSUPPORTED")
             return list(app.monitor.events)
 
