@@ -50,9 +50,10 @@ from mavsdk.plugins.telemetry import Telemetry  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 HOST = "127.0.0.1"
 INITIAL_NED = (1.5, -2.0, -10.0)  #: m; the vehicle starts (and, unfaulted, hovers) here
-START_TIMEOUT = 10.0  #: s for the vehicle to print its port
+#: s, the bound on every wait for an event (the vehicle's port, MAVSDK finding the autopilot, about
+#: 1 s here, telemetry, an answer, the fall): generous, as a loaded machine is slow
+WAIT = 30.0
 STOP_TIMEOUT = 30.0  #: s between SIGINT and kill (a generous deadline: a loaded machine is slow to wind down)
-DISCOVERY_TIMEOUT = 5.0  #: s for MAVSDK to find the autopilot (it takes about 1 s)
 MOT_TYPE_OFF = 3.0  #: SIM_MOTn_TYPE: 0 none, 1 loe, 2 stuck, 3 off
 
 
@@ -94,7 +95,7 @@ class VehicleProcess:
             self.lines.put(line.rstrip("\n"))
         self.lines.put(None)
 
-    def wait_ready(self, timeout: float = START_TIMEOUT) -> int:
+    def wait_ready(self, timeout: float = WAIT) -> int:
         try:
             line = self.lines.get(timeout=timeout)
         except queue.Empty:
@@ -188,7 +189,7 @@ def log_tail(logs, n: int = 30) -> str:
     return "\n".join(f"[{level}] {msg}" for level, msg in logs[-n:])
 
 
-def read_params(port: int, names: list[str], timeout: float = 5.0) -> dict[str, float]:
+def read_params(port: int, names: list[str], timeout: float = WAIT) -> dict[str, float]:
     """Read parameters from the vehicle with pymavlink, independently of MAVSDK and quadftc.link."""
     conn = mavutil.mavlink_connection(f"udpout:{HOST}:{port}", source_system=250, source_component=190)
     try:
@@ -215,8 +216,8 @@ def read_params(port: int, names: list[str], timeout: float = 5.0) -> dict[str, 
 
 def test_mavsdk_telemetry_and_motor_failure(vehicle, drone, mavsdk_logs):
     # 1. Discovery: MAVSDK counts the vehicle as an autopilot (HEARTBEAT from component 1).
-    system = drone.first_autopilot(DISCOVERY_TIMEOUT)
-    assert system is not None, f"MAVSDK found no autopilot within {DISCOVERY_TIMEOUT} s\n{log_tail(mavsdk_logs)}"
+    system = drone.first_autopilot(WAIT)
+    assert system is not None, f"MAVSDK found no autopilot within {WAIT} s\n{log_tail(mavsdk_logs)}"
     assert system.is_connected()
     assert system.has_autopilot()
     assert system.get_system_id() == 1
@@ -231,8 +232,9 @@ def test_mavsdk_telemetry_and_motor_failure(vehicle, drone, mavsdk_logs):
     telemetry.subscribe_position_velocity_ned(lambda p, _: positions.append((time.monotonic(), p)))
     telemetry.subscribe_status_text(lambda s, _: texts.append(s.text))
 
-    assert wait_for(lambda: len(attitudes) >= 20 and len(positions) >= 20, 3.0), (
-        f"telemetry: {len(attitudes)} attitude and {len(positions)} position samples in 3 s\n{log_tail(mavsdk_logs)}")
+    assert wait_for(lambda: len(attitudes) >= 20 and len(positions) >= 20, WAIT), (
+        f"telemetry: {len(attitudes)} attitude and {len(positions)} position samples in {WAIT} s\n"
+        f"{log_tail(mavsdk_logs)}")
     time.sleep(0.5)  # a window of hover telemetry
     hover_att = [a for _, a in attitudes]
     hover_pos = [p for _, p in positions]
@@ -257,7 +259,7 @@ def test_mavsdk_telemetry_and_motor_failure(vehicle, drone, mavsdk_logs):
 
     # 3. Failure plugin: MAV_CMD_INJECT_FAILURE motor 1 off; the vehicle ACKs ACCEPTED -> SUCCESS.
     failure = Failure(system)
-    n_before = len(positions)
+    n_before, n_attitudes = len(positions), len(attitudes)
     t_inject_sim = attitudes[-1][1].timestamp_us * 1e-6  # s, the vehicle's clock just before
     result = failure.inject(FailureUnit.SYSTEM_MOTOR, FailureType.OFF, 1)
     assert result == FailureResult.SUCCESS, log_tail(mavsdk_logs)
@@ -270,20 +272,21 @@ def test_mavsdk_telemetry_and_motor_failure(vehicle, drone, mavsdk_logs):
     assert after["SIM_MOT1_START"] >= t_inject_sim - 0.01
 
     # ... its STATUSTEXT reached MAVSDK as well,
-    assert wait_for(lambda: any("failure injected" in t for t in texts), 2.0), texts
+    assert wait_for(lambda: any("failure injected" in t for t in texts), WAIT), texts
 
     # ... and the plant reacts: with a quarter of the thrust gone and no controller, the vehicle
-    # falls (NED z increases) and tips over; the telemetry MAVSDK receives changes accordingly.
-    def fell() -> bool:
-        return positions[-1][1].position.down_m > d0 + 0.5
+    # falls (NED z increases) and tips over; the telemetry MAVSDK receives changes accordingly
+    # (judged on every sample since, so a test thread descheduled until the ground still sees it).
+    def fallen() -> int | None:
+        """Index in positions of the first sample 0.6 m below the start, if any."""
+        return next((k for k in range(n_before, len(positions)) if positions[k][1].position.down_m > d0 + 0.6), None)
 
     def tipped() -> bool:
-        a = attitudes[-1][1]
-        return abs(a.roll_deg) > 5.0 or abs(a.pitch_deg) > 5.0
+        return any(abs(a.roll_deg) > 5.0 or abs(a.pitch_deg) > 5.0 for _, a in attitudes[n_attitudes:])
 
-    assert wait_for(lambda: fell() and tipped(), 5.0), (
+    assert wait_for(lambda: fallen() is not None and tipped(), WAIT), (
         f"after motor 1 off: {positions[-1][1]}, {attitudes[-1][1]}")
-    fall = [p for _, p in positions[n_before:]]
+    fall = [p for _, p in positions[n_before:fallen() + 1]]
     assert len(fall) >= 20
     assert fall[-1].position.down_m > fall[0].position.down_m + 0.5
     assert fall[-1].velocity.down_m_s > 0.5  # moving down
