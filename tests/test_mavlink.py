@@ -592,12 +592,17 @@ def test_a_tlog_on_a_hung_disk_caps_its_buffer_and_close_gives_up_on_the_write(t
     log.write(frame)  # after close: counted, not kept
     received = bytearray()
     deadline = time.monotonic() + 60.0
-    while log._thread.is_alive() and time.monotonic() < deadline:  # the disk comes back
+    while time.monotonic() < deadline:  # the disk comes back: read until the writer's thread closes the file
         try:
-            received += os.read(reader, 1 << 16)
-        except BlockingIOError:
+            chunk = os.read(reader, 1 << 16)
+        except BlockingIOError:  # nothing waiting, the file still open
             time.sleep(0.01)
+            continue
+        if not chunk:  # end of file: closed, and everything it wrote read (the last write may land just before)
+            break
+        received += chunk
     os.close(reader)
+    log._thread.join(60.0)
     assert not log._thread.is_alive() and log._fh.closed
     # every record is either in the file or counted: nothing is lost unsaid
     record = 8 + len(frame)
