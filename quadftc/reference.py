@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import math
 
+from quadftc.common.datafiles import is_real
+
 REFERENCE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "ax", "ay", "az", "psi", "psi_dot", "psi_ddot")
 #: the largest magnitude of any trajectory parameter (m, rad, s, rad/s): beyond any flight, and small
 #: enough that no derivative overflows (r w^2 <= 1e18) over a flight of any duration
@@ -24,7 +26,7 @@ MIN_CLIMB = 0.01  #: s, the shortest takeoff-circle climb (its acceleration grow
 def _number(value, name: str, at_least: float = -MAX_PARAMETER) -> float:
     """A trajectory parameter ``name`` as a float; ValueError unless ``value`` is a real number (not a
     bool) from ``at_least`` to MAX_PARAMETER (so never NaN or infinite)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not at_least <= value <= MAX_PARAMETER:
+    if not (is_real(value, MAX_PARAMETER) and value >= at_least):
         raise ValueError(f"{name} must be a number from {at_least:g} to {MAX_PARAMETER:g}, got {value!r:.40}")
     return float(value)
 

@@ -4,9 +4,9 @@
 from __future__ import annotations
 
 import re
-import sys
 
 from quadftc.campaign.model import CampaignError
+from quadftc.common.datafiles import is_real
 
 NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 
@@ -49,9 +49,7 @@ def choice(value, where: str, names: tuple) -> str:
 
 
 def number(value, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not abs(value) <= sys.float_info.max:
-        # not math.isfinite: it raises OverflowError for an integer beyond a float's range (TOML and JSON
-        # read integers of any size), which this exact int-float comparison refuses; NaN compares False
+    if not is_real(value):
         raise CampaignError(f"{where}: expected a finite number, got {value!r}")
     return float(value)
 

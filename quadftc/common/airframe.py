@@ -32,7 +32,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from quadftc.common.datafiles import read_toml, shipped
+from quadftc.common.datafiles import is_real, read_toml, shipped
 
 AIRFRAME_DIR = "data/airframes"
 #: Bounds of every number of an airframe file, in the field's own unit (kg, m, N, N m, kg m^2 ...):
@@ -188,9 +188,7 @@ def _number(src: str, table: dict, key: str, *, positive: bool = False, minimum:
     if key not in table:
         raise AirframeError(f"{src}: missing field '{key}'")
     value = table[key]
-    # abs() <= NUMBER_MAX, not math.isfinite: that raises OverflowError for an integer beyond a float's
-    # range (TOML reads integers of any size); the exact int-float comparison refuses it, and NaN
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not abs(value) <= NUMBER_MAX:
+    if not is_real(value, NUMBER_MAX):
         raise AirframeError(f"{src}: field '{key}' must be a finite number of magnitude at most {NUMBER_MAX:g}, "
                             f"got {value!r}")
     if positive and value <= 0:

@@ -2,9 +2,18 @@
 
 from __future__ import annotations
 
+import sys
 import tomllib
 from importlib import resources
 from pathlib import Path
+
+
+def is_real(value, bound: float = sys.float_info.max) -> bool:
+    """Whether ``value``, read from a file or JSON, is a number (not a bool) of magnitude at most
+    ``bound``: False for NaN and infinities, and for an integer beyond a float's range. TOML and JSON
+    read integers of any size; math.isfinite raises OverflowError for those, where this exact
+    int-float comparison is just False (and so is any comparison with NaN)."""
+    return not isinstance(value, bool) and isinstance(value, (int, float)) and abs(value) <= bound
 
 
 def shipped(folder: str) -> list[str]:

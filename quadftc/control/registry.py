@@ -25,12 +25,12 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-import sys
 from collections.abc import Callable, Mapping
 from importlib.metadata import entry_points
 from typing import Any
 
 from quadftc.common.airframe import Airframe
+from quadftc.common.datafiles import is_real
 from quadftc.control.contract import OUTPUTS, Controller, DiagnosticsLayout
 
 ENTRY_POINT_GROUP = "quadftc.controllers"
@@ -181,8 +181,6 @@ def override(config, changes: Mapping[str, Any], path: str):
 
 
 def _number(value, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not abs(value) <= sys.float_info.max:
-        # not math.isfinite: it raises OverflowError for an integer beyond a float's range (TOML and JSON
-        # read integers of any size), which this exact int-float comparison refuses; NaN compares False
+    if not is_real(value):
         raise ValueError(f"{where}: expected a finite number, got {value!r}")
     return float(value)
