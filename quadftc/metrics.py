@@ -28,7 +28,7 @@ from quadftc.common.airframe import Airframe
 from quadftc.control.cascade import wrap_angle
 from quadftc.control.contract import AXES
 from quadftc.control.funnel import Funnel
-from quadftc.common.datafiles import read_toml, shipped
+from quadftc.common.datafiles import is_real, read_toml, shipped
 
 ERROR_CHANNELS = AXES
 INPUT_CHANNELS = ("U1", "U2", "U3", "U4")
@@ -108,7 +108,7 @@ def yardstick_from_dict(data: dict, source: str = "<funnels>") -> Yardstick:
 
 
 def _positive(value, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (0 < value < math.inf):
+    if not (is_real(value) and value > 0):  # (10**400 is below math.inf, but no float)
         raise YardstickError(f"{where}: expected a positive number, got {value!r}")
     return float(value)
 

@@ -209,7 +209,7 @@ def test_a_lost_rotor_gives_up_yaw_and_keeps_the_others(motors):
 
 def test_bad_limits_raise_and_change_nothing(motors):
     a = RotorAllocator(motors)
-    for bad in (-1.0, math.nan, math.inf, True, "4"):
+    for bad in (-1.0, math.nan, math.inf, True, "4", 10**400):
         with pytest.raises(AllocationError):
             a.set_rotor_max(1, bad)
     with pytest.raises(AllocationError):

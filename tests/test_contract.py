@@ -189,6 +189,7 @@ def test_a_scenario_judges_every_controller_by_the_scenarios_funnels(controller)
     ({"x": {"rho0": 1.0, "rho_inf": 0.1, "rate": 1.0}}, "field 'y' must be a table"),
     ({**{a: {"rho0": 1.0, "rho_inf": 0.1, "rate": 1.0} for a in AXES}, "init_fill": 1.5}, "init_fill"),
     ({**{a: {"rho0": 1.0, "rho_inf": 0.1, "rate": -1.0} for a in AXES}}, "rate: expected a positive number"),
+    ({**{a: {"rho0": 10**400, "rho_inf": 0.1, "rate": 1.0} for a in AXES}}, "rho0: expected a positive number"),
     (3, "must be a yardstick name"),
 ])
 def test_a_bad_yardstick_is_refused_naming_the_field(funnels, message):

@@ -48,6 +48,7 @@ from __future__ import annotations
 import math
 
 from quadftc.common.airframe import Airframe
+from quadftc.common.datafiles import is_real
 
 _TINY = 1e-12  #: coefficients below this (N per N, N per N m) count as zero
 
@@ -176,7 +177,7 @@ class RotorAllocator:
 
 
 def _limit(value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value >= 0.0):
+    if not (is_real(value) and value >= 0.0):  # (math.isfinite(10**400) raises OverflowError)
         raise AllocationError(f"a rotor limit must be a finite number >= 0 N, got {value!r}")
     return float(value)
 
