@@ -358,7 +358,7 @@ def test_a_real_time_vehicle_that_reboots_mid_flight_ends_the_flight():
 
     from mavlink_helpers import wait_for
     from quadftc.common.mavlink.codec import mavlink
-    from quadftc.demo import start_vehicle, stop_process
+    from quadftc.demo import start_vehicle
     from quadftc.link.mavlink import ground_link
 
     vehicle, port = start_vehicle("paper", None, ("--mode", "realtime", "--telemetry-rate", "250"))
@@ -375,10 +375,7 @@ def test_a_real_time_vehicle_that_reboots_mid_flight_ends_the_flight():
                            mavlink.REBOOT_SHUTDOWN_CONDITIONS_FORCE) == mavlink.MAV_RESULT_ACCEPTED
         out, err = fly.communicate(timeout=120)
     finally:
-        if fly is not None and fly.poll() is None:  # a failed wait: not left running
-            stop_process(fly)
-        gcs.close()
-        stop_process(vehicle)
+        _stop_all(fly, gcs, vehicle)
     assert fly.returncode == 2, err
     assert "rebooted" in out + err
     stats = json.loads(out.split("stats: ", 1)[1].splitlines()[0])
@@ -648,6 +645,17 @@ def test_auto_follows_a_link_delay_set_mid_flight_in_lockstep():
     assert fixed["diverged"] and 4.0 < fixed["divergence_time"] < 10.0
 
 
+def _stop_all(fly, peer, vehicle) -> None:
+    """The end of a flight beside a ``peer`` (a GCS link or a proxy), also after a failed wait:
+    quadftc fly if it still runs, the peer, the vehicle."""
+    from quadftc.demo import stop_process
+
+    if fly is not None and fly.poll() is None:
+        stop_process(fly)
+    peer.close()
+    stop_process(vehicle)
+
+
 def _hover_auto_250hz(address: str, seconds: float):
     """quadftc fly (a process, its output piped) hovering ``seconds`` s on the vehicle at
     ``address`` with the 250 Hz gains and ``--latency-compensation auto``."""
@@ -669,7 +677,7 @@ def test_auto_follows_the_transport_s_round_trip_in_real_time():
     round trip is wall time: the 100 ms between the two leaves room for a busy machine's delays."""
     import time
 
-    from quadftc.demo import start_vehicle, stop_process
+    from quadftc.demo import start_vehicle
     from udp_proxy import LossyProxy
 
     vehicle, port = start_vehicle("paper", None, ("--mode", "realtime", "--telemetry-rate", "250"))
@@ -683,10 +691,7 @@ def test_auto_follows_the_transport_s_round_trip_in_real_time():
         proxy.delay = 0.1
         out, err = fly.communicate(timeout=180)
     finally:
-        if fly is not None and fly.poll() is None:  # a failed wait: not left running
-            stop_process(fly)
-        proxy.close()
-        stop_process(vehicle)
+        _stop_all(fly, proxy, vehicle)
     assert fly.returncode in (0, 1), err
     stats = json.loads(out.split("stats: ", 1)[1].splitlines()[0])
     assert stats["horizon_ms_min"] < 100.0 <= stats["horizon_ms_max"]
@@ -705,7 +710,7 @@ def test_auto_follows_a_link_delay_another_peer_sets_in_lockstep():
     GCS descheduled on a busy machine could miss)."""
 
     from mavlink_helpers import wait_for
-    from quadftc.demo import start_vehicle, stop_process
+    from quadftc.demo import start_vehicle
     from quadftc.link.mavlink import ground_link
 
     vehicle, port = start_vehicle("paper", None, ("--telemetry-rate", "250", "--speed", "2"))
@@ -719,10 +724,7 @@ def test_auto_follows_a_link_delay_another_peer_sets_in_lockstep():
         assert gcs.set_params({"SIM_LINK_DELAY": 40.0}) == {"SIM_LINK_DELAY": 40.0}
         out, err = fly.communicate(timeout=180)
     finally:
-        if fly is not None and fly.poll() is None:  # a failed wait: not left running
-            stop_process(fly)
-        gcs.close()
-        stop_process(vehicle)
+        _stop_all(fly, gcs, vehicle)
     assert fly.returncode == 0, err
     assert flying.time_usec < 12_000_000
     stats = json.loads(out.split("stats: ", 1)[1].splitlines()[0])
